@@ -1,0 +1,7 @@
+//! Host side of a3rnn-edge: everything that needs `std`.
+//!
+//! - [`blob_writer`]: builds model blobs (format v1) on the runtime's own types.
+//! - [`cli`]: the `a3` subcommands.
+pub mod blob_writer;
+pub mod cli;
+pub mod dataset;

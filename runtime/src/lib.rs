@@ -1,0 +1,23 @@
+//! # a3rnn-runtime
+//!
+//! `#![no_std]`, allocation-free inference of the quantized A³RNN policy, one
+//! deterministic tick at a time, on static buffers, reading its weights in
+//! place from a flashed model blob.
+//!
+//! Layout (one concept, one home):
+//! - [`config`]: model dimensions, variants, compiled capacities.
+//! - [`coords`]: the coordinate convention of attention points.
+//! - [`fixed`]: Q-formats, saturation, the one requantization rule.
+//! - [`kernels`]: one fixed-point kernel per file, each tested against f64.
+//! - [`reference`]: the f32 path of the same kernels.
+//! - [`blob`]: model blob format v1: checked view over flash bytes.
+#![no_std]
+#![deny(missing_docs)]
+#![forbid(unsafe_code)]
+
+pub mod config;
+pub mod coords;
+pub mod fixed;
+pub mod kernels;
+pub mod params;
+pub mod reference;

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# One-time set-up of this machine for a3rnn-edge; safe to re-run (each step is skipped when done).
+#  - the Cortex-M7 Rust target
+#  - Debian packages: the simulator's GL libraries and QEMU for the Cortex-M7 firmware
+#  - the simulator's Python venv (robosuite/mujoco, pinned in host-tools/plant/requirements.txt)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! rustup target list --installed | grep -q '^thumbv7em-none-eabihf$'; then
+    echo "setup: adding Rust target thumbv7em-none-eabihf"
+    rustup target add thumbv7em-none-eabihf
+fi
+
+APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm"
+missing=""
+for p in $APT_PKGS; do
+    dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+    echo "setup: installing Debian packages:$missing"
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    $SUDO apt-get update -qq || true
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing
+fi
+
+if [ -f host-tools/plant/requirements.txt ]; then
+    VENV="${A3_VENV:-$PWD/.venv}"
+    if [ ! -f "$VENV/.a3-ready" ] || ! cmp -s host-tools/plant/requirements.txt "$VENV/.a3-ready"; then
+        echo "setup: creating the simulator venv at $VENV (robosuite, mujoco; a few minutes once)"
+        python3 -m venv "$VENV"
+        "$VENV/bin/pip" install -q --disable-pip-version-check -r host-tools/plant/requirements.txt
+        cp host-tools/plant/requirements.txt "$VENV/.a3-ready"
+    fi
+fi
+echo "setup: ok"

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The test command of a3rnn-edge (README.md). Does its own set-up, then:
+# format, lints, every test, the Cortex-M7 build of the runtime on its own, and the docs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export A3_VENV="${A3_VENV:-$PWD/.venv}"
+
+echo "== cargo fmt"
+cargo fmt --all --check
+echo "== cargo clippy"
+cargo clippy --workspace --all-targets -- -D warnings
+echo "== cargo test"
+cargo test --workspace
+echo "== runtime for Cortex-M7 (own invocation, so host features cannot leak in)"
+cargo build -p a3rnn-runtime --target thumbv7em-none-eabihf --release
+bash scripts/check-no-std.sh
+echo "== docs"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
+echo "== all tests passed"
