@@ -5,3 +5,4 @@
 pub mod blob_writer;
 pub mod cli;
 pub mod dataset;
+pub mod train;

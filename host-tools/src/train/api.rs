@@ -1,0 +1,158 @@
+//! The seam between the model (forward/backward, `model.rs` and `ops/`) and the
+//! training harness (optimizer, checkpoints, CLI, metrics, plots, eval).
+//!
+//! The harness only sees these types, so either side can change inside.
+use crate::dataset::Episode;
+use a3rnn_runtime::config::{JointBounds, LossSwitches, ModelConfig};
+
+/// Every trainable tensor of the model, by stable name (`a3rnn_runtime::params`
+/// names for the control path, `rec.` prefix for the reconstruction decoders,
+/// `attn.` for learned temperatures), with its gradient buffer.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ParamStore {
+    /// Tensor names, in a fixed order (the checkpoint order).
+    pub names: Vec<String>,
+    /// Shapes (PyTorch conventions).
+    pub shapes: Vec<Vec<usize>>,
+    /// Values, row-major.
+    pub values: Vec<Vec<f32>>,
+    /// Gradients, same layout as `values`; zeroed by [`ParamStore::zero_grad`].
+    pub grads: Vec<Vec<f32>>,
+}
+
+impl ParamStore {
+    /// Add a tensor; returns its index.
+    pub fn add(&mut self, name: &str, shape: &[usize], value: Vec<f32>) -> usize {
+        assert_eq!(shape.iter().product::<usize>(), value.len(), "{name}");
+        self.names.push(name.to_string());
+        self.shapes.push(shape.to_vec());
+        self.grads.push(vec![0.0; value.len()]);
+        self.values.push(value);
+        self.names.len() - 1
+    }
+
+    /// Index of a tensor by name.
+    pub fn index(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    /// Set every gradient to zero.
+    pub fn zero_grad(&mut self) {
+        for g in &mut self.grads {
+            g.iter_mut().for_each(|x| *x = 0.0);
+        }
+    }
+
+    /// Total number of scalars.
+    pub fn numel(&self) -> usize {
+        self.values.iter().map(Vec::len).sum()
+    }
+}
+
+/// Loss weights and switches (model.md §5), plus the recipe knobs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainConfig {
+    /// The model.
+    pub model: ModelConfig,
+    /// Which terms are on (a variant's Table II row by default).
+    pub losses: LossSwitches,
+    /// Weight of the reconstruction terms.
+    pub alpha: f32,
+    /// Weight of the regularisation terms.
+    pub beta: f32,
+    /// Joint input noise, as a fraction of the normalised range (std of N(0, ·)).
+    pub joint_noise: f32,
+    /// Image input noise std, in [0,1] pixel units.
+    pub image_noise: f32,
+    /// σ² of the peripheral heatmaps, in [0,1] units.
+    pub heatmap_sigma2: f32,
+    /// Learn log τ_TD (named option; off = the paper's fixed temperature).
+    pub learn_tau_td: bool,
+}
+
+/// One mini-batch: whole sequences, already normalised.
+#[derive(Clone, Debug)]
+pub struct Batch<'a> {
+    /// The sequences (all the same length).
+    pub episodes: Vec<&'a Episode>,
+    /// Joint normalisation bounds (from the training set).
+    pub bounds: JointBounds,
+}
+
+/// The loss terms of one batch (means; `total` is the weighted sum trained on).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LossTerms {
+    /// L_body: joint MSE.
+    pub body: f32,
+    /// Peripheral reconstruction MSE.
+    pub rec_per: f32,
+    /// Foveal reconstruction MSE, encoder side.
+    pub rec_fov_enc: f32,
+    /// Foveal reconstruction MSE, decoder side.
+    pub rec_fov_dec: f32,
+    /// BU coordinate consistency (A²RNN: TD coordinate consistency).
+    pub reg_coord: f32,
+    /// TD foveal consistency.
+    pub reg_fov: f32,
+    /// TD movement hinge.
+    pub reg_move: f32,
+    /// TD bounds term.
+    pub reg_bounds: f32,
+    /// `body + α·rec + β·reg`.
+    pub total: f32,
+}
+
+/// Attention metrics against the dataset's ground-truth cube pixel.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AttnMetrics {
+    /// Mean distance (image px) from each TD point to the cube pixel.
+    pub td_px_dist: f32,
+    /// Share of (tick, point) pairs with a TD point within 3 px of the cube.
+    pub td_within_3px: f32,
+    /// Mean entropy (nats) of the TD attention maps.
+    pub td_entropy: f32,
+    /// Mean distance (image px) from the nearest BU point to the cube pixel.
+    pub bu_px_dist: f32,
+}
+
+/// What one tick of the model shows, for snapshots (Fig. 3/4) and closed loop.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TickView {
+    /// Predicted next joint vector, normalised.
+    pub joints_next: Vec<f32>,
+    /// TD points `(x, y)` in the `[0,1]` convention, N_TD of them.
+    pub td_points: Vec<[f32; 2]>,
+    /// BU points, N_BU of them (empty for A²RNN).
+    pub bu_points: Vec<[f32; 2]>,
+    /// BU attention maps, N_BU × (feat·feat), row-major.
+    pub bu_maps: Vec<f32>,
+    /// Mean cosine similarity of each amalgamated query with the BU pseudo-queries (Fig. 3).
+    pub query_bu_cos: Vec<f32>,
+}
+
+/// A model the harness can train, evaluate and look into.
+pub trait Trainable {
+    /// Fresh parameters (Xavier-uniform, orthogonal recurrent weights, zero biases).
+    fn init(&self, seed: u64) -> ParamStore;
+    /// Forward and full BPTT over the batch: adds gradients into `params.grads`,
+    /// returns the loss terms and the attention metrics.
+    fn forward_backward(
+        &self,
+        params: &mut ParamStore,
+        batch: &Batch,
+        cfg: &TrainConfig,
+        noise_seed: u64,
+    ) -> (LossTerms, AttnMetrics);
+    /// Per-tick closed-loop state, starting at zero.
+    type State;
+    /// A zero state for a new episode.
+    fn zero_state(&self) -> Self::State;
+    /// One control tick: image (u8 HWC) and normalised joints in, view out, state carried.
+    fn step(
+        &self,
+        params: &ParamStore,
+        state: &mut Self::State,
+        image: &[u8],
+        joints: &[f32],
+    ) -> TickView;
+}
