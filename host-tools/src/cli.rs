@@ -15,6 +15,14 @@ pub struct Cli {
 pub enum Command {
     /// Print the default model configuration as JSON.
     Config,
+    /// Validate a model blob and print its header, config, bounds and tensor table.
+    Inspect(crate::cmd::inspect::InspectArgs),
+    /// Record scripted demonstrations in the simulator into an MCAP file.
+    Collect(crate::cmd::collect::CollectArgs),
+    /// Train a variant on the demonstrations (checkpoint, losses.csv, plots, snapshots).
+    Train(crate::cmd::train::TrainArgs),
+    /// Run a checkpoint in closed loop in the simulator at trained and held-out cube places.
+    Eval(crate::cmd::eval::EvalArgs),
 }
 
 /// Run one parsed command line.
@@ -25,5 +33,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&c)?);
             Ok(())
         }
+        Command::Inspect(args) => crate::cmd::inspect::run(&args),
+        Command::Collect(args) => crate::cmd::collect::run(&args),
+        Command::Train(args) => crate::cmd::train::run(&args),
+        Command::Eval(args) => crate::cmd::eval::run(&args),
     }
 }

@@ -2,7 +2,11 @@
 //!
 //! - [`blob_writer`]: builds model blobs (format v1) on the runtime's own types.
 //! - [`cli`]: the `a3` subcommands.
+//! - [`cmd`]: one module per subcommand (`inspect`, …).
 pub mod blob_writer;
 pub mod cli;
+pub mod cmd;
 pub mod dataset;
+pub mod demo;
+pub mod plant;
 pub mod train;

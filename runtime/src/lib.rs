@@ -15,6 +15,7 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod blob;
 pub mod config;
 pub mod coords;
 pub mod fixed;

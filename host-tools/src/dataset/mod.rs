@@ -2,14 +2,20 @@
 //! (image, joints) with per-dimension normalisation bounds.
 //!
 //! Loaded from the MCAP recordings written by `a3 collect` (see
-//! `ARCHITECTURE.md`, "demos.mcap").
+//! `ARCHITECTURE.md`, "demos.mcap"); [`mcap_io`] reads and writes them.
 use a3rnn_runtime::config::{cap, JointBounds};
+
+pub mod mcap_io;
+pub use mcap_io::{write_mcap, DemosInfo};
 
 /// Bytes of one camera frame: 64×64 RGB, row 0 = top, u8.
 pub const FRAME_BYTES: usize = cap::IMG * cap::IMG * cap::IMG_C;
 
 /// One demonstration, `len` ticks long.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// Every per-tick vector has `len` entries. Build one with
+/// `Episode { images, joints, ..Episode::default() }` when only some fields matter.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Episode {
     /// `len` frames, each [`FRAME_BYTES`] bytes, concatenated (HWC, RGB).
     pub images: Vec<u8>,
@@ -20,6 +26,17 @@ pub struct Episode {
     pub cube_px: Vec<[f32; 2]>,
     /// Cube (x, y) on the table at reset, metres (identifies the place).
     pub cube_xy: [f32; 2],
+    /// Command issued at each tick (held until the next): 7 absolute joint targets,
+    /// radians, and the raw gripper command (0 open, 1 closed; not smoothed).
+    pub targets: Vec<[f32; cap::JOINTS]>,
+    /// Cube pose per tick: position (x, y, z, metres, world) then quaternion (x, y, z, w).
+    pub cube_pose: Vec<[f32; 7]>,
+    /// Panda finger joint positions per tick, metres.
+    pub fingers: Vec<[f32; 2]>,
+    /// Index of the cube place (0-based) this demonstration belongs to.
+    pub place: u32,
+    /// Seed of the plant reset and of the demonstration's variation.
+    pub seed: u64,
 }
 
 impl Episode {

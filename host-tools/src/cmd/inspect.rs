@@ -1,0 +1,240 @@
+//! `a3 inspect BLOB [--json]`: what a model blob holds — header, config,
+//! joint bounds, the tensor and activation tables, CRC — after validating it
+//! with the runtime's own parser, so a blob this prints is one the controller
+//! accepts, and a bad one is refused with the parser's reason.
+use crate::blob_writer::AlignedBlob;
+use a3rnn_runtime::blob::{layout, Blob, Data};
+use anyhow::Context;
+use serde_json::{json, Value};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// Arguments of `a3 inspect`.
+#[derive(clap::Args, Debug)]
+pub struct InspectArgs {
+    /// The model blob file.
+    pub blob: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Run `a3 inspect`.
+pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
+    let buf = AlignedBlob::read(&args.blob)
+        .with_context(|| format!("reading {}", args.blob.display()))?;
+    let out = render(buf.bytes(), args.json)
+        .with_context(|| format!("{} is not a usable model blob", args.blob.display()))?;
+    print!("{out}");
+    Ok(())
+}
+
+/// Validate `bytes` (16-byte aligned) and render them as text or JSON.
+pub fn render(bytes: &[u8], as_json: bool) -> anyhow::Result<String> {
+    // BlobError is no_std (no std::error::Error); carry its sentence.
+    let blob = Blob::parse(bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(if as_json {
+        let mut s = serde_json::to_string_pretty(&to_json(&blob))?;
+        s.push('\n');
+        s
+    } else {
+        to_text(&blob)
+    })
+}
+
+fn dims(shape: &a3rnn_runtime::params::Shape) -> Vec<u32> {
+    shape.dims().to_vec()
+}
+
+fn data_bytes(d: &Data<'_>) -> usize {
+    d.byte_len()
+}
+
+/// The blob as a JSON value (stable keys, for scripts and reports).
+pub fn to_json(blob: &Blob<'_>) -> Value {
+    let tensors: Vec<Value> = blob
+        .tensors()
+        .enumerate()
+        .map(|(i, t)| {
+            json!({
+                "entry": i,
+                "id": t.param as u16,
+                "name": t.param.name(),
+                "kind": t.kind.name(),
+                "dtype": t.data.dtype().name(),
+                "shape": dims(&t.shape),
+                "offset": t.offset,
+                "bytes": data_bytes(&t.data),
+                "scale": t.quant.scale,
+                "zero_point": t.quant.zero_point,
+                "requant_mult": t.quant.requant.mult,
+                "requant_shift": t.quant.requant.shift,
+            })
+        })
+        .collect();
+    let acts: Vec<Value> = blob
+        .acts()
+        .map(|a| {
+            json!({
+                "id": a.act as u16,
+                "name": a.act.name(),
+                "dtype": a.dtype.name(),
+                "scale": a.quant.scale,
+                "zero_point": a.quant.zero_point,
+                "requant_mult": a.quant.requant.mult,
+                "requant_shift": a.quant.requant.shift,
+            })
+        })
+        .collect();
+    json!({
+        "header": {
+            "magic": String::from_utf8_lossy(&layout::MAGIC),
+            "format_version": layout::VERSION,
+            "total_len": blob.total_len(),
+            "payload_offset": blob.payload_offset(),
+            "tensor_count": blob.tensor_count(),
+            "act_count": blob.act_count(),
+            "crc32": format!("{:#010x}", blob.crc()),
+        },
+        "config": blob.config(),
+        "bounds": blob.bounds(),
+        "tensors": tensors,
+        "acts": acts,
+    })
+}
+
+/// The blob as human-readable text.
+pub fn to_text(blob: &Blob<'_>) -> String {
+    let mut s = String::new();
+    let c = blob.config();
+    let _ = writeln!(
+        s,
+        "model blob format v{} ({}), {} bytes, CRC-32 {:#010x} (verified)",
+        layout::VERSION,
+        String::from_utf8_lossy(&layout::MAGIC),
+        blob.total_len(),
+        blob.crc()
+    );
+    let _ = writeln!(
+        s,
+        "config: variant {}  img {}  trunk {}/{}  n_bu {}  d_td {}  n_td {}  heads {}  ffn {}  query_hidden {}  lstm_hidden {}  shared_hidden {}  joints {}  tau_bu {}  tau_td {}",
+        c.variant.name(),
+        c.img,
+        c.trunk1,
+        c.trunk2,
+        c.n_bu,
+        c.d_td,
+        c.n_td,
+        c.heads,
+        c.ffn,
+        c.query_hidden,
+        c.lstm_hidden,
+        c.shared_hidden,
+        c.joints,
+        c.tau_bu,
+        c.tau_td
+    );
+    let b = blob.bounds();
+    let _ = writeln!(s, "joint bounds:");
+    for j in 0..b.min.len() {
+        let _ = writeln!(s, "  j{j}  min {:>10.5}  max {:>10.5}", b.min[j], b.max[j]);
+    }
+    let _ = writeln!(
+        s,
+        "tensors: {} entries, payload at byte {}",
+        blob.tensor_count(),
+        blob.payload_offset()
+    );
+    let _ = writeln!(
+        s,
+        "  {:>3} {:<40} {:<13} {:<5} {:<16} {:>8} {:>8} {:>12} {:>6} {:>11} {:>5}",
+        "id", "name", "kind", "dtype", "shape", "offset", "bytes", "scale", "zp", "mult", "shift"
+    );
+    let mut total = 0usize;
+    for t in blob.tensors() {
+        total += data_bytes(&t.data);
+        let _ = writeln!(
+            s,
+            "  {:>3} {:<40} {:<13} {:<5} {:<16} {:>8} {:>8} {:>12.6e} {:>6} {:>11} {:>5}",
+            t.param as u16,
+            t.param.name(),
+            t.kind.name(),
+            t.data.dtype().name(),
+            format!("{:?}", dims(&t.shape)),
+            t.offset,
+            data_bytes(&t.data),
+            t.quant.scale,
+            t.quant.zero_point,
+            t.quant.requant.mult,
+            t.quant.requant.shift
+        );
+    }
+    let _ = writeln!(s, "  tensor data: {total} bytes");
+    let _ = writeln!(s, "activations: {} entries", blob.act_count());
+    for a in blob.acts() {
+        let _ = writeln!(
+            s,
+            "  {:>3} {:<40} {:<5} scale {:.6e}  zp {}  mult {}  shift {}",
+            a.act as u16,
+            a.act.name(),
+            a.dtype.name(),
+            a.quant.scale,
+            a.quant.zero_point,
+            a.quant.requant.mult,
+            a.quant.requant.shift
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blob_writer::{synthetic_spec, write_blob};
+    use a3rnn_runtime::config::ModelConfig;
+
+    fn blob_bytes() -> AlignedBlob {
+        AlignedBlob::from_bytes(&write_blob(&synthetic_spec(ModelConfig::default(), 3)).unwrap())
+    }
+
+    #[test]
+    fn inspect_blob_text_lists_header_config_and_every_tensor() {
+        let a = blob_bytes();
+        let text = render(a.bytes(), false).unwrap();
+        let blob = a.parse().unwrap();
+        assert!(text.contains(&format!("{} bytes", blob.total_len())));
+        assert!(text.contains(&format!("{:#010x}", blob.crc())));
+        assert!(text.contains("variant a3rnn"));
+        for t in blob.tensors() {
+            assert!(text.contains(t.param.name()), "{}", t.param.name());
+        }
+        assert!(text.contains("channel_shift") && text.contains("in.image"));
+    }
+
+    #[test]
+    fn inspect_blob_json_round_trips_the_table() {
+        let a = blob_bytes();
+        let v: Value = serde_json::from_str(&render(a.bytes(), true).unwrap()).unwrap();
+        let blob = a.parse().unwrap();
+        assert_eq!(v["header"]["total_len"], blob.total_len());
+        assert_eq!(v["config"]["d_td"], 32);
+        let ts = v["tensors"].as_array().unwrap();
+        assert_eq!(ts.len(), blob.tensor_count());
+        for (j, t) in ts.iter().zip(blob.tensors()) {
+            assert_eq!(j["name"], t.param.name());
+            assert_eq!(j["offset"], t.offset);
+            assert_eq!(j["bytes"], t.data.byte_len());
+            assert_eq!(j["shape"], json!(t.shape.dims()));
+        }
+    }
+
+    #[test]
+    fn inspect_refuses_a_corrupt_blob_with_the_reason_in_words() {
+        let mut bytes = blob_bytes().bytes().to_vec();
+        bytes[300] ^= 4;
+        let e = render(AlignedBlob::from_bytes(&bytes).bytes(), false).unwrap_err();
+        assert!(e.to_string().contains("CRC mismatch"), "{e}");
+        let e = render(AlignedBlob::from_bytes(b"hello, world").bytes(), true).unwrap_err();
+        assert!(e.to_string().contains("not a model blob"), "{e}");
+    }
+}

@@ -1,0 +1,263 @@
+//! `a3 train`: train a variant on the demonstrations, writing the run folder
+//! (`ckpt.safetensors`, `losses.csv`, `losses.png`, snapshots).
+use crate::dataset::Dataset;
+use crate::train::adam::AdamConfig;
+use crate::train::api::{TrainConfig, Trainable};
+use crate::train::model::A3Model;
+use crate::train::snapshot::SnapshotPlan;
+use crate::train::trainer::{train, TrainOptions, TrainSummary};
+use a3rnn_runtime::config::{ModelConfig, Variant};
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+/// Arguments of `a3 train`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Demonstrations recorded by `a3 collect`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Which model of Table II: a3rnn, a2rnn, v1, v2, v3, v4.
+    #[arg(long, default_value = "a3rnn", value_parser = parse_variant)]
+    pub variant: Variant,
+    /// Train until this many epochs are done.
+    #[arg(long)]
+    pub epochs: u64,
+    /// Seed of initialisation, shuffle and input noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run folder (created): checkpoint, losses.csv, plots, snapshots.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Sequences per mini-batch.
+    #[arg(long, default_value_t = 5)]
+    pub batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// Weight α of the reconstruction terms.
+    #[arg(long, default_value_t = 0.1)]
+    pub alpha: f32,
+    /// Weight β of the regularisation terms.
+    #[arg(long, default_value_t = 1.0)]
+    pub beta: f32,
+    /// TD attention temperature τ_TD (default: the model config's).
+    #[arg(long)]
+    pub tau_td: Option<f32>,
+    /// BU spatial-softmax temperature τ_BU (default: the model config's).
+    #[arg(long)]
+    pub tau_bu: Option<f32>,
+    /// Learn log τ_TD, starting at --tau-td (a named option; off = the paper).
+    #[arg(long)]
+    pub learn_tau_td: bool,
+    /// Joint input noise std, as a fraction of the normalised range.
+    #[arg(long, default_value_t = 0.1)]
+    pub joint_noise: f32,
+    /// Image input noise std, in [0,1] pixel units.
+    #[arg(long, default_value_t = 0.0)]
+    pub image_noise: f32,
+    /// σ² of the peripheral heatmaps, [0,1] units.
+    #[arg(long, default_value_t = 0.1)]
+    pub heatmap_sigma2: f32,
+    /// Write the checkpoint every N epochs (always at the end too); 0 = end only.
+    #[arg(long, default_value_t = 50)]
+    pub ckpt_every: u64,
+    /// Continue from this checkpoint (same --seed, --batch, variant and recipe).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Epochs after which to write Fig. 3/4 snapshots, e.g. 0,10,100,500.
+    #[arg(long, value_delimiter = ',')]
+    pub snapshot_epochs: Vec<u64>,
+    /// Episode of the dataset the snapshots look at.
+    #[arg(long, default_value_t = 0)]
+    pub snapshot_episode: usize,
+    /// Ticks drawn in each snapshot (default: first, quarters, last).
+    #[arg(long, value_delimiter = ',')]
+    pub snapshot_frames: Vec<usize>,
+    /// Worker threads (default: all cores). A run is reproducible for a given seed and thread count.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// End with one JSON summary line on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// clap value parser for `--variant`.
+pub fn parse_variant(s: &str) -> Result<Variant, String> {
+    Variant::from_name(s).ok_or_else(|| {
+        let names: Vec<&str> = Variant::ALL.iter().map(|v| v.name()).collect();
+        format!("unknown variant `{s}`; one of {}", names.join(", "))
+    })
+}
+
+impl TrainArgs {
+    /// The model and loss recipe these flags ask for.
+    pub fn train_config(&self) -> Result<TrainConfig> {
+        let base = ModelConfig::default();
+        let model = ModelConfig {
+            variant: self.variant,
+            tau_td: self.tau_td.unwrap_or(base.tau_td),
+            tau_bu: self.tau_bu.unwrap_or(base.tau_bu),
+            ..base
+        };
+        model
+            .validate()
+            .map_err(|e| anyhow::anyhow!("model config: {e:?}"))?;
+        Ok(TrainConfig {
+            model,
+            losses: self.variant.losses(),
+            alpha: self.alpha,
+            beta: self.beta,
+            joint_noise: self.joint_noise,
+            image_noise: self.image_noise,
+            heatmap_sigma2: self.heatmap_sigma2,
+            learn_tau_td: self.learn_tau_td,
+        })
+    }
+
+    /// How to drive the run, given the dataset (for the snapshot frames).
+    pub fn options(&self, data: &Dataset) -> TrainOptions {
+        let snapshots = (!self.snapshot_epochs.is_empty()).then(|| SnapshotPlan {
+            epochs: self.snapshot_epochs.clone(),
+            episode: self.snapshot_episode,
+            frames: if self.snapshot_frames.is_empty() {
+                let len = data
+                    .episodes
+                    .get(self.snapshot_episode)
+                    .map_or(0, |e| e.len());
+                SnapshotPlan::default_frames(len)
+            } else {
+                self.snapshot_frames.clone()
+            },
+        });
+        TrainOptions {
+            epochs: self.epochs,
+            batch: self.batch,
+            seed: self.seed,
+            threads: self
+                .threads
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+            ckpt_every: self.ckpt_every,
+            snapshots,
+            out_dir: self.out.clone(),
+            adam: AdamConfig {
+                lr: self.lr,
+                ..Default::default()
+            },
+            resume: self.resume.clone(),
+            progress: !self.json,
+        }
+    }
+}
+
+/// Train `model` with these flags on `data` and print the report.
+pub fn run_with<M: Trainable + Sync>(
+    model: &M,
+    args: &TrainArgs,
+    data: &Dataset,
+) -> Result<TrainSummary> {
+    let cfg = args.train_config()?;
+    let opts = args.options(data);
+    let out = train(model, data, &cfg, &opts)?;
+    let s = out.summary;
+    if args.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        println!(
+            "{} epochs ({} this run) in {:.1} s, {:.0} sequence-ticks/s; body {:.3e}, total {:.3e}, \
+             TD {:.1} px from the cube ({:.0}% within 3 px); checkpoint {}",
+            s.epochs,
+            s.epochs_this_run,
+            s.seconds,
+            s.seq_ticks_per_s,
+            s.body,
+            s.total,
+            s.td_px_dist,
+            100.0 * s.td_within_3px,
+            s.checkpoint.display()
+        );
+    }
+    Ok(s)
+}
+
+/// Load the demonstrations named by `--data`.
+pub fn load_data(args: &TrainArgs) -> Result<Dataset> {
+    Dataset::load_mcap(&args.data)
+        .with_context(|| format!("loading demonstrations {}", args.data.display()))
+}
+
+/// `a3 train`: load the demonstrations, build the variant's model, train.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let data = load_data(args)?;
+    let cfg = args.train_config()?;
+    let mut model = A3Model::new(cfg.model, cfg.learn_tau_td);
+    model.threads = args.options(&data).threads;
+    run_with(&model, args, &data).map(|_| ())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: TrainArgs,
+    }
+
+    fn parse(extra: &[&str]) -> Result<TrainArgs, clap::Error> {
+        let base = ["a3", "--data", "d.mcap", "--epochs", "7", "--out", "runs/x"];
+        Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.args)
+    }
+
+    #[test]
+    fn flags_become_the_model_and_recipe() {
+        let a = parse(&[
+            "--variant",
+            "v3",
+            "--tau-td",
+            "0.05",
+            "--learn-tau-td",
+            "--alpha",
+            "0.2",
+            "--snapshot-epochs",
+            "0,10,100",
+            "--lr",
+            "3e-4",
+        ])
+        .unwrap();
+        let c = a.train_config().unwrap();
+        assert_eq!(c.model.variant, Variant::V3);
+        assert_eq!(c.model.tau_td, 0.05);
+        assert_eq!(c.losses, Variant::V3.losses());
+        assert!(c.learn_tau_td);
+        assert_eq!((c.alpha, c.beta), (0.2, 1.0));
+        assert_eq!(a.snapshot_epochs, [0, 10, 100]);
+        let data = Dataset {
+            episodes: vec![crate::dataset::Episode {
+                joints: vec![[0.0; 8]; 120],
+                ..Default::default()
+            }],
+            bounds: crate::dataset::compute_bounds(&[]),
+        };
+        let o = a.options(&data);
+        assert_eq!(o.adam.lr, 3e-4);
+        assert_eq!(o.adam.eps, 1e-7);
+        assert_eq!(o.snapshots.unwrap().frames, [0, 29, 59, 89, 119]);
+    }
+
+    #[test]
+    fn unknown_variant_names_the_choices() {
+        let err = parse(&["--variant", "a4rnn"]).err().unwrap().to_string();
+        assert!(
+            err.contains("a3rnn, a2rnn") || err.contains("a2rnn, v1"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_bad_temperature_is_refused_before_training() {
+        let a = parse(&["--tau-td", "0"]).unwrap();
+        assert!(a.train_config().is_err());
+    }
+}

@@ -1,0 +1,424 @@
+//! Training checkpoints as safetensors (format `a3rnn-ckpt/1`, documented in
+//! ARCHITECTURE.md, "Checkpoints (safetensors)").
+//!
+//! Tensors, all little-endian `F32`:
+//! - every parameter under its [`ParamStore`] name (`a3rnn_runtime::params`
+//!   names for the control path, `rec.` for the reconstruction decoders,
+//!   `attn.` for learned temperatures), PyTorch shapes;
+//! - Adam's moments under `adam.m.<name>` and `adam.v.<name>`.
+//!
+//! Metadata (string → string; the values are JSON): `format`, `param_names`
+//! (the `ParamStore` order, which safetensors does not keep), `epoch`
+//! (completed epochs), `adam` (config and step), `model_config`, `train_config`,
+//! `bounds` (joint normalisation), `run` (seed, batch, threads), `places`
+//! (the training set's cube places).
+//! Everything `--resume` and `a3 eval` need is in the one file.
+use super::adam::{Adam, AdamConfig};
+use super::api::{ParamStore, TrainConfig};
+use a3rnn_runtime::config::{JointBounds, LossSwitches, ModelConfig};
+use anyhow::{bail, ensure, Context, Result};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Value of the `format` metadata key.
+pub const FORMAT: &str = "a3rnn-ckpt/1";
+/// Prefix of Adam's first moments.
+pub const ADAM_M: &str = "adam.m.";
+/// Prefix of Adam's second moments.
+pub const ADAM_V: &str = "adam.v.";
+
+/// How the run was driven (needed to resume it bit-identically).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// Training seed.
+    pub seed: u64,
+    /// Sequences per mini-batch.
+    pub batch: usize,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+/// Everything a checkpoint holds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checkpoint {
+    /// Parameter values (gradients are not stored; they load as zeros).
+    pub params: ParamStore,
+    /// Optimizer state.
+    pub adam: Adam,
+    /// Completed epochs.
+    pub epoch: u64,
+    /// Model, loss weights and recipe.
+    pub train: TrainConfig,
+    /// Joint normalisation bounds of the training set.
+    pub bounds: JointBounds,
+    /// Seed, batch, threads.
+    pub run: RunInfo,
+    /// The distinct cube places `(x, y)` (metres) of the training episodes, in
+    /// first-seen order: `a3 eval` tests these and the places between them.
+    pub places: Vec<[f32; 2]>,
+}
+
+/// Serde mirror of [`LossSwitches`] (the runtime type stays serde-free).
+#[derive(Serialize, Deserialize)]
+struct SwitchesRepr {
+    body: bool,
+    peripheral: bool,
+    foveal: bool,
+    consistency: bool,
+    spatial: bool,
+}
+
+/// Serde mirror of [`TrainConfig`] minus the model (stored on its own).
+#[derive(Serialize, Deserialize)]
+struct RecipeRepr {
+    losses: SwitchesRepr,
+    alpha: f32,
+    beta: f32,
+    joint_noise: f32,
+    image_noise: f32,
+    heatmap_sigma2: f32,
+    learn_tau_td: bool,
+}
+
+#[derive(Serialize, Deserialize)]
+struct AdamRepr {
+    config: AdamConfig,
+    step: u64,
+}
+
+fn recipe_of(t: &TrainConfig) -> RecipeRepr {
+    let l = t.losses;
+    RecipeRepr {
+        losses: SwitchesRepr {
+            body: l.body,
+            peripheral: l.peripheral,
+            foveal: l.foveal,
+            consistency: l.consistency,
+            spatial: l.spatial,
+        },
+        alpha: t.alpha,
+        beta: t.beta,
+        joint_noise: t.joint_noise,
+        image_noise: t.image_noise,
+        heatmap_sigma2: t.heatmap_sigma2,
+        learn_tau_td: t.learn_tau_td,
+    }
+}
+
+fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
+    TrainConfig {
+        model,
+        losses: LossSwitches {
+            body: r.losses.body,
+            peripheral: r.losses.peripheral,
+            foveal: r.losses.foveal,
+            consistency: r.losses.consistency,
+            spatial: r.losses.spatial,
+        },
+        alpha: r.alpha,
+        beta: r.beta,
+        joint_noise: r.joint_noise,
+        image_noise: r.image_noise,
+        heatmap_sigma2: r.heatmap_sigma2,
+        learn_tau_td: r.learn_tau_td,
+    }
+}
+
+fn le_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn tensor_f32(st: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+    let t = st
+        .tensor(name)
+        .with_context(|| format!("checkpoint has no tensor `{name}`"))?;
+    ensure!(
+        t.dtype() == Dtype::F32,
+        "tensor `{name}` is {:?}, expected F32",
+        t.dtype()
+    );
+    ensure!(
+        t.shape() == shape,
+        "tensor `{name}` has shape {:?}, expected {shape:?}",
+        t.shape()
+    );
+    // The file's data need not be 4-byte aligned, so decode instead of casting.
+    Ok(t.data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+impl Checkpoint {
+    /// Write the checkpoint (to a sibling temp file, then renamed: a crash
+    /// mid-write never leaves a torn checkpoint behind).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let p = &self.params;
+        ensure!(
+            self.adam.m.len() == p.values.len() && self.adam.v.len() == p.values.len(),
+            "optimizer state has {} tensors, params {}",
+            self.adam.m.len(),
+            p.values.len()
+        );
+        let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for i in 0..p.names.len() {
+            ensure!(
+                !p.names[i].starts_with("adam."),
+                "parameter name `{}` collides with the optimizer prefix",
+                p.names[i]
+            );
+            let shape = p.shapes[i].clone();
+            bufs.push((p.names[i].clone(), shape.clone(), le_bytes(&p.values[i])));
+            bufs.push((
+                format!("{ADAM_M}{}", p.names[i]),
+                shape.clone(),
+                le_bytes(&self.adam.m[i]),
+            ));
+            bufs.push((
+                format!("{ADAM_V}{}", p.names[i]),
+                shape,
+                le_bytes(&self.adam.v[i]),
+            ));
+        }
+        let views = bufs
+            .iter()
+            .map(|(n, s, b)| Ok((n.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+            .collect::<Result<Vec<_>>>()?;
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("param_names".into(), serde_json::to_string(&p.names)?);
+        meta.insert("epoch".into(), self.epoch.to_string());
+        meta.insert(
+            "adam".into(),
+            serde_json::to_string(&AdamRepr {
+                config: self.adam.cfg,
+                step: self.adam.step,
+            })?,
+        );
+        meta.insert(
+            "model_config".into(),
+            serde_json::to_string(&self.train.model)?,
+        );
+        meta.insert(
+            "train_config".into(),
+            serde_json::to_string(&recipe_of(&self.train))?,
+        );
+        meta.insert("bounds".into(), serde_json::to_string(&self.bounds)?);
+        meta.insert("run".into(), serde_json::to_string(&self.run)?);
+        meta.insert("places".into(), serde_json::to_string(&self.places)?);
+        safetensors::serialize_to_file(views, Some(meta), path)
+            .with_context(|| format!("writing checkpoint {}", path.display()))?;
+        Ok(())
+    }
+
+    /// Read a checkpoint written by [`Checkpoint::save`].
+    pub fn load(path: &Path) -> Result<Checkpoint> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading checkpoint {}", path.display()))?;
+        Self::from_bytes(&bytes).with_context(|| format!("checkpoint {}", path.display()))
+    }
+
+    /// Parse a checkpoint from the bytes of a safetensors file.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint> {
+        let (_, header) = SafeTensors::read_metadata(bytes).context("not a safetensors file")?;
+        let meta = header
+            .metadata()
+            .clone()
+            .context("safetensors file has no metadata; not an a3 checkpoint")?;
+        let get = |k: &str| {
+            meta.get(k)
+                .with_context(|| format!("metadata key `{k}` missing"))
+        };
+        let format = get("format")?;
+        if format != FORMAT {
+            bail!("checkpoint format `{format}`, this build reads `{FORMAT}`");
+        }
+        let names: Vec<String> = serde_json::from_str(get("param_names")?)?;
+        let epoch: u64 = get("epoch")?.parse().context("metadata `epoch`")?;
+        let adam: AdamRepr = serde_json::from_str(get("adam")?).context("metadata `adam`")?;
+        let model: ModelConfig =
+            serde_json::from_str(get("model_config")?).context("metadata `model_config`")?;
+        let recipe: RecipeRepr =
+            serde_json::from_str(get("train_config")?).context("metadata `train_config`")?;
+        let bounds: JointBounds =
+            serde_json::from_str(get("bounds")?).context("metadata `bounds`")?;
+        let run: RunInfo = serde_json::from_str(get("run")?).context("metadata `run`")?;
+        let places: Vec<[f32; 2]> =
+            serde_json::from_str(get("places")?).context("metadata `places`")?;
+
+        let st = SafeTensors::deserialize(bytes).context("safetensors body")?;
+        let mut params = ParamStore::default();
+        let (mut m, mut v) = (Vec::new(), Vec::new());
+        for name in &names {
+            let shape = st
+                .tensor(name)
+                .with_context(|| format!("checkpoint has no tensor `{name}`"))?
+                .shape()
+                .to_vec();
+            params.add(name, &shape, tensor_f32(&st, name, &shape)?);
+            m.push(tensor_f32(&st, &format!("{ADAM_M}{name}"), &shape)?);
+            v.push(tensor_f32(&st, &format!("{ADAM_V}{name}"), &shape)?);
+        }
+        let expected = 3 * names.len();
+        ensure!(
+            st.len() == expected,
+            "checkpoint has {} tensors, its metadata names {expected}",
+            st.len()
+        );
+        Ok(Checkpoint {
+            params,
+            adam: Adam {
+                cfg: adam.config,
+                step: adam.step,
+                m,
+                v,
+            },
+            epoch,
+            train: train_of(model, recipe),
+            bounds,
+            run,
+            places,
+        })
+    }
+
+    /// Copy the stored values into a freshly initialised store of the same
+    /// model, refusing a checkpoint of another architecture.
+    pub fn load_values_into(&self, fresh: &mut ParamStore) -> Result<()> {
+        ensure!(
+            fresh.names == self.params.names,
+            "checkpoint tensors {:?} do not match the model's {:?}",
+            self.params.names,
+            fresh.names
+        );
+        ensure!(
+            fresh.shapes == self.params.shapes,
+            "checkpoint tensor shapes do not match the model's"
+        );
+        fresh.values.clone_from(&self.params.values);
+        fresh.zero_grad();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use a3rnn_runtime::config::{cap, Variant};
+
+    fn sample() -> Checkpoint {
+        let mut params = ParamStore::default();
+        params.add(
+            "cnn.trunk1.weight",
+            &[2, 1, 3, 3],
+            (0..18).map(|i| i as f32 * 0.1 - 0.7).collect(),
+        );
+        params.add("rec.per.bias", &[3], vec![1.5, -0.0, f32::MIN_POSITIVE]);
+        params.add("attn.log_tau_td", &[], vec![-4.6]);
+        let mut adam = Adam::new(AdamConfig::default(), &params);
+        params.grads[0].iter_mut().for_each(|g| *g = 0.3);
+        params.grads[1] = vec![-1.0, 2.0, 0.5];
+        adam.update(&mut params);
+        params.zero_grad();
+        let model = ModelConfig {
+            variant: Variant::V3,
+            tau_td: 0.05,
+            ..Default::default()
+        };
+        Checkpoint {
+            params,
+            adam,
+            epoch: 42,
+            train: TrainConfig {
+                model,
+                losses: Variant::V3.losses(),
+                alpha: 0.1,
+                beta: 1.0,
+                joint_noise: 0.1,
+                image_noise: 0.02,
+                heatmap_sigma2: 0.01,
+                learn_tau_td: true,
+            },
+            bounds: JointBounds {
+                min: [-1.0; cap::JOINTS],
+                max: [2.0; cap::JOINTS],
+            },
+            run: RunInfo {
+                seed: 9,
+                batch: 5,
+                threads: 2,
+            },
+            places: vec![[0.0, -0.1], [0.0, 0.0], [0.0, 0.1]],
+        }
+    }
+
+    #[test]
+    fn round_trip_gives_identical_params_optimizer_and_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ckpt.safetensors");
+        let c = sample();
+        c.save(&path).unwrap();
+        let back = Checkpoint::load(&path).unwrap();
+        assert_eq!(back, c);
+        // Bit-identical, not merely equal (−0.0 vs 0.0, subnormal-adjacent values).
+        for (a, b) in back.params.values.iter().zip(&c.params.values) {
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(a), bits(b));
+        }
+    }
+
+    #[test]
+    fn tensors_are_stored_under_param_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.safetensors");
+        sample().save(&path).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let mut names: Vec<&str> = st.names();
+        names.sort();
+        assert_eq!(
+            names,
+            [
+                "adam.m.attn.log_tau_td",
+                "adam.m.cnn.trunk1.weight",
+                "adam.m.rec.per.bias",
+                "adam.v.attn.log_tau_td",
+                "adam.v.cnn.trunk1.weight",
+                "adam.v.rec.per.bias",
+                "attn.log_tau_td",
+                "cnn.trunk1.weight",
+                "rec.per.bias",
+            ]
+        );
+        assert_eq!(
+            st.tensor("cnn.trunk1.weight").unwrap().shape(),
+            &[2, 1, 3, 3]
+        );
+    }
+
+    #[test]
+    fn garbage_and_foreign_files_are_refused_with_a_reason() {
+        assert!(Checkpoint::from_bytes(b"not a checkpoint").is_err());
+        // A valid safetensors file without our metadata.
+        let data = le_bytes(&[1.0, 2.0]);
+        let view = TensorView::new(Dtype::F32, vec![2], &data).unwrap();
+        let bytes = safetensors::serialize([("w", view)], None).unwrap();
+        let err = Checkpoint::from_bytes(&bytes).unwrap_err();
+        assert!(format!("{err:#}").contains("no metadata"), "{err:#}");
+    }
+
+    #[test]
+    fn values_refuse_to_load_into_another_architecture() {
+        let c = sample();
+        let mut other = ParamStore::default();
+        other.add("cnn.trunk1.weight", &[2, 1, 3, 3], vec![0.0; 18]);
+        assert!(c.load_values_into(&mut other).is_err());
+        let mut same = c.params.clone();
+        same.values
+            .iter_mut()
+            .for_each(|v| v.iter_mut().for_each(|x| *x = 0.0));
+        c.load_values_into(&mut same).unwrap();
+        assert_eq!(same.values, c.params.values);
+    }
+}

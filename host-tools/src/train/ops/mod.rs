@@ -1,0 +1,179 @@
+//! The trainer's differentiable ops, one family per file, each with a hand-written
+//! backward checked against central finite differences in f64 (`train::gradcheck`).
+//!
+//! Every op is generic over [`Scalar`] (f32 for training, f64 for the checks), so
+//! there is one code path. Tensors are plain row-major slices, images and feature
+//! maps channels-last (`[N, H, W, C]`); the caller owns every buffer, so the
+//! recurrent loop runs on workspaces allocated once per batch.
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use std::fmt::Debug;
+use std::iter::Sum;
+use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
+
+pub mod activations;
+pub mod attention_pool;
+pub mod bilinear;
+pub mod conv2d;
+pub mod conv_transpose;
+pub mod heatmap;
+pub mod layernorm;
+pub mod linear;
+pub mod losses;
+pub mod lstm;
+pub mod mha;
+pub mod spatial_softmax;
+
+/// The float type an op runs in (f32 to train, f64 to check gradients).
+pub trait Scalar:
+    Copy
+    + Default
+    + Debug
+    + Send
+    + Sync
+    + 'static
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + SubAssign
+    + MulAssign
+    + Sum
+{
+    /// Convert from f64 (constants, data).
+    fn from_f64(x: f64) -> Self;
+    /// Convert to f64 (metrics, checks).
+    fn to_f64(self) -> f64;
+    /// e^x.
+    fn exp(self) -> Self;
+    /// ln x.
+    fn ln(self) -> Self;
+    /// √x.
+    fn sqrt(self) -> Self;
+    /// tanh x.
+    fn tanh(self) -> Self;
+    /// floor x.
+    fn floor(self) -> Self;
+    /// `C (m×n) = [C +] op(A) · op(B)`, all row-major; `ta`: A is stored `k×m`,
+    /// `tb`: B is stored `n×k`.
+    #[allow(clippy::too_many_arguments)]
+    fn gemm(
+        c: &mut [Self],
+        accumulate: bool,
+        a: &[Self],
+        ta: bool,
+        b: &[Self],
+        tb: bool,
+        m: usize,
+        n: usize,
+        k: usize,
+        par: Par,
+    );
+    /// Zero.
+    fn zero() -> Self {
+        Self::from_f64(0.0)
+    }
+    /// One.
+    fn one() -> Self {
+        Self::from_f64(1.0)
+    }
+    /// The larger of two values.
+    fn max(self, o: Self) -> Self {
+        if o > self {
+            o
+        } else {
+            self
+        }
+    }
+}
+
+macro_rules! impl_scalar {
+    ($t:ty) => {
+        impl Scalar for $t {
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            fn exp(self) -> Self {
+                <$t>::exp(self)
+            }
+            fn ln(self) -> Self {
+                <$t>::ln(self)
+            }
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            fn tanh(self) -> Self {
+                <$t>::tanh(self)
+            }
+            fn floor(self) -> Self {
+                <$t>::floor(self)
+            }
+            fn gemm(
+                c: &mut [Self],
+                accumulate: bool,
+                a: &[Self],
+                ta: bool,
+                b: &[Self],
+                tb: bool,
+                m: usize,
+                n: usize,
+                k: usize,
+                par: Par,
+            ) {
+                if m == 0 || n == 0 {
+                    return;
+                }
+                let c = &mut c[..m * n];
+                if k == 0 {
+                    if !accumulate {
+                        c.iter_mut().for_each(|x| *x = 0.0);
+                    }
+                    return;
+                }
+                let am = if ta {
+                    MatRef::from_row_major_slice(&a[..m * k], k, m).transpose()
+                } else {
+                    MatRef::from_row_major_slice(&a[..m * k], m, k)
+                };
+                let bm = if tb {
+                    MatRef::from_row_major_slice(&b[..n * k], n, k).transpose()
+                } else {
+                    MatRef::from_row_major_slice(&b[..n * k], k, n)
+                };
+                let cm = MatMut::from_row_major_slice_mut(c, m, n);
+                let acc = if accumulate {
+                    Accum::Add
+                } else {
+                    Accum::Replace
+                };
+                matmul(cm, acc, am, bm, 1.0, par);
+            }
+        }
+    };
+}
+impl_scalar!(f32);
+impl_scalar!(f64);
+
+/// Sum of the rows of `x` (`rows × n`) added into `out` (bias gradients).
+pub fn add_row_sums<S: Scalar>(x: &[S], n: usize, out: &mut [S]) {
+    for row in x.chunks_exact(n) {
+        for (o, &v) in out.iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+}
+
+/// Add `b` to every row of `x` (`rows × b.len()`).
+pub fn add_bias<S: Scalar>(x: &mut [S], b: &[S]) {
+    for row in x.chunks_exact_mut(b.len()) {
+        for (o, &v) in row.iter_mut().zip(b) {
+            *o += v;
+        }
+    }
+}

@@ -1,0 +1,168 @@
+//! PNG line plots over epochs (plotters, bitmap backend): `losses.png` with
+//! one panel per loss term and attention metric, and the Fig. 3 curve.
+//!
+//! Text needs a system font (plotters' `ttf` feature, through fontconfig). On a
+//! machine without one the plot is drawn again without any text rather than
+//! failing the run: the curves are what matters.
+use super::metrics_log::{EpochRow, COLUMNS};
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+use std::path::Path;
+
+/// One panel: a title and its `(x, y)` points (non-finite points are skipped).
+pub struct Panel {
+    /// Panel caption.
+    pub title: String,
+    /// The curve.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Pixel size of one panel.
+const PANEL: (u32, u32) = (360, 240);
+
+/// Whether a plot was drawn with its captions and tick labels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Text {
+    /// Captions and tick labels were rendered.
+    Rendered,
+    /// No usable font: drawn without text.
+    Omitted,
+}
+
+/// Draw `panels` in a grid of `cols` columns into a PNG at `path`.
+pub fn plot_panels(path: &Path, panels: &[Panel], cols: usize) -> Result<Text> {
+    match draw(path, panels, cols, true) {
+        Ok(()) => Ok(Text::Rendered),
+        Err(_) => {
+            draw(path, panels, cols, false)?;
+            Ok(Text::Omitted)
+        }
+    }
+}
+
+/// `losses.png`: one panel per loss term and attention metric of `losses.csv`.
+pub fn plot_losses(rows: &[EpochRow], path: &Path) -> Result<Text> {
+    let panels: Vec<Panel> = COLUMNS
+        .iter()
+        .filter(|(name, _)| *name != "seconds")
+        .map(|(name, get)| Panel {
+            title: (*name).to_string(),
+            points: rows.iter().map(|r| (r.epoch as f64, get(r))).collect(),
+        })
+        .collect();
+    plot_panels(path, &panels, 4)
+}
+
+fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = v.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+        (lo.min(x), hi.max(x))
+    });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    // A flat curve (a term that is off, say) still needs a non-empty axis.
+    let pad = ((hi - lo) * 0.05).max(1e-9 * hi.abs().max(1.0));
+    (lo - pad, hi + pad)
+}
+
+fn draw(path: &Path, panels: &[Panel], cols: usize, text: bool) -> Result<()> {
+    let cols = cols.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(cols).max(1);
+    let size = (PANEL.0 * cols as u32, PANEL.1 * rows as u32);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    let e = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let areas = root.split_evenly((rows, cols));
+    for (panel, area) in panels.iter().zip(areas.iter()) {
+        let pts: Vec<(f64, f64)> = panel
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        let (x0, x1) = range(pts.iter().map(|p| p.0));
+        let (y0, y1) = range(pts.iter().map(|p| p.1));
+        let mut b = ChartBuilder::on(area);
+        b.margin(8);
+        if text {
+            b.caption(&panel.title, ("sans-serif", 18))
+                .x_label_area_size(24)
+                .y_label_area_size(56);
+        }
+        let mut chart = b.build_cartesian_2d(x0..x1, y0..y1).map_err(|x| e(&x))?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_labels(5)
+                .y_labels(5)
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(|x| e(&x))?;
+        } else {
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .disable_y_mesh()
+                .x_labels(0)
+                .y_labels(0)
+                .draw()
+                .map_err(|x| e(&x))?;
+        }
+        chart
+            .draw_series(LineSeries::new(pts, BLUE.stroke_width(2)))
+            .map_err(|x| e(&x))?;
+    }
+    root.present().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::api::LossTerms;
+
+    #[test]
+    fn loss_plot_is_a_png_with_curves_and_text() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("losses.png");
+        let rows: Vec<EpochRow> = (1..=20)
+            .map(|e| EpochRow {
+                epoch: e,
+                loss: LossTerms {
+                    body: 1.0 / e as f32,
+                    total: 2.0 / e as f32,
+                    ..Default::default()
+                },
+                ..Default::default()
+            })
+            .collect();
+        let text = plot_losses(&rows, &path).unwrap();
+        // This machine has DejaVu through fontconfig: text must render headless.
+        assert_eq!(text, Text::Rendered);
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (4 * PANEL.0, 4 * PANEL.1));
+        // Curves are drawn in pure blue; a blank canvas would have none.
+        let blue = img.pixels().filter(|p| p.0 == [0, 0, 255]).count();
+        assert!(blue > 200, "only {blue} curve pixels");
+        let dark = img.pixels().filter(|p| p.0.iter().all(|&c| c < 60)).count();
+        assert!(dark > 500, "only {dark} text/axis pixels");
+    }
+
+    #[test]
+    fn empty_and_flat_series_still_plot() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.png");
+        let panels = [
+            Panel {
+                title: "flat".into(),
+                points: vec![(1.0, 0.0), (2.0, 0.0)],
+            },
+            Panel {
+                title: "none".into(),
+                points: vec![(1.0, f64::NAN)],
+            },
+        ];
+        plot_panels(&path, &panels, 2).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() > 0);
+    }
+}

@@ -1,0 +1,872 @@
+//! The epoch loop: shuffled mini-batches of whole sequences, one Adam step
+//! per batch, `losses.csv` + `losses.png`, checkpoints, snapshots, `--resume`.
+//!
+//! Determinism: every random draw of the harness is derived from
+//! `(seed, epoch, batch)` alone (the shuffle from `(seed, epoch)`, the model's
+//! input noise from `noise_seed(seed, epoch, batch)`), so a run resumed from a
+//! checkpoint repeats the uninterrupted run bit for bit, given the same seed,
+//! batch size and thread count and a model that is itself deterministic.
+use super::adam::{Adam, AdamConfig};
+use super::api::{AttnMetrics, Batch, LossTerms, ParamStore, TrainConfig, Trainable};
+use super::checkpoint::{Checkpoint, RunInfo};
+use super::metrics_log::{EpochRow, LossLog};
+use super::plot::plot_losses;
+use super::snapshot::{self, CosLog, SnapshotPlan};
+use crate::dataset::Dataset;
+use anyhow::{bail, ensure, Context, Result};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand::seq::SliceRandom;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Name of the latest checkpoint in the run folder.
+pub const CKPT_NAME: &str = "ckpt.safetensors";
+
+/// How to drive a training run.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Train until this many epochs are done (counting resumed ones).
+    pub epochs: u64,
+    /// Sequences per mini-batch (the last batch of an epoch may be smaller).
+    pub batch: usize,
+    /// Seed of the initialisation, the shuffle and the input noise.
+    pub seed: u64,
+    /// Worker threads (rayon pool and faer).
+    pub threads: usize,
+    /// Write the checkpoint every this many epochs (and always at the end); 0 = end only.
+    pub ckpt_every: u64,
+    /// Snapshots for Fig. 3/4, if any.
+    pub snapshots: Option<SnapshotPlan>,
+    /// Run folder (created).
+    pub out_dir: PathBuf,
+    /// Optimizer settings.
+    pub adam: AdamConfig,
+    /// Checkpoint to continue from.
+    pub resume: Option<PathBuf>,
+    /// Draw the progress bar on stderr.
+    pub progress: bool,
+}
+
+/// What a run reports at the end (`--json` prints it).
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainSummary {
+    /// Epochs done in total.
+    pub epochs: u64,
+    /// Epochs run by this invocation.
+    pub epochs_this_run: u64,
+    /// Last epoch's body loss.
+    pub body: f32,
+    /// Last epoch's total loss.
+    pub total: f32,
+    /// Last epoch's mean TD-point-to-cube distance (px).
+    pub td_px_dist: f32,
+    /// Last epoch's share of TD points within 3 px of the cube.
+    pub td_within_3px: f32,
+    /// Last epoch's TD map entropy.
+    pub td_entropy: f32,
+    /// Wall time of this invocation's epochs, seconds.
+    pub seconds: f64,
+    /// Training throughput: sequence-ticks (forward + backward + Adam) per second.
+    pub seq_ticks_per_s: f64,
+    /// The checkpoint written last.
+    pub checkpoint: PathBuf,
+}
+
+/// A finished run: its summary and final state.
+pub struct TrainOutcome {
+    /// The report.
+    pub summary: TrainSummary,
+    /// Final parameters.
+    pub params: ParamStore,
+    /// Final optimizer state.
+    pub adam: Adam,
+    /// Every epoch's row of this invocation.
+    pub rows: Vec<EpochRow>,
+}
+
+/// SplitMix64 finaliser: decorrelates nearby seeds.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The model's input-noise seed of batch `batch` of epoch `epoch`.
+pub fn noise_seed(seed: u64, epoch: u64, batch: u64) -> u64 {
+    mix(mix(mix(seed) ^ epoch) ^ batch)
+}
+
+/// The order of the episodes in epoch `epoch`.
+pub fn epoch_order(seed: u64, epoch: u64, n: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    // A separate stream from the noise seeds (they use batch indices < 2⁶⁴−1).
+    let mut rng = super::init::seeded_rng(noise_seed(seed, epoch, u64::MAX));
+    order.shuffle(&mut rng);
+    order
+}
+
+fn add_scaled(acc: &mut (LossTerms, AttnMetrics), l: &LossTerms, a: &AttnMetrics, w: f32) {
+    let (s, m) = acc;
+    s.body += w * l.body;
+    s.rec_per += w * l.rec_per;
+    s.rec_fov_enc += w * l.rec_fov_enc;
+    s.rec_fov_dec += w * l.rec_fov_dec;
+    s.reg_coord += w * l.reg_coord;
+    s.reg_fov += w * l.reg_fov;
+    s.reg_move += w * l.reg_move;
+    s.reg_bounds += w * l.reg_bounds;
+    s.total += w * l.total;
+    m.td_px_dist += w * a.td_px_dist;
+    m.td_within_3px += w * a.td_within_3px;
+    m.td_entropy += w * a.td_entropy;
+    m.bu_px_dist += w * a.bu_px_dist;
+}
+
+fn progress_message(l: &LossTerms, a: &AttnMetrics) -> String {
+    format!(
+        "total {:.3e} | body {:.3e} | rec {:.2e}/{:.2e}/{:.2e} | reg {:.2e}/{:.2e}/{:.2e}/{:.2e} | TD {:.1} px, {:.0}% ≤3px, H {:.2}",
+        l.total,
+        l.body,
+        l.rec_per,
+        l.rec_fov_enc,
+        l.rec_fov_dec,
+        l.reg_coord,
+        l.reg_fov,
+        l.reg_move,
+        l.reg_bounds,
+        a.td_px_dist,
+        100.0 * a.td_within_3px,
+        a.td_entropy
+    )
+}
+
+/// Episodes whose cube starts closer than this (metres) share a place: the
+/// demonstrations vary by a centimetre or so around places 10 cm apart.
+pub const PLACE_RADIUS: f32 = 0.03;
+
+/// The distinct cube places of the dataset (the mean start of each cluster of
+/// episodes within [`PLACE_RADIUS`]), in first-seen order.
+pub fn cube_places(data: &Dataset) -> Vec<[f32; 2]> {
+    let mut sums: Vec<([f32; 2], f32)> = Vec::new();
+    for e in &data.episodes {
+        let [x, y] = e.cube_xy;
+        let near = sums
+            .iter()
+            .position(|(s, n)| (s[0] / n - x).hypot(s[1] / n - y) < PLACE_RADIUS);
+        match near {
+            Some(i) => {
+                sums[i].0[0] += x;
+                sums[i].0[1] += y;
+                sums[i].1 += 1.0;
+            }
+            None => sums.push(([x, y], 1.0)),
+        }
+    }
+    sums.iter().map(|(s, n)| [s[0] / n, s[1] / n]).collect()
+}
+
+/// Check the data can be batched as whole sequences of one length.
+fn check_dataset(data: &Dataset, batch: usize) -> Result<usize> {
+    ensure!(!data.episodes.is_empty(), "the dataset has no episodes");
+    ensure!(batch > 0, "--batch must be at least 1");
+    let len = data.episodes[0].len();
+    ensure!(
+        len >= 2,
+        "episodes need at least 2 ticks to predict a next step"
+    );
+    if let Some((i, e)) = data
+        .episodes
+        .iter()
+        .enumerate()
+        .find(|(_, e)| e.len() != len)
+    {
+        bail!(
+            "episode {i} has {} ticks, episode 0 has {len}: the trainer batches whole sequences \
+             of one length; re-record or trim the demonstrations",
+            e.len()
+        );
+    }
+    Ok(len)
+}
+
+/// Train `model` on `data`. Writes into `opts.out_dir`: `losses.csv`,
+/// `losses.png`, `ckpt.safetensors`, and with snapshots `snapshots/`,
+/// `query_bu_cos.{csv,png}`.
+pub fn train<M: Trainable + Sync>(
+    model: &M,
+    data: &Dataset,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+) -> Result<TrainOutcome> {
+    let threads = opts.threads.max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the worker pool")?;
+    // faer's own kernels follow the same thread count, so a run's float
+    // reduction order depends only on (seed, threads).
+    faer::set_global_parallelism(if threads == 1 {
+        faer::Par::Seq
+    } else {
+        faer::Par::rayon(threads)
+    });
+    pool.install(|| train_in_pool(model, data, cfg, opts, threads))
+}
+
+fn train_in_pool<M: Trainable>(
+    model: &M,
+    data: &Dataset,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+    threads: usize,
+) -> Result<TrainOutcome> {
+    let len = check_dataset(data, opts.batch)?;
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("creating run folder {}", opts.out_dir.display()))?;
+    let run = RunInfo {
+        seed: opts.seed,
+        batch: opts.batch,
+        threads,
+    };
+    let ckpt_path = opts.out_dir.join(CKPT_NAME);
+    let places = cube_places(data);
+
+    let mut params = model.init(opts.seed);
+    let (mut adam, done) = match &opts.resume {
+        None => (Adam::new(opts.adam, &params), 0),
+        Some(path) => {
+            let c = Checkpoint::load(path)?;
+            ensure!(
+                c.train == *cfg,
+                "the checkpoint was trained with {:?}, this run asks for {:?}: resume with the \
+                 same --variant and loss/recipe flags",
+                c.train,
+                cfg
+            );
+            ensure!(
+                c.run.seed == opts.seed && c.run.batch == opts.batch,
+                "the checkpoint ran with --seed {} --batch {}; pass the same to resume it",
+                c.run.seed,
+                c.run.batch
+            );
+            if c.run.threads != threads {
+                eprintln!(
+                    "warning: the checkpoint ran on {} threads, this run on {threads}; the result \
+                     may differ in the last bits from an uninterrupted run",
+                    c.run.threads
+                );
+            }
+            c.load_values_into(&mut params)
+                .context("the checkpoint does not fit this model")?;
+            let mut adam = c.adam;
+            adam.cfg = opts.adam;
+            (adam, c.epoch)
+        }
+    };
+    ensure!(
+        opts.epochs >= done,
+        "the checkpoint has {done} epochs done, more than --epochs {}",
+        opts.epochs
+    );
+
+    let csv = opts.out_dir.join("losses.csv");
+    let mut log = if opts.resume.is_some() {
+        LossLog::resume(&csv, done)?
+    } else {
+        LossLog::create(&csv)?
+    };
+    let mut all_rows = super::metrics_log::read_csv(log.path())?;
+    let snap_dir = opts.out_dir.join("snapshots");
+    let mut cos_log = match &opts.snapshots {
+        Some(plan) => {
+            ensure!(
+                plan.episode < data.episodes.len(),
+                "--snapshot-episode {} but the dataset has {} episodes",
+                plan.episode,
+                data.episodes.len()
+            );
+            Some(CosLog::open(
+                &opts.out_dir,
+                opts.resume.is_some().then_some(done),
+            )?)
+        }
+        None => None,
+    };
+    let mut snapshot_at = |epoch: u64, params: &ParamStore| -> Result<()> {
+        if let (Some(plan), Some(cl)) = (&opts.snapshots, cos_log.as_mut()) {
+            if plan.epochs.contains(&epoch) {
+                let r = snapshot::take(
+                    model,
+                    params,
+                    &data.episodes[plan.episode],
+                    &data.bounds,
+                    &plan.frames,
+                    epoch,
+                    &snap_dir,
+                )?;
+                cl.push(r)?;
+            }
+        }
+        Ok(())
+    };
+    if done == 0 {
+        snapshot_at(0, &params)?;
+    }
+
+    let save = |params: &ParamStore, adam: &Adam, epoch: u64| -> Result<()> {
+        let mut p = params.clone();
+        p.zero_grad();
+        Checkpoint {
+            params: p,
+            adam: adam.clone(),
+            epoch,
+            train: cfg.clone(),
+            bounds: data.bounds,
+            run,
+            places: places.clone(),
+        }
+        .save(&ckpt_path)
+    };
+
+    let bar = ProgressBar::new(opts.epochs);
+    if !opts.progress {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template("{bar:24} {pos}/{len} ep {elapsed_precise}<{eta} {msg}")
+            .context("progress template")?,
+    );
+    bar.set_position(done);
+
+    let n = data.episodes.len();
+    let mut rows = Vec::new();
+    let started = Instant::now();
+    for epoch in done + 1..=opts.epochs {
+        let t0 = Instant::now();
+        let order = epoch_order(opts.seed, epoch, n);
+        let mut acc = (LossTerms::default(), AttnMetrics::default());
+        for (b, idx) in order.chunks(opts.batch).enumerate() {
+            let batch = Batch {
+                episodes: idx.iter().map(|&i| &data.episodes[i]).collect(),
+                bounds: data.bounds,
+            };
+            params.zero_grad();
+            let (l, a) = model.forward_backward(
+                &mut params,
+                &batch,
+                cfg,
+                noise_seed(opts.seed, epoch, b as u64),
+            );
+            ensure!(
+                l.total.is_finite(),
+                "epoch {epoch} batch {b}: the loss is {} — lower --lr or check the data",
+                l.total
+            );
+            adam.update(&mut params);
+            add_scaled(&mut acc, &l, &a, idx.len() as f32 / n as f32);
+        }
+        let row = EpochRow {
+            epoch,
+            loss: acc.0,
+            attn: acc.1,
+            seconds: t0.elapsed().as_secs_f64(),
+        };
+        log.append(&row)?;
+        bar.set_message(progress_message(&row.loss, &row.attn));
+        bar.inc(1);
+        rows.push(row);
+        all_rows.push(row);
+
+        let last = epoch == opts.epochs;
+        if last || (opts.ckpt_every > 0 && epoch % opts.ckpt_every == 0) {
+            save(&params, &adam, epoch)?;
+            plot_losses(&all_rows, &opts.out_dir.join("losses.png"))?;
+        }
+        snapshot_at(epoch, &params)?;
+    }
+    bar.finish();
+    if rows.is_empty() {
+        // Nothing left to run (resumed at the end): still leave the checkpoint and plot.
+        save(&params, &adam, done)?;
+        plot_losses(&all_rows, &opts.out_dir.join("losses.png"))?;
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let last = all_rows.last().copied().unwrap_or_default();
+    let ticks = rows.len() as f64 * (n * len) as f64;
+    Ok(TrainOutcome {
+        summary: TrainSummary {
+            epochs: opts.epochs,
+            epochs_this_run: rows.len() as u64,
+            body: last.loss.body,
+            total: last.loss.total,
+            td_px_dist: last.attn.td_px_dist,
+            td_within_3px: last.attn.td_within_3px,
+            td_entropy: last.attn.td_entropy,
+            seconds,
+            seq_ticks_per_s: if seconds > 0.0 { ticks / seconds } else { 0.0 },
+            checkpoint: ckpt_path,
+        },
+        params,
+        adam,
+        rows,
+    })
+}
+
+/// Path of the run's checkpoint.
+pub fn checkpoint_path(out_dir: &Path) -> PathBuf {
+    out_dir.join(CKPT_NAME)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::dataset::{compute_bounds, Episode, FRAME_BYTES};
+    use crate::train::api::TickView;
+    use crate::train::init::{seeded_rng, xavier_uniform, zeros};
+    use crate::train::metrics_log::read_csv;
+    use a3rnn_runtime::config::{cap, ModelConfig, Variant};
+    use rand::Rng;
+    use rand_distr::{Distribution, Normal};
+
+    /// A stand-in model for testing the harness: linear next-joint regression
+    /// `ĵ_{t+1} = W·(j_t + noise) + b` on normalised joints, plus fake
+    /// attention outputs for the snapshot path.
+    pub struct LinearJoints;
+
+    impl Trainable for LinearJoints {
+        fn init(&self, seed: u64) -> ParamStore {
+            let mut rng = seeded_rng(seed);
+            let mut p = ParamStore::default();
+            p.add("lin.weight", &[8, 8], xavier_uniform(&mut rng, &[8, 8]));
+            p.add("lin.bias", &[8], zeros(&[8]));
+            p
+        }
+
+        fn forward_backward(
+            &self,
+            params: &mut ParamStore,
+            batch: &Batch,
+            cfg: &TrainConfig,
+            noise_seed: u64,
+        ) -> (LossTerms, AttnMetrics) {
+            let mut rng = seeded_rng(noise_seed);
+            let noise = Normal::new(0.0f32, cfg.joint_noise.max(1e-12)).unwrap();
+            let (w, b) = (params.values[0].clone(), params.values[1].clone());
+            let mut loss = 0.0f64;
+            let mut count = 0usize;
+            let mut gw = vec![0.0f32; 64];
+            let mut gb = vec![0.0f32; 8];
+            let mut diffs = Vec::new();
+            for e in &batch.episodes {
+                for t in 0..e.len() - 1 {
+                    let x: Vec<f32> = batch
+                        .bounds
+                        .normalize(&e.joints[t])
+                        .iter()
+                        .map(|v| v + noise.sample(&mut rng))
+                        .collect();
+                    let y = batch.bounds.normalize(&e.joints[t + 1]);
+                    for i in 0..8 {
+                        let pred: f32 = b[i] + (0..8).map(|k| w[i * 8 + k] * x[k]).sum::<f32>();
+                        let d = pred - y[i];
+                        loss += (d * d) as f64;
+                        count += 1;
+                        diffs.push((i, d, x.clone()));
+                    }
+                }
+            }
+            let scale = 2.0 / count as f32;
+            for (i, d, x) in diffs {
+                gb[i] += scale * d;
+                for k in 0..8 {
+                    gw[i * 8 + k] += scale * d * x[k];
+                }
+            }
+            for (g, d) in params.grads[0].iter_mut().zip(&gw) {
+                *g += d;
+            }
+            for (g, d) in params.grads[1].iter_mut().zip(&gb) {
+                *g += d;
+            }
+            let body = (loss / count as f64) as f32;
+            let terms = LossTerms {
+                body,
+                total: body,
+                ..Default::default()
+            };
+            let attn = AttnMetrics {
+                td_px_dist: 10.0 * body,
+                ..Default::default()
+            };
+            (terms, attn)
+        }
+
+        type State = usize;
+
+        fn zero_state(&self) -> usize {
+            0
+        }
+
+        fn step(
+            &self,
+            params: &ParamStore,
+            state: &mut usize,
+            _image: &[u8],
+            joints: &[f32],
+        ) -> TickView {
+            *state += 1;
+            let (w, b) = (&params.values[0], &params.values[1]);
+            let joints_next: Vec<f32> = (0..8)
+                .map(|i| b[i] + (0..8).map(|k| w[i * 8 + k] * joints[k]).sum::<f32>())
+                .collect();
+            let mut bu_maps = vec![0.0; 2 * 32 * 32];
+            bu_maps[(*state * 7) % 1024] = 1.0;
+            TickView {
+                td_points: vec![[
+                    joints_next[0].clamp(0.0, 1.0),
+                    joints_next[1].clamp(0.0, 1.0),
+                ]],
+                bu_points: vec![[0.2, 0.3], [0.7, 0.7]],
+                bu_maps,
+                query_bu_cos: vec![w[0].tanh()],
+                joints_next,
+            }
+        }
+    }
+
+    /// Six 16-tick episodes of smooth joint curves with a random texture.
+    pub fn tiny_dataset() -> Dataset {
+        let mut rng = seeded_rng(99);
+        let episodes: Vec<Episode> = (0..6)
+            .map(|e| {
+                let len = 16;
+                let phase = e as f32 * 0.7;
+                Episode {
+                    images: (0..len * FRAME_BYTES).map(|_| rng.gen()).collect(),
+                    joints: (0..len)
+                        .map(|t| {
+                            let mut j = [0.0; cap::JOINTS];
+                            for (i, v) in j.iter_mut().enumerate() {
+                                *v = (0.3 * t as f32 + phase + i as f32).sin();
+                            }
+                            j
+                        })
+                        .collect(),
+                    cube_px: vec![[30.0 + e as f32, 40.0]; len],
+                    cube_xy: [0.0, e as f32 * 0.1],
+                    ..Default::default()
+                }
+            })
+            .collect();
+        let bounds = compute_bounds(&episodes);
+        Dataset { episodes, bounds }
+    }
+
+    pub fn tiny_cfg() -> TrainConfig {
+        TrainConfig {
+            model: ModelConfig::default(),
+            losses: Variant::A3rnn.losses(),
+            alpha: 0.1,
+            beta: 1.0,
+            joint_noise: 0.01,
+            image_noise: 0.0,
+            heatmap_sigma2: 0.1,
+            learn_tau_td: false,
+        }
+    }
+
+    pub fn opts(dir: &Path, epochs: u64) -> TrainOptions {
+        TrainOptions {
+            epochs,
+            batch: 4,
+            seed: 3,
+            threads: 1,
+            ckpt_every: 5,
+            snapshots: None,
+            out_dir: dir.to_path_buf(),
+            adam: AdamConfig {
+                lr: 1e-2,
+                ..Default::default()
+            },
+            resume: None,
+            progress: false,
+        }
+    }
+
+    fn bits(p: &ParamStore) -> Vec<Vec<u32>> {
+        p.values
+            .iter()
+            .map(|v| v.iter().map(|x| x.to_bits()).collect())
+            .collect()
+    }
+
+    #[test]
+    fn the_loop_lowers_the_loss_and_logs_every_epoch() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = tiny_dataset();
+        let out = train(&LinearJoints, &data, &tiny_cfg(), &opts(dir.path(), 40)).unwrap();
+        let first = out.rows.first().unwrap().loss.body;
+        let last = out.rows.last().unwrap().loss.body;
+        assert!(last < 0.3 * first, "loss {first} → {last}");
+        let csv = read_csv(&dir.path().join("losses.csv")).unwrap();
+        assert_eq!(
+            csv.iter().map(|r| r.epoch).collect::<Vec<_>>(),
+            (1..=40).collect::<Vec<_>>()
+        );
+        assert_eq!(csv[39].loss.body, last);
+        assert!(
+            std::fs::metadata(dir.path().join("losses.png"))
+                .unwrap()
+                .len()
+                > 1000
+        );
+        let ck = Checkpoint::load(&dir.path().join(CKPT_NAME)).unwrap();
+        assert_eq!(ck.epoch, 40);
+        assert_eq!(bits(&ck.params), bits(&out.params));
+        assert_eq!(ck.adam, out.adam);
+        assert_eq!(out.adam.step, 40 * 2, "two batches (4 + 2) per epoch");
+    }
+
+    #[test]
+    fn resume_continues_bit_identically_to_an_uninterrupted_run() {
+        let data = tiny_dataset();
+        let cfg = tiny_cfg();
+        let full_dir = tempfile::tempdir().unwrap();
+        let full = train(&LinearJoints, &data, &cfg, &opts(full_dir.path(), 12)).unwrap();
+
+        let cut_dir = tempfile::tempdir().unwrap();
+        train(&LinearJoints, &data, &cfg, &opts(cut_dir.path(), 5)).unwrap();
+        let mut o = opts(cut_dir.path(), 12);
+        o.resume = Some(cut_dir.path().join(CKPT_NAME));
+        let resumed = train(&LinearJoints, &data, &cfg, &o).unwrap();
+
+        assert_eq!(bits(&resumed.params), bits(&full.params));
+        assert_eq!(resumed.adam, full.adam);
+        assert_eq!(resumed.rows.len(), 7);
+        let strip = |rows: Vec<EpochRow>| -> Vec<(u64, LossTerms)> {
+            rows.into_iter().map(|r| (r.epoch, r.loss)).collect()
+        };
+        assert_eq!(
+            strip(read_csv(&cut_dir.path().join("losses.csv")).unwrap()),
+            strip(read_csv(&full_dir.path().join("losses.csv")).unwrap())
+        );
+    }
+
+    #[test]
+    fn the_seed_decides_the_run() {
+        let data = tiny_dataset();
+        let cfg = tiny_cfg();
+        let run = |seed| {
+            let dir = tempfile::tempdir().unwrap();
+            let mut o = opts(dir.path(), 3);
+            o.seed = seed;
+            bits(&train(&LinearJoints, &data, &cfg, &o).unwrap().params)
+        };
+        assert_eq!(run(1), run(1));
+        assert_ne!(run(1), run(2));
+        assert_ne!(noise_seed(1, 2, 3), noise_seed(1, 3, 2));
+        assert_ne!(epoch_order(1, 1, 15), epoch_order(1, 2, 15));
+    }
+
+    #[test]
+    fn resume_with_another_seed_is_refused() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        train(&LinearJoints, &data, &tiny_cfg(), &opts(dir.path(), 2)).unwrap();
+        let mut o = opts(dir.path(), 4);
+        o.seed = 4;
+        o.resume = Some(dir.path().join(CKPT_NAME));
+        let err = train(&LinearJoints, &data, &tiny_cfg(), &o).err().unwrap();
+        assert!(format!("{err:#}").contains("--seed 3"), "{err:#}");
+    }
+
+    #[test]
+    fn cube_places_cluster_nearby_starts() {
+        let mut data = tiny_dataset();
+        let starts = [
+            [0.0, -0.1],
+            [0.005, 0.0],
+            [0.0, 0.1],
+            [0.0, -0.11],
+            [-0.005, 0.0],
+            [0.0, 0.1],
+        ];
+        for (e, s) in data.episodes.iter_mut().zip(starts) {
+            e.cube_xy = s;
+        }
+        let p = cube_places(&data);
+        assert_eq!(p.len(), 3);
+        assert!((p[0][1] + 0.105).abs() < 1e-6 && p[1][0].abs() < 1e-6 && p[2] == [0.0, 0.1]);
+    }
+
+    #[test]
+    fn episodes_of_different_lengths_are_refused_with_a_reason() {
+        let mut data = tiny_dataset();
+        data.episodes[2].joints.pop();
+        let dir = tempfile::tempdir().unwrap();
+        let err = train(&LinearJoints, &data, &tiny_cfg(), &opts(dir.path(), 1))
+            .err()
+            .unwrap();
+        assert!(
+            format!("{err:#}").contains("episode 2 has 15 ticks"),
+            "{err:#}"
+        );
+    }
+
+    #[test]
+    fn snapshots_are_written_at_the_chosen_epochs() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = opts(dir.path(), 6);
+        o.snapshots = Some(SnapshotPlan {
+            epochs: vec![0, 2, 6],
+            episode: 1,
+            frames: vec![0, 8, 15],
+        });
+        train(&LinearJoints, &data, &tiny_cfg(), &o).unwrap();
+        for e in [0, 2, 6] {
+            let png = dir.path().join(format!("snapshots/epoch_{e:05}.png"));
+            let img = image::open(&png).unwrap();
+            assert_eq!(img.width(), 3 * 256 + 2 * 4);
+        }
+        assert!(!dir.path().join("snapshots/epoch_00001.png").exists());
+        let cos = std::fs::read_to_string(dir.path().join("query_bu_cos.csv")).unwrap();
+        let lines: Vec<&str> = cos.lines().collect();
+        assert_eq!(lines[0], "epoch,mean,q0");
+        assert_eq!(lines.len(), 4);
+        assert!(lines[3].starts_with("6,"));
+        assert!(
+            std::fs::metadata(dir.path().join("query_bu_cos.png"))
+                .unwrap()
+                .len()
+                > 0
+        );
+        let pts: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("snapshots/epoch_00002.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(pts.as_array().unwrap().len(), 3);
+    }
+
+    /// A tiny A³RNN (img 8, a few channels) for fast harness runs of the real model.
+    fn tiny_model_cfg(variant: Variant, img: u16) -> ModelConfig {
+        ModelConfig {
+            variant,
+            img,
+            trunk1: 3,
+            trunk2: 4,
+            n_bu: 3,
+            d_td: 4,
+            n_td: 2,
+            heads: 2,
+            ffn: 6,
+            query_hidden: 5,
+            lstm_hidden: 6,
+            shared_hidden: 6,
+            joints: 8,
+            tau_bu: 0.1,
+            tau_td: 0.1,
+        }
+    }
+
+    #[test]
+    fn tiny_a3rnn_training_run_lowers_the_loss() {
+        use crate::train::model::{synthetic_episodes, A3Model};
+        let episodes = synthetic_episodes(8, 10, 4, 1);
+        let data = Dataset {
+            bounds: compute_bounds(&episodes),
+            episodes,
+        };
+        let mut cfg = tiny_cfg();
+        cfg.model = tiny_model_cfg(Variant::A3rnn, 8);
+        let model = A3Model::new(cfg.model, false);
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = opts(dir.path(), 30);
+        o.batch = 2;
+        let out = train(&model, &data, &cfg, &o).unwrap();
+        let first = out.rows[0].loss;
+        let last = out.rows.last().unwrap().loss;
+        assert!(
+            last.total < 0.7 * first.total,
+            "total {} → {}",
+            first.total,
+            last.total
+        );
+        assert!(
+            last.body < first.body,
+            "body {} → {}",
+            first.body,
+            last.body
+        );
+        assert!(
+            first.rec_per > 0.0 && first.reg_move >= 0.0,
+            "terms are computed: {first:?}"
+        );
+        let ck = Checkpoint::load(&dir.path().join(CKPT_NAME)).unwrap();
+        assert_eq!(ck.train, cfg);
+        assert_eq!(bits(&ck.params), bits(&out.params));
+    }
+
+    #[test]
+    fn real_model_snapshot_draws_its_maps_and_query_similarity() {
+        use crate::train::model::{synthetic_episodes, A3Model};
+        let episodes = synthetic_episodes(64, 6, 2, 2);
+        let data = Dataset {
+            bounds: compute_bounds(&episodes),
+            episodes,
+        };
+        let mut cfg = tiny_cfg();
+        cfg.model = tiny_model_cfg(Variant::A3rnn, 64);
+        let model = A3Model::new(cfg.model, false);
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = opts(dir.path(), 1);
+        o.snapshots = Some(SnapshotPlan {
+            epochs: vec![0, 1],
+            episode: 0,
+            frames: vec![0, 5],
+        });
+        train(&model, &data, &cfg, &o).unwrap();
+        let cos = std::fs::read_to_string(dir.path().join("query_bu_cos.csv")).unwrap();
+        let rows: Vec<Vec<f64>> = cos
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(rows.len(), 2);
+        for r in &rows {
+            assert_eq!(r.len(), 2 + 2, "epoch, mean, one column per TD query");
+            assert!(r[1].is_finite() && r[1].abs() <= 1.0 + 1e-6, "cosine {r:?}");
+        }
+        let pts: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("snapshots/epoch_00001.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(pts[0]["td_points"].as_array().unwrap().len(), 2);
+        assert_eq!(pts[0]["bu_points"].as_array().unwrap().len(), 3);
+    }
+
+    #[test]
+    fn real_model_resume_continues_bit_identically() {
+        use crate::train::model::{synthetic_episodes, A3Model};
+        let episodes = synthetic_episodes(8, 6, 3, 4);
+        let data = Dataset {
+            bounds: compute_bounds(&episodes),
+            episodes,
+        };
+        let mut cfg = tiny_cfg();
+        cfg.model = tiny_model_cfg(Variant::A3rnn, 8);
+        let mut model = A3Model::new(cfg.model, false);
+        model.threads = 1;
+        let full_dir = tempfile::tempdir().unwrap();
+        let full = train(&model, &data, &cfg, &opts(full_dir.path(), 4)).unwrap();
+        let cut_dir = tempfile::tempdir().unwrap();
+        train(&model, &data, &cfg, &opts(cut_dir.path(), 2)).unwrap();
+        let mut o = opts(cut_dir.path(), 4);
+        o.resume = Some(cut_dir.path().join(CKPT_NAME));
+        let resumed = train(&model, &data, &cfg, &o).unwrap();
+        assert_eq!(bits(&resumed.params), bits(&full.params));
+        assert_eq!(resumed.adam, full.adam);
+    }
+}

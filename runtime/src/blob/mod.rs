@@ -1,0 +1,1358 @@
+//! The model blob, format v1: what the quantizer writes, `a3 flash` puts in
+//! flash, and the runtime reads its weights from — in place.
+//!
+//! The shape follows smoltcp: [`Blob::parse`] is the checked constructor. It
+//! validates everything once (magic, version, lengths, CRC, the config against
+//! the compiled capacities, every table entry: known ids, dtype, rank, shape
+//! against [`Param::shape`], offsets in bounds, aligned, non-overlapping, quant
+//! parameters valid, every parameter the variant uses present) and returns a
+//! [`Blob`] view whose accessors need no further checks and never copy data.
+//! [`write_into`] is the matching `emit`: it lays a [`BlobRepr`] out into a
+//! caller-provided buffer, so the host writer and the tests build blobs with
+//! the same layout code (no `alloc` needed).
+//!
+//! The exact byte layout is in [`layout`] and in `ARCHITECTURE.md`.
+//!
+//! # Alignment
+//! Tensor data start at multiples of [`layout::ALIGN`] (16) *from the blob
+//! start*, and [`Blob::parse`] **refuses** a buffer whose first byte is not
+//! 16-byte aligned ([`BlobError::MisalignedBuffer`]) rather than copying:
+//! flash images are aligned, and host code copies files into an aligned
+//! buffer first. That is what lets `i16`/`i32` tensors be cast in place with
+//! `bytemuck`.
+//!
+//! # Trailing bytes
+//! A buffer longer than the header's `total_len` is accepted and the tail
+//! ignored: a flash partition is usually larger than the blob in it.
+//! [`Blob::as_bytes`] is exactly the blob.
+//!
+//! # Tensor identity
+//! A tensor is a ([`Param`], [`Kind`]) pair: `Values` is the parameter itself
+//! (int8/int16 weights, int32 biases — the quantizer's choice, recorded as
+//! [`DType`]), and `ChannelMult`/`ChannelShift` carry an optional per-output-
+//! channel requantization of that parameter (always both or neither). Each
+//! entry also carries per-tensor [`Quant`] parameters. Activation points
+//! ([`Act`]) have only quantization parameters, in a second table.
+
+#[cfg(target_endian = "big")]
+compile_error!(
+    "blob format v1 is little-endian and read in place; big-endian targets are not supported"
+);
+
+mod act;
+pub mod layout;
+mod write;
+
+pub use act::{Act, N_ACTS};
+pub use write::{encoded_len, write_into, ActRepr, BlobRepr, TensorRepr, WriteError};
+
+use crate::config::{cap, ConfigError, JointBounds, ModelConfig, Variant};
+use crate::fixed::Requant;
+use crate::params::{Param, Shape, MAX_RANK};
+use core::fmt;
+use layout::{entry as ent, hdr};
+
+/// Number of control-path parameters.
+pub const N_PARAMS: usize = Param::ALL.len();
+
+/// The CRC of the blob: CRC-32/IEEE (ISO-HDLC, as zlib and PNG).
+pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// What a tensor-table entry holds about its parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[repr(u8)]
+pub enum Kind {
+    /// The parameter's own values; shape = [`Param::shape`]; i8, i16 or i32.
+    Values = 0,
+    /// Per-output-channel requantization multipliers, i32 `[dims[0]]`.
+    ChannelMult = 1,
+    /// Per-output-channel requantization shifts, i8 `[dims[0]]`.
+    ChannelShift = 2,
+}
+
+/// Number of [`Kind`]s.
+pub const N_KINDS: usize = 3;
+
+impl Kind {
+    /// All kinds, in code order.
+    pub const ALL: [Kind; N_KINDS] = [Kind::Values, Kind::ChannelMult, Kind::ChannelShift];
+
+    /// Decode the blob byte.
+    pub fn from_u8(b: u8) -> Option<Kind> {
+        Kind::ALL.get(b as usize).copied()
+    }
+
+    /// A short name for messages and `a3 inspect`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Values => "values",
+            Kind::ChannelMult => "channel_mult",
+            Kind::ChannelShift => "channel_shift",
+        }
+    }
+
+    /// The shape a `(param, self)` tensor must have under `cfg`.
+    pub fn expected_shape(self, param: Param, cfg: &ModelConfig) -> Shape {
+        let s = param.shape(cfg);
+        match self {
+            Kind::Values => s,
+            Kind::ChannelMult | Kind::ChannelShift => Shape::of(&[s.dims[0] as usize]),
+        }
+    }
+
+    /// The dtypes a tensor of this kind may be stored in.
+    pub fn allows(self, d: DType) -> bool {
+        match self {
+            Kind::Values => true,
+            Kind::ChannelMult => d == DType::I32,
+            Kind::ChannelShift => d == DType::I8,
+        }
+    }
+}
+
+/// Element type of a stored tensor or of an activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum DType {
+    /// Signed 8-bit.
+    I8 = 1,
+    /// Signed 16-bit.
+    I16 = 2,
+    /// Signed 32-bit.
+    I32 = 3,
+}
+
+impl DType {
+    /// Decode the blob byte (0 is never a dtype, so zeroed bytes are refused).
+    pub fn from_u8(b: u8) -> Option<DType> {
+        Some(match b {
+            1 => DType::I8,
+            2 => DType::I16,
+            3 => DType::I32,
+            _ => return None,
+        })
+    }
+
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            DType::I8 => 1,
+            DType::I16 => 2,
+            DType::I32 => 4,
+        }
+    }
+
+    /// The value range a zero point of this dtype must lie in.
+    pub fn range(self) -> (i32, i32) {
+        match self {
+            DType::I8 => (i8::MIN as i32, i8::MAX as i32),
+            DType::I16 => (i16::MIN as i32, i16::MAX as i32),
+            DType::I32 => (i32::MIN, i32::MAX),
+        }
+    }
+
+    /// Lower-case name (`i8`, `i16`, `i32`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DType::I8 => "i8",
+            DType::I16 => "i16",
+            DType::I32 => "i32",
+        }
+    }
+}
+
+/// Quantization parameters of one tensor or activation.
+///
+/// Real value `= scale · (q − zero_point)`. `scale` is informational (reports,
+/// the f32 cross-check); the fixed-point path uses `zero_point` and
+/// `requant`, whose meaning the quantizer and the kernel that consumes the
+/// tensor agree on (for a layer's weights: the per-tensor output
+/// requantization `s_in·s_w/s_out`).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Quant {
+    /// Real scale, finite and ≥ 0.
+    pub scale: f32,
+    /// Zero point, within the range of the tensor's dtype.
+    pub zero_point: i32,
+    /// Per-tensor requantization, valid per [`Requant::new_checked`].
+    pub requant: Requant,
+}
+
+/// A borrowed tensor, read in place from the blob bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Data<'a> {
+    /// int8 elements.
+    I8(&'a [i8]),
+    /// int16 elements.
+    I16(&'a [i16]),
+    /// int32 elements.
+    I32(&'a [i32]),
+}
+
+impl<'a> Data<'a> {
+    /// The element type.
+    pub fn dtype(&self) -> DType {
+        match self {
+            Data::I8(_) => DType::I8,
+            Data::I16(_) => DType::I16,
+            Data::I32(_) => DType::I32,
+        }
+    }
+
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        match self {
+            Data::I8(d) => d.len(),
+            Data::I16(d) => d.len(),
+            Data::I32(d) => d.len(),
+        }
+    }
+
+    /// True if there are no elements.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Bytes the data occupies.
+    pub fn byte_len(&self) -> usize {
+        self.len() * self.dtype().size()
+    }
+}
+
+/// One validated tensor of a [`Blob`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tensor<'a> {
+    /// Which parameter.
+    pub param: Param,
+    /// Which part of it.
+    pub kind: Kind,
+    /// Its shape (equal to [`Kind::expected_shape`] under the blob's config).
+    pub shape: Shape,
+    /// Offset of the data from the blob start.
+    pub offset: u32,
+    /// Per-tensor quantization.
+    pub quant: Quant,
+    /// The elements, in place.
+    pub data: Data<'a>,
+}
+
+/// Quantization of one activation point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActQuant {
+    /// Which point.
+    pub act: Act,
+    /// The dtype the activation is stored in.
+    pub dtype: DType,
+    /// Its quantization parameters.
+    pub quant: Quant,
+}
+
+/// Per-output-channel requantization of one parameter: validated pairs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChannelRequant<'a> {
+    mult: &'a [i32],
+    shift: &'a [i8],
+}
+
+impl<'a> ChannelRequant<'a> {
+    /// Number of channels.
+    pub fn len(&self) -> usize {
+        self.mult.len()
+    }
+
+    /// True if there are no channels (never, for a parsed blob).
+    pub fn is_empty(&self) -> bool {
+        self.mult.is_empty()
+    }
+
+    /// The requantization of channel `ch`, `None` past the last channel.
+    pub fn get(&self, ch: usize) -> Option<Requant> {
+        let (m, s) = (*self.mult.get(ch)?, *self.shift.get(ch)?);
+        // Validated at parse; the constructor is the one rule.
+        Requant::new_checked(m, s)
+    }
+
+    /// The raw multipliers.
+    pub fn mults(&self) -> &'a [i32] {
+        self.mult
+    }
+
+    /// The raw shifts.
+    pub fn shifts(&self) -> &'a [i8] {
+        self.shift
+    }
+}
+
+/// Who a quantization error is about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QuantOwner {
+    /// A tensor-table entry.
+    Tensor {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+    },
+    /// An activation-table entry.
+    Act(Act),
+}
+
+impl fmt::Display for QuantOwner {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            QuantOwner::Tensor { param, kind } => {
+                write!(f, "tensor {} ({})", param.name(), kind.name())
+            }
+            QuantOwner::Act(a) => write!(f, "activation {}", a.name()),
+        }
+    }
+}
+
+/// Why a blob was refused. Every failure has its own variant, carrying the
+/// offending field and values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BlobError {
+    /// The buffer ends before `needed` bytes.
+    Truncated {
+        /// Bytes the blob needs.
+        needed: usize,
+        /// Bytes there are.
+        len: usize,
+    },
+    /// The first four bytes are not [`layout::MAGIC`].
+    BadMagic {
+        /// What was there.
+        found: [u8; 4],
+    },
+    /// A format version this runtime does not read.
+    UnsupportedVersion {
+        /// The blob's version.
+        found: u16,
+        /// The one this runtime reads.
+        supported: u16,
+    },
+    /// Flag bits that v1 does not define.
+    UnknownFlags {
+        /// The flags field.
+        found: u16,
+    },
+    /// `total_len` is smaller than a header plus CRC, or not a multiple of 4.
+    BadTotalLen {
+        /// The field.
+        found: u32,
+    },
+    /// The CRC over the blob does not match the stored one.
+    CrcMismatch {
+        /// CRC stored in the trailer.
+        stored: u32,
+        /// CRC of the bytes.
+        computed: u32,
+    },
+    /// The buffer does not start at a 16-byte aligned address.
+    MisalignedBuffer {
+        /// Address modulo 16.
+        addr_mod: usize,
+    },
+    /// A reserved byte is not zero.
+    ReservedNonZero {
+        /// Offset of the byte from the blob start.
+        offset: usize,
+    },
+    /// The variant byte names no [`Variant`].
+    BadVariant {
+        /// The byte.
+        found: u8,
+    },
+    /// The config does not fit this runtime build.
+    Config(ConfigError),
+    /// A joint bound is not finite, or `min > max`.
+    BadBounds {
+        /// Joint index.
+        joint: usize,
+        /// Its minimum.
+        min: f32,
+        /// Its maximum.
+        max: f32,
+    },
+    /// More tensors than [`cap::MAX_TENSORS`].
+    TooManyTensors {
+        /// The count field.
+        count: u16,
+        /// The capacity.
+        max: usize,
+    },
+    /// More activation entries than there are [`Act`]s.
+    TooManyActs {
+        /// The count field.
+        count: u16,
+        /// The number of activation points.
+        max: usize,
+    },
+    /// The tables do not fit before the CRC trailer.
+    TablesOverflow {
+        /// Where the tables end.
+        tables_end: usize,
+        /// Where the payload region ends (the CRC starts).
+        limit: usize,
+    },
+    /// `payload_offset` is not the tables' end rounded up to 16.
+    BadPayloadOffset {
+        /// Required value.
+        expected: usize,
+        /// The field.
+        found: u32,
+    },
+    /// A tensor entry names no [`Param`].
+    UnknownParam {
+        /// Entry index in the table.
+        entry: usize,
+        /// The index found.
+        index: u16,
+    },
+    /// A tensor entry's kind byte names no [`Kind`].
+    UnknownKind {
+        /// The parameter.
+        param: Param,
+        /// The byte.
+        found: u8,
+    },
+    /// A tensor the config's variant does not use.
+    UnexpectedTensor {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+    },
+    /// The same `(param, kind)` twice.
+    DuplicateTensor {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+    },
+    /// Unknown dtype byte, or one the kind does not allow.
+    BadDtype {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// The byte.
+        found: u8,
+    },
+    /// Rank above [`MAX_RANK`].
+    BadRank {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// The rank found.
+        rank: u8,
+    },
+    /// The shape differs from the one the config implies.
+    ShapeMismatch {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// What the config implies.
+        expected: Shape,
+        /// What the entry says.
+        found: Shape,
+    },
+    /// `byte_len` differs from `numel × dtype size`.
+    BadByteLen {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// Required length.
+        expected: usize,
+        /// The field.
+        found: u32,
+    },
+    /// Data offset not a multiple of [`layout::ALIGN`].
+    Misaligned {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// The offset.
+        offset: u32,
+    },
+    /// Data outside the payload region.
+    OutOfBounds {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// The offset.
+        offset: u32,
+        /// The byte length.
+        len: u32,
+        /// Payload start.
+        start: usize,
+        /// Payload end (the CRC trailer's offset).
+        end: usize,
+    },
+    /// Data starts before the previous entry's data end (tensors are stored
+    /// in table order, without overlap).
+    Overlap {
+        /// The parameter.
+        param: Param,
+        /// Its kind.
+        kind: Kind,
+        /// The offset.
+        offset: u32,
+        /// Where the previous tensor ends.
+        prev_end: usize,
+    },
+    /// A scale that is not finite and ≥ 0.
+    BadScale {
+        /// Whose.
+        owner: QuantOwner,
+        /// The scale.
+        scale: f32,
+    },
+    /// A zero point outside its dtype's range.
+    BadZeroPoint {
+        /// Whose.
+        owner: QuantOwner,
+        /// The zero point.
+        zero_point: i32,
+    },
+    /// A requantization refused by [`Requant::new_checked`].
+    BadRequant {
+        /// Whose.
+        owner: QuantOwner,
+        /// Multiplier.
+        mult: i32,
+        /// Shift.
+        shift: i8,
+    },
+    /// One channel of a per-channel requantization is invalid.
+    BadChannelRequant {
+        /// The parameter.
+        param: Param,
+        /// The channel.
+        channel: usize,
+        /// Its multiplier.
+        mult: i32,
+        /// Its shift.
+        shift: i8,
+    },
+    /// A tensor the variant needs is absent (or half of a per-channel pair).
+    MissingTensor {
+        /// The parameter.
+        param: Param,
+        /// The kind missing.
+        kind: Kind,
+    },
+    /// An activation entry names no [`Act`].
+    UnknownAct {
+        /// Entry index in the activation table.
+        entry: usize,
+        /// The id found.
+        index: u16,
+    },
+    /// The same activation twice.
+    DuplicateAct {
+        /// The point.
+        act: Act,
+    },
+    /// An activation dtype byte that names no [`DType`].
+    BadActDtype {
+        /// The point.
+        act: Act,
+        /// The byte.
+        found: u8,
+    },
+}
+
+struct Dims<'s>(&'s Shape);
+
+impl fmt::Display for Dims<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("[")?;
+        let n = (self.0.rank as usize).min(MAX_RANK);
+        for (i, d) in self.0.dims.iter().take(n).enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{d}")?;
+        }
+        f.write_str("]")
+    }
+}
+
+impl fmt::Display for BlobError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        use BlobError::*;
+        const REBUILD: &str = "rebuild it with `a3 quantize`";
+        match *self {
+            Truncated { needed, len } => write!(
+                f,
+                "blob is truncated: it needs {needed} bytes but only {len} are there; re-copy or re-flash the whole file"
+            ),
+            BadMagic { found } => write!(
+                f,
+                "not a model blob: it starts with \"{}\" ({found:02x?}), not \"A3RB\"; pass a file written by `a3 quantize`",
+                found.escape_ascii()
+            ),
+            UnsupportedVersion { found, supported } => write!(
+                f,
+                "blob format version {found} is not supported (this runtime reads version {supported}); {REBUILD} from the same source tree"
+            ),
+            UnknownFlags { found } => write!(f, "blob sets flags {found:#06x}, which format v1 does not define; {REBUILD}"),
+            BadTotalLen { found } => write!(
+                f,
+                "blob header says total length {found}, which is below the {} byte minimum or not a multiple of 4; the file is corrupt",
+                layout::MIN_LEN
+            ),
+            CrcMismatch { stored, computed } => write!(
+                f,
+                "blob CRC mismatch (stored {stored:#010x}, computed {computed:#010x}): the bytes were corrupted; re-copy or re-flash it"
+            ),
+            MisalignedBuffer { addr_mod } => write!(
+                f,
+                "blob buffer starts {addr_mod} bytes past a 16-byte boundary; place it at a 16-byte aligned address (flash images are, host code must copy into an aligned buffer)"
+            ),
+            ReservedNonZero { offset } => write!(f, "reserved byte at offset {offset} is not zero; {REBUILD}"),
+            BadVariant { found } => write!(f, "variant code {found} names no model variant; {REBUILD}"),
+            Config(e) => match e {
+                ConfigError::Dimension { field, value, max } => write!(
+                    f,
+                    "model config `{field}` = {value} does not fit this runtime (allowed 1..={max}); shrink the model or raise `config::cap`"
+                ),
+                ConfigError::HeadSplit => write!(f, "model config `d_td` is not a multiple of `heads`; fix the config and retrain"),
+                ConfigError::Temperature => write!(f, "model config temperatures must be finite and positive; fix the config"),
+            },
+            BadBounds { joint, min, max } => write!(
+                f,
+                "joint {joint} bounds [{min}, {max}] are not finite with min <= max; recompute them from the training set"
+            ),
+            TooManyTensors { count, max } => write!(f, "blob has {count} tensors, more than the runtime's capacity of {max}"),
+            TooManyActs { count, max } => write!(f, "blob has {count} activation entries, but only {max} activation points exist"),
+            TablesOverflow { tables_end, limit } => write!(
+                f,
+                "blob tables end at byte {tables_end}, past the payload limit {limit}; the counts or the length are corrupt"
+            ),
+            BadPayloadOffset { expected, found } => {
+                write!(f, "payload offset is {found}, expected {expected} (tables end rounded up to 16); {REBUILD}")
+            }
+            UnknownParam { entry, index } => write!(
+                f,
+                "tensor entry {entry} names parameter index {index}, which this runtime does not know ({N_PARAMS} parameters); {REBUILD}"
+            ),
+            UnknownKind { param, found } => write!(f, "tensor {} has unknown kind code {found}; {REBUILD}", param.name()),
+            UnexpectedTensor { param, kind } => write!(
+                f,
+                "tensor {} ({}) is not used by this model variant; quantize with the matching --variant",
+                param.name(),
+                kind.name()
+            ),
+            DuplicateTensor { param, kind } => write!(f, "tensor {} ({}) appears twice; {REBUILD}", param.name(), kind.name()),
+            BadDtype { param, kind, found } => write!(
+                f,
+                "tensor {} ({}) has dtype code {found}, which is unknown or not allowed for this kind; {REBUILD}",
+                param.name(),
+                kind.name()
+            ),
+            BadRank { param, kind, rank } => write!(
+                f,
+                "tensor {} ({}) has rank {rank}, above the maximum {MAX_RANK}; {REBUILD}",
+                param.name(),
+                kind.name()
+            ),
+            ShapeMismatch { param, kind, ref expected, ref found } => write!(
+                f,
+                "tensor {} ({}) has shape {}, but the config implies {}; the blob and its config disagree, {REBUILD}",
+                param.name(),
+                kind.name(),
+                Dims(found),
+                Dims(expected)
+            ),
+            BadByteLen { param, kind, expected, found } => write!(
+                f,
+                "tensor {} ({}) claims {found} bytes, but its shape and dtype need {expected}; {REBUILD}",
+                param.name(),
+                kind.name()
+            ),
+            Misaligned { param, kind, offset } => write!(
+                f,
+                "tensor {} ({}) starts at offset {offset}, not a multiple of {}; {REBUILD}",
+                param.name(),
+                kind.name(),
+                layout::ALIGN
+            ),
+            OutOfBounds { param, kind, offset, len, start, end } => write!(
+                f,
+                "tensor {} ({}) occupies bytes {offset}..{offset}+{len}, outside the payload {start}..{end}; {REBUILD}",
+                param.name(),
+                kind.name()
+            ),
+            Overlap { param, kind, offset, prev_end } => write!(
+                f,
+                "tensor {} ({}) starts at {offset}, before the previous tensor ends at {prev_end}; {REBUILD}",
+                param.name(),
+                kind.name()
+            ),
+            BadScale { owner, scale } => write!(f, "{owner} has scale {scale}, which is not finite and >= 0; {REBUILD}"),
+            BadZeroPoint { owner, zero_point } => {
+                write!(f, "{owner} has zero point {zero_point}, outside its dtype's range; {REBUILD}")
+            }
+            BadRequant { owner, mult, shift } => write!(
+                f,
+                "{owner} has requantization mult {mult} shift {shift}: mult must be 0 or in [2^30, 2^31), shift in [{}, {}]; {REBUILD}",
+                Requant::MIN_SHIFT,
+                Requant::MAX_SHIFT
+            ),
+            BadChannelRequant { param, channel, mult, shift } => write!(
+                f,
+                "tensor {} channel {channel} has requantization mult {mult} shift {shift}, which is invalid; {REBUILD}",
+                param.name()
+            ),
+            MissingTensor { param, kind } => write!(
+                f,
+                "tensor {} ({}) is missing but this model variant needs it; quantize with the matching --variant",
+                param.name(),
+                kind.name()
+            ),
+            UnknownAct { entry, index } => write!(
+                f,
+                "activation entry {entry} names id {index}, which this runtime does not know ({N_ACTS} points); {REBUILD}"
+            ),
+            DuplicateAct { act } => write!(f, "activation {} appears twice; {REBUILD}", act.name()),
+            BadActDtype { act, found } => write!(f, "activation {} has unknown dtype code {found}; {REBUILD}", act.name()),
+        }
+    }
+}
+
+impl From<ConfigError> for BlobError {
+    fn from(e: ConfigError) -> Self {
+        BlobError::Config(e)
+    }
+}
+
+/// Bounds-checked little-endian reads: every read of untrusted bytes goes
+/// through here, so a short buffer is an error, never a panic.
+#[derive(Clone, Copy)]
+struct Rd<'a>(&'a [u8]);
+
+impl<'a> Rd<'a> {
+    fn arr<const N: usize>(self, off: usize) -> Result<[u8; N], BlobError> {
+        let end = off.checked_add(N).ok_or(BlobError::Truncated {
+            needed: usize::MAX,
+            len: self.0.len(),
+        })?;
+        self.0
+            .get(off..end)
+            .and_then(|s| s.try_into().ok())
+            .ok_or(BlobError::Truncated {
+                needed: end,
+                len: self.0.len(),
+            })
+    }
+    fn u8(self, off: usize) -> Result<u8, BlobError> {
+        self.arr::<1>(off).map(|b| b[0])
+    }
+    fn i8(self, off: usize) -> Result<i8, BlobError> {
+        self.arr::<1>(off).map(i8::from_le_bytes)
+    }
+    fn u16(self, off: usize) -> Result<u16, BlobError> {
+        self.arr(off).map(u16::from_le_bytes)
+    }
+    fn u32(self, off: usize) -> Result<u32, BlobError> {
+        self.arr(off).map(u32::from_le_bytes)
+    }
+    fn i32(self, off: usize) -> Result<i32, BlobError> {
+        self.arr(off).map(i32::from_le_bytes)
+    }
+    fn f32(self, off: usize) -> Result<f32, BlobError> {
+        self.arr(off).map(f32::from_le_bytes)
+    }
+    /// Refuse a non-zero byte in `off..off+n`.
+    fn zeros(self, off: usize, n: usize) -> Result<(), BlobError> {
+        for o in off..off + n {
+            if self.u8(o)? != 0 {
+                return Err(BlobError::ReservedNonZero { offset: o });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A tensor-table entry as decoded, before validation.
+#[derive(Clone, Copy, Debug)]
+struct RawEntry {
+    param: u16,
+    kind: u8,
+    dtype: u8,
+    rank: u8,
+    dims: [u32; MAX_RANK],
+    offset: u32,
+    byte_len: u32,
+    scale: f32,
+    zero_point: i32,
+    mult: i32,
+    shift: i8,
+}
+
+fn raw_entry(r: Rd<'_>, i: usize) -> Result<RawEntry, BlobError> {
+    let e = layout::HEADER_LEN + i * layout::ENTRY_LEN;
+    let mut dims = [0u32; MAX_RANK];
+    for (k, d) in dims.iter_mut().enumerate() {
+        *d = r.u32(e + ent::DIMS + 4 * k)?;
+    }
+    r.zeros(e + ent::RESERVED0, 3)?;
+    r.zeros(e + ent::RESERVED1, 3)?;
+    Ok(RawEntry {
+        param: r.u16(e + ent::PARAM)?,
+        kind: r.u8(e + ent::KIND)?,
+        dtype: r.u8(e + ent::DTYPE)?,
+        rank: r.u8(e + ent::RANK)?,
+        dims,
+        offset: r.u32(e + ent::OFFSET)?,
+        byte_len: r.u32(e + ent::BYTE_LEN)?,
+        scale: r.f32(e + ent::SCALE)?,
+        zero_point: r.i32(e + ent::ZERO_POINT)?,
+        mult: r.i32(e + ent::MULT)?,
+        shift: r.i8(e + ent::SHIFT)?,
+    })
+}
+
+fn check_quant(
+    owner: QuantOwner,
+    dtype: DType,
+    scale: f32,
+    zero_point: i32,
+    mult: i32,
+    shift: i8,
+) -> Result<Quant, BlobError> {
+    if !(scale.is_finite() && scale >= 0.0) {
+        return Err(BlobError::BadScale { owner, scale });
+    }
+    let (lo, hi) = dtype.range();
+    if zero_point < lo || zero_point > hi {
+        return Err(BlobError::BadZeroPoint { owner, zero_point });
+    }
+    let requant =
+        Requant::new_checked(mult, shift).ok_or(BlobError::BadRequant { owner, mult, shift })?;
+    Ok(Quant {
+        scale,
+        zero_point,
+        requant,
+    })
+}
+
+/// Marker for "no entry" in the resolved indices.
+const NONE: u8 = u8::MAX;
+// Entry indices are stored in a u8, with u8::MAX meaning "none".
+const _: () = assert!(cap::MAX_TENSORS < NONE as usize);
+const _: () = assert!(N_ACTS < NONE as usize);
+
+/// A validated model blob: a view over the original bytes.
+///
+/// Built only by [`Blob::parse`]; every `(param, kind)` lookup was resolved
+/// to its table entry there, so accessors are plain reads.
+#[derive(Clone, Copy, Debug)]
+pub struct Blob<'a> {
+    bytes: &'a [u8],
+    config: ModelConfig,
+    bounds: JointBounds,
+    tensor_count: u16,
+    act_count: u16,
+    /// Table entry of each `(param, kind)`, or [`NONE`].
+    index: [[u8; N_KINDS]; N_PARAMS],
+    /// Activation-table entry of each [`Act`], or [`NONE`].
+    act_index: [u8; N_ACTS],
+}
+
+impl<'a> Blob<'a> {
+    /// Validate `bytes` as a format v1 blob (trailing bytes past `total_len`
+    /// are ignored) and return the checked view. Never panics.
+    pub fn parse(bytes: &'a [u8]) -> Result<Blob<'a>, BlobError> {
+        let len = bytes.len();
+        let r = Rd(bytes);
+        // Identity first, so a wrong file says so rather than "truncated".
+        let magic: [u8; 4] = r.arr(hdr::MAGIC)?;
+        if magic != layout::MAGIC {
+            return Err(BlobError::BadMagic { found: magic });
+        }
+        let version = r.u16(hdr::VERSION)?;
+        if version != layout::VERSION {
+            return Err(BlobError::UnsupportedVersion {
+                found: version,
+                supported: layout::VERSION,
+            });
+        }
+        if len < layout::HEADER_LEN {
+            return Err(BlobError::Truncated {
+                needed: layout::HEADER_LEN,
+                len,
+            });
+        }
+        let flags = r.u16(hdr::FLAGS)?;
+        if flags != 0 {
+            return Err(BlobError::UnknownFlags { found: flags });
+        }
+        let total_len = r.u32(hdr::TOTAL_LEN)?;
+        let total = total_len as usize;
+        if total < layout::MIN_LEN || total % 4 != 0 {
+            return Err(BlobError::BadTotalLen { found: total_len });
+        }
+        let bytes = bytes
+            .get(..total)
+            .ok_or(BlobError::Truncated { needed: total, len })?;
+        let r = Rd(bytes);
+        let crc_at = total - layout::CRC_LEN;
+        let stored = r.u32(crc_at)?;
+        let computed = CRC.checksum(bytes.get(..crc_at).unwrap_or_default());
+        if stored != computed {
+            return Err(BlobError::CrcMismatch { stored, computed });
+        }
+        // Content is intact from here on; what follows refuses blobs that are
+        // well-formed bytes but not runnable (or were written wrongly).
+        let addr_mod = bytes.as_ptr() as usize % layout::ALIGN;
+        if addr_mod != 0 {
+            return Err(BlobError::MisalignedBuffer { addr_mod });
+        }
+        r.zeros(hdr::RESERVED0, 1)?;
+        r.zeros(hdr::RESERVED1, 2)?;
+        r.zeros(hdr::RESERVED2, layout::HEADER_LEN - hdr::RESERVED2)?;
+
+        let config = Self::parse_config(r)?;
+        let bounds = Self::parse_bounds(r)?;
+
+        let tensor_count = r.u16(hdr::TENSOR_COUNT)?;
+        if tensor_count as usize > cap::MAX_TENSORS {
+            return Err(BlobError::TooManyTensors {
+                count: tensor_count,
+                max: cap::MAX_TENSORS,
+            });
+        }
+        let act_count = r.u16(hdr::ACT_COUNT)?;
+        if act_count as usize > N_ACTS {
+            return Err(BlobError::TooManyActs {
+                count: act_count,
+                max: N_ACTS,
+            });
+        }
+        let tables_end = layout::tables_end(tensor_count as usize, act_count as usize);
+        if tables_end > crc_at {
+            return Err(BlobError::TablesOverflow {
+                tables_end,
+                limit: crc_at,
+            });
+        }
+        let payload = layout::align_up(tables_end, layout::ALIGN).unwrap_or(usize::MAX);
+        let payload_offset = r.u32(hdr::PAYLOAD_OFFSET)?;
+        if payload_offset as usize != payload || payload > crc_at {
+            return Err(BlobError::BadPayloadOffset {
+                expected: payload,
+                found: payload_offset,
+            });
+        }
+
+        let mut index = [[NONE; N_KINDS]; N_PARAMS];
+        let mut prev_end = payload;
+        for i in 0..tensor_count as usize {
+            let e = raw_entry(r, i)?;
+            let param = Param::from_index(e.param).ok_or(BlobError::UnknownParam {
+                entry: i,
+                index: e.param,
+            })?;
+            let kind = Kind::from_u8(e.kind).ok_or(BlobError::UnknownKind {
+                param,
+                found: e.kind,
+            })?;
+            if !param.used_by(&config) {
+                return Err(BlobError::UnexpectedTensor { param, kind });
+            }
+            let slot = index
+                .get_mut(param as usize)
+                .and_then(|s| s.get_mut(kind as usize))
+                .ok_or(BlobError::UnknownParam {
+                    entry: i,
+                    index: e.param,
+                })?;
+            if *slot != NONE {
+                return Err(BlobError::DuplicateTensor { param, kind });
+            }
+            let dtype =
+                DType::from_u8(e.dtype)
+                    .filter(|d| kind.allows(*d))
+                    .ok_or(BlobError::BadDtype {
+                        param,
+                        kind,
+                        found: e.dtype,
+                    })?;
+            if e.rank as usize > MAX_RANK {
+                return Err(BlobError::BadRank {
+                    param,
+                    kind,
+                    rank: e.rank,
+                });
+            }
+            let found = Shape {
+                rank: e.rank,
+                dims: e.dims,
+            };
+            let expected = kind.expected_shape(param, &config);
+            if found != expected {
+                return Err(BlobError::ShapeMismatch {
+                    param,
+                    kind,
+                    expected,
+                    found,
+                });
+            }
+            // numel is bounded by the validated config (≤ 256·192 elements).
+            let need = expected.numel() * dtype.size();
+            if e.byte_len as usize != need {
+                return Err(BlobError::BadByteLen {
+                    param,
+                    kind,
+                    expected: need,
+                    found: e.byte_len,
+                });
+            }
+            if e.offset as usize % layout::ALIGN != 0 {
+                return Err(BlobError::Misaligned {
+                    param,
+                    kind,
+                    offset: e.offset,
+                });
+            }
+            let start = e.offset as usize;
+            let end = start.saturating_add(need);
+            if start < payload || end > crc_at {
+                return Err(BlobError::OutOfBounds {
+                    param,
+                    kind,
+                    offset: e.offset,
+                    len: e.byte_len,
+                    start: payload,
+                    end: crc_at,
+                });
+            }
+            if start < prev_end {
+                return Err(BlobError::Overlap {
+                    param,
+                    kind,
+                    offset: e.offset,
+                    prev_end,
+                });
+            }
+            prev_end = end;
+            check_quant(
+                QuantOwner::Tensor { param, kind },
+                dtype,
+                e.scale,
+                e.zero_point,
+                e.mult,
+                e.shift,
+            )?;
+            *slot = i as u8;
+        }
+
+        let mut act_index = [NONE; N_ACTS];
+        let acts_at = layout::HEADER_LEN + tensor_count as usize * layout::ENTRY_LEN;
+        for i in 0..act_count as usize {
+            let a = acts_at + i * layout::ACT_ENTRY_LEN;
+            let id = r.u16(a + layout::act::ACT)?;
+            let act = Act::from_index(id).ok_or(BlobError::UnknownAct {
+                entry: i,
+                index: id,
+            })?;
+            let slot = act_index
+                .get_mut(act as usize)
+                .ok_or(BlobError::UnknownAct {
+                    entry: i,
+                    index: id,
+                })?;
+            if *slot != NONE {
+                return Err(BlobError::DuplicateAct { act });
+            }
+            let code = r.u8(a + layout::act::DTYPE)?;
+            let dtype = DType::from_u8(code).ok_or(BlobError::BadActDtype { act, found: code })?;
+            r.zeros(a + layout::act::RESERVED0, 1)?;
+            r.zeros(a + layout::act::RESERVED1, 3)?;
+            check_quant(
+                QuantOwner::Act(act),
+                dtype,
+                r.f32(a + layout::act::SCALE)?,
+                r.i32(a + layout::act::ZERO_POINT)?,
+                r.i32(a + layout::act::MULT)?,
+                r.i8(a + layout::act::SHIFT)?,
+            )?;
+            *slot = i as u8;
+        }
+
+        let blob = Blob {
+            bytes,
+            config,
+            bounds,
+            tensor_count,
+            act_count,
+            index,
+            act_index,
+        };
+        blob.check_complete()?;
+        Ok(blob)
+    }
+
+    fn parse_config(r: Rd<'_>) -> Result<ModelConfig, BlobError> {
+        let code = r.u8(hdr::VARIANT)?;
+        let variant = Variant::from_u8(code).ok_or(BlobError::BadVariant { found: code })?;
+        let mut d = [0u16; hdr::N_DIMS];
+        for (k, v) in d.iter_mut().enumerate() {
+            *v = r.u16(hdr::DIMS + 2 * k)?;
+        }
+        let [img, trunk1, trunk2, n_bu, d_td, n_td, heads, ffn, query_hidden, lstm_hidden, shared_hidden, joints] =
+            d;
+        let config = ModelConfig {
+            variant,
+            img,
+            trunk1,
+            trunk2,
+            n_bu,
+            d_td,
+            n_td,
+            heads,
+            ffn,
+            query_hidden,
+            lstm_hidden,
+            shared_hidden,
+            joints,
+            tau_bu: r.f32(hdr::TAU_BU)?,
+            tau_td: r.f32(hdr::TAU_TD)?,
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn parse_bounds(r: Rd<'_>) -> Result<JointBounds, BlobError> {
+        let mut b = JointBounds {
+            min: [0.0; cap::JOINTS],
+            max: [0.0; cap::JOINTS],
+        };
+        for j in 0..cap::JOINTS {
+            let (min, max) = (
+                r.f32(hdr::BOUNDS_MIN + 4 * j)?,
+                r.f32(hdr::BOUNDS_MAX + 4 * j)?,
+            );
+            if !(min.is_finite() && max.is_finite() && min <= max) {
+                return Err(BlobError::BadBounds { joint: j, min, max });
+            }
+            b.min[j] = min;
+            b.max[j] = max;
+        }
+        Ok(b)
+    }
+
+    /// Every used parameter has its values; per-channel pairs are whole and
+    /// every channel's requantization is valid.
+    fn check_complete(&self) -> Result<(), BlobError> {
+        for &param in Param::ALL {
+            if !param.used_by(&self.config) {
+                continue;
+            }
+            if self.tensor(param, Kind::Values).is_none() {
+                return Err(BlobError::MissingTensor {
+                    param,
+                    kind: Kind::Values,
+                });
+            }
+            let m = self.tensor_i32(param, Kind::ChannelMult);
+            let s = self.tensor_i8(param, Kind::ChannelShift);
+            match (m, s) {
+                (None, None) => {}
+                (Some(_), None) => {
+                    return Err(BlobError::MissingTensor {
+                        param,
+                        kind: Kind::ChannelShift,
+                    })
+                }
+                (None, Some(_)) => {
+                    return Err(BlobError::MissingTensor {
+                        param,
+                        kind: Kind::ChannelMult,
+                    })
+                }
+                (Some(m), Some(s)) => {
+                    for (channel, (&mult, &shift)) in m.iter().zip(s).enumerate() {
+                        if Requant::new_checked(mult, shift).is_none() {
+                            return Err(BlobError::BadChannelRequant {
+                                param,
+                                channel,
+                                mult,
+                                shift,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Exactly the blob's bytes (`total_len` of them).
+    pub fn as_bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+
+    /// Total length in bytes, CRC included.
+    pub fn total_len(&self) -> usize {
+        self.bytes.len()
+    }
+
+    /// The stored (and verified) CRC-32.
+    pub fn crc(&self) -> u32 {
+        let at = self.bytes.len().saturating_sub(layout::CRC_LEN);
+        Rd(self.bytes).u32(at).unwrap_or(0)
+    }
+
+    /// Offset where tensor data begin.
+    pub fn payload_offset(&self) -> usize {
+        layout::align_up(
+            layout::tables_end(self.tensor_count as usize, self.act_count as usize),
+            layout::ALIGN,
+        )
+        .unwrap_or(0)
+    }
+
+    /// The model config (validated against the compiled capacities).
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Joint normalisation bounds (finite, `min ≤ max`).
+    pub fn bounds(&self) -> &JointBounds {
+        &self.bounds
+    }
+
+    /// Number of tensor-table entries.
+    pub fn tensor_count(&self) -> usize {
+        self.tensor_count as usize
+    }
+
+    /// Number of activation-table entries.
+    pub fn act_count(&self) -> usize {
+        self.act_count as usize
+    }
+
+    /// Tensor-table entry `i`, decoded (already validated by `parse`).
+    fn entry(&self, i: usize) -> Option<Tensor<'a>> {
+        let e = raw_entry(Rd(self.bytes), i).ok()?;
+        let param = Param::from_index(e.param)?;
+        let kind = Kind::from_u8(e.kind)?;
+        let dtype = DType::from_u8(e.dtype)?;
+        let start = e.offset as usize;
+        let raw = self
+            .bytes
+            .get(start..start.checked_add(e.byte_len as usize)?)?;
+        let data = match dtype {
+            DType::I8 => Data::I8(bytemuck::try_cast_slice(raw).ok()?),
+            DType::I16 => Data::I16(bytemuck::try_cast_slice(raw).ok()?),
+            DType::I32 => Data::I32(bytemuck::try_cast_slice(raw).ok()?),
+        };
+        Some(Tensor {
+            param,
+            kind,
+            shape: Shape {
+                rank: e.rank,
+                dims: e.dims,
+            },
+            offset: e.offset,
+            quant: Quant {
+                scale: e.scale,
+                zero_point: e.zero_point,
+                requant: Requant::new_checked(e.mult, e.shift)?,
+            },
+            data,
+        })
+    }
+
+    /// The `(param, kind)` tensor. After a successful parse this is `Some`
+    /// for `Kind::Values` of every parameter `param.used_by(config)`, and
+    /// `None` for parameters the variant does not use; the per-channel kinds
+    /// are present or absent together.
+    pub fn tensor(&self, param: Param, kind: Kind) -> Option<Tensor<'a>> {
+        let i = *self.index.get(param as usize)?.get(kind as usize)?;
+        if i == NONE {
+            return None;
+        }
+        self.entry(i as usize)
+    }
+
+    /// The tensor's elements if it is present and stored as i8.
+    pub fn tensor_i8(&self, param: Param, kind: Kind) -> Option<&'a [i8]> {
+        match self.tensor(param, kind)?.data {
+            Data::I8(d) => Some(d),
+            _ => None,
+        }
+    }
+
+    /// The tensor's elements if it is present and stored as i16.
+    pub fn tensor_i16(&self, param: Param, kind: Kind) -> Option<&'a [i16]> {
+        match self.tensor(param, kind)?.data {
+            Data::I16(d) => Some(d),
+            _ => None,
+        }
+    }
+
+    /// The tensor's elements if it is present and stored as i32.
+    pub fn tensor_i32(&self, param: Param, kind: Kind) -> Option<&'a [i32]> {
+        match self.tensor(param, kind)?.data {
+            Data::I32(d) => Some(d),
+            _ => None,
+        }
+    }
+
+    /// The per-output-channel requantization of `param`, if the blob has one.
+    pub fn channel_requant(&self, param: Param) -> Option<ChannelRequant<'a>> {
+        Some(ChannelRequant {
+            mult: self.tensor_i32(param, Kind::ChannelMult)?,
+            shift: self.tensor_i8(param, Kind::ChannelShift)?,
+        })
+    }
+
+    /// Every tensor, in table (= payload) order.
+    pub fn tensors(&self) -> impl Iterator<Item = Tensor<'a>> + '_ {
+        (0..self.tensor_count as usize).filter_map(|i| self.entry(i))
+    }
+
+    /// The quantization of activation point `act`, if the blob has it. The
+    /// runtime's plan checks once, at boot, that the points it uses exist.
+    pub fn act(&self, act: Act) -> Option<ActQuant> {
+        let i = *self.act_index.get(act as usize)?;
+        if i == NONE {
+            return None;
+        }
+        self.act_entry(i as usize)
+    }
+
+    fn act_entry(&self, i: usize) -> Option<ActQuant> {
+        let r = Rd(self.bytes);
+        let a = layout::HEADER_LEN
+            + self.tensor_count as usize * layout::ENTRY_LEN
+            + i * layout::ACT_ENTRY_LEN;
+        Some(ActQuant {
+            act: Act::from_index(r.u16(a + layout::act::ACT).ok()?)?,
+            dtype: DType::from_u8(r.u8(a + layout::act::DTYPE).ok()?)?,
+            quant: Quant {
+                scale: r.f32(a + layout::act::SCALE).ok()?,
+                zero_point: r.i32(a + layout::act::ZERO_POINT).ok()?,
+                requant: Requant::new_checked(
+                    r.i32(a + layout::act::MULT).ok()?,
+                    r.i8(a + layout::act::SHIFT).ok()?,
+                )?,
+            },
+        })
+    }
+
+    /// Every activation entry, in table order.
+    pub fn acts(&self) -> impl Iterator<Item = ActQuant> + '_ {
+        (0..self.act_count as usize).filter_map(|i| self.act_entry(i))
+    }
+}

@@ -1,0 +1,403 @@
+//! `conv2d_3x3_s8`: 3×3 convolution, stride 1 or 2, padding 1, int8 in/out.
+//!
+//! # Layouts
+//! - Activations are **HWC** (channels-last): element `(y, x, c)` of an
+//!   `H×W×C` map is at `(y·W + x)·C + c`. A 3×3 window row then is one
+//!   contiguous run of `3·C` values, so each output channel's sum is three
+//!   contiguous dot products.
+//! - Weights are **OHWI**: `(o, ky, kx, i)` at `((o·3 + ky)·3 + kx)·C_in + i`,
+//!   so a weight row matches the input run element for element. The PyTorch
+//!   checkpoint is OIHW; the quantizer reorders once, off the device.
+//!
+//! # Quantization
+//! Input `x = s_x·(q_x − z_x)` (int8 affine), weights `w = s_w[o]·q_w`
+//! (int8 symmetric, per output channel), bias `b = s_x·s_w[o]·q_b` (i32),
+//! output `y = s_y·(q_y − z_y)`. The kernel forms the exact integer sum
+//! `acc = q_b + Σ q_w·(q_x − z_x)` in i32, optionally applies the fused
+//! LeakyReLU in the integer domain ([`leaky_relu_acc`]), then
+//! `q_y = requant_to_i8(acc, rq[o], z_y)` with `rq[o] ≈ s_x·s_w[o]/s_y`.
+//! Padding pixels are real zeros (`q_x = z_x`), so they are skipped.
+//!
+//! # Overflow
+//! Each product is at most `255·128 = 32 640` in magnitude; with at most
+//! `9·C_in ≤ 9·cap::MAX_CH = 288` products the sum stays below `2^24`, and the
+//! bias is added with saturation, so the i32 accumulator never wraps.
+//!
+//! # Error bound
+//! Without LeakyReLU the result is **exactly** the requantization rule applied
+//! to the exact integer sum (0 LSB; the tests check equality against an i64
+//! sum and an i128 rational rounding). With LeakyReLU on a negative sum the
+//! slope is rounded once more, so the result is within **1 LSB** of
+//! `round(0.3·acc·rq)`.
+
+use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant};
+
+/// Shape and quantization parameters of one 3×3, padding-1 convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dS8Params {
+    /// Input height.
+    pub in_h: usize,
+    /// Input width.
+    pub in_w: usize,
+    /// Input channels.
+    pub in_c: usize,
+    /// Output channels.
+    pub out_c: usize,
+    /// Stride, 1 or 2.
+    pub stride: usize,
+    /// Input zero point `z_x`.
+    pub input_zp: i32,
+    /// Output zero point `z_y`.
+    pub output_zp: i32,
+    /// Fused LeakyReLU: the negative slope as a multiplier (0.3), or `None`.
+    pub leaky: Option<Requant>,
+}
+
+impl Conv2dS8Params {
+    /// Output height: `(in_h + 2·1 − 3)/stride + 1`.
+    pub const fn out_h(&self) -> usize {
+        (self.in_h - 1) / self.stride + 1
+    }
+    /// Output width.
+    pub const fn out_w(&self) -> usize {
+        (self.in_w - 1) / self.stride + 1
+    }
+    /// Required input length (HWC).
+    pub const fn input_len(&self) -> usize {
+        self.in_h * self.in_w * self.in_c
+    }
+    /// Required weight length (OHWI).
+    pub const fn weight_len(&self) -> usize {
+        self.out_c * 9 * self.in_c
+    }
+    /// Required output length (HWC).
+    pub const fn output_len(&self) -> usize {
+        self.out_h() * self.out_w() * self.out_c
+    }
+    /// Multiply-accumulates of one call (counting padded taps, as is usual).
+    pub const fn macs(&self) -> usize {
+        self.output_len() * 9 * self.in_c
+    }
+    /// Whether slices of these lengths fit this shape: the check the caller
+    /// (blob validation) runs once, so the kernel itself only debug-asserts.
+    pub const fn shapes_ok(
+        &self,
+        input: usize,
+        weights: usize,
+        bias: usize,
+        requant: usize,
+        output: usize,
+    ) -> bool {
+        (self.stride == 1 || self.stride == 2)
+            && self.in_h > 0
+            && self.in_w > 0
+            && self.in_c > 0
+            && input == self.input_len()
+            && weights == self.weight_len()
+            && bias == self.out_c
+            && requant == self.out_c
+            && output == self.output_len()
+    }
+}
+
+/// `Σ q_w·(q_x − z_x)` over two equally long runs.
+#[inline(always)]
+fn dot_zp(x: &[i8], w: &[i8], zp: i32) -> i32 {
+    x.iter()
+        .zip(w)
+        .map(|(&x, &w)| (x as i32 - zp) * w as i32)
+        .sum()
+}
+
+/// 3×3 convolution, padding 1, stride 1 or 2, HWC int8 activations, OHWI int8
+/// weights with per-output-channel requantization (see the module docs for
+/// layouts, quantization and the error bound: exact, or ≤ 1 LSB with LeakyReLU).
+///
+/// Shapes must satisfy [`Conv2dS8Params::shapes_ok`] (debug-asserted).
+pub fn conv2d_3x3_s8(
+    p: &Conv2dS8Params,
+    input: &[i8],
+    weights: &[i8],
+    bias: &[i32],
+    requant: &[Requant],
+    output: &mut [i8],
+) {
+    debug_assert!(p.shapes_ok(
+        input.len(),
+        weights.len(),
+        bias.len(),
+        requant.len(),
+        output.len()
+    ));
+    let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
+    let (oh, ow, oc) = (p.out_h(), p.out_w(), p.out_c);
+    for oy in 0..oh {
+        // Window rows iy = oy·s + ky − 1 that fall inside the image.
+        let ky0 = if oy * s == 0 { 1 } else { 0 };
+        let ky1 = if oy * s + 1 >= h { 1 } else { 2 };
+        for ox in 0..ow {
+            let kx0 = if ox * s == 0 { 1 } else { 0 };
+            let kx1 = if ox * s + 1 >= w { 1 } else { 2 };
+            let run = (kx1 - kx0 + 1) * c;
+            let ix0 = ox * s + kx0 - 1;
+            let out_px = &mut output[(oy * ow + ox) * oc..][..oc];
+            for (o, out) in out_px.iter_mut().enumerate() {
+                let mut acc = 0i32;
+                for ky in ky0..=ky1 {
+                    let iy = oy * s + ky - 1;
+                    let xr = &input[(iy * w + ix0) * c..][..run];
+                    let wr = &weights[((o * 3 + ky) * 3 + kx0) * c..][..run];
+                    acc += dot_zp(xr, wr, p.input_zp);
+                }
+                let mut acc = acc.saturating_add(bias[o]);
+                if let Some(slope) = p.leaky {
+                    acc = leaky_relu_acc(acc, slope);
+                }
+                *out = requant_to_i8(acc, requant[o], p.output_zp);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    extern crate std;
+    use rand::{rngs::SmallRng, Rng, SeedableRng};
+    use std::vec::Vec;
+
+    /// Exact rational rounding of `acc·r` where `r = m·2^(shift−31)`, half up, in i128.
+    pub(crate) fn exact_requant(acc: i64, rq: Requant) -> i64 {
+        let num = acc as i128 * rq.mult as i128;
+        let den = 1i128 << (31 - rq.shift as i32);
+        (2 * num + den).div_euclid(2 * den) as i64
+    }
+
+    /// Exact i64 conv sum at one output (padding = real zero).
+    fn exact_sum(
+        p: &Conv2dS8Params,
+        x: &[i8],
+        w: &[i8],
+        b: &[i32],
+        oy: usize,
+        ox: usize,
+        o: usize,
+    ) -> i64 {
+        let mut acc = b[o] as i64;
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let iy = (oy * p.stride + ky) as isize - 1;
+                let ix = (ox * p.stride + kx) as isize - 1;
+                if iy < 0 || ix < 0 || iy >= p.in_h as isize || ix >= p.in_w as isize {
+                    continue;
+                }
+                for i in 0..p.in_c {
+                    let xv = x[(iy as usize * p.in_w + ix as usize) * p.in_c + i] as i64
+                        - p.input_zp as i64;
+                    acc += xv * w[((o * 3 + ky) * 3 + kx) * p.in_c + i] as i64;
+                }
+            }
+        }
+        acc
+    }
+
+    fn random_case(
+        rng: &mut SmallRng,
+        stride: usize,
+        leaky: bool,
+    ) -> (Conv2dS8Params, Vec<i8>, Vec<i8>, Vec<i32>, Vec<Requant>) {
+        let p = Conv2dS8Params {
+            in_h: rng.gen_range(1..12),
+            in_w: rng.gen_range(1..12),
+            in_c: rng.gen_range(1..9),
+            out_c: rng.gen_range(1..7),
+            stride,
+            input_zp: rng.gen_range(-128..=127),
+            output_zp: rng.gen_range(-128..=127),
+            leaky: leaky.then(|| Requant::from_f64(0.3).unwrap()),
+        };
+        let x = (0..p.input_len()).map(|_| rng.gen()).collect();
+        let w = (0..p.weight_len()).map(|_| rng.gen()).collect();
+        let b = (0..p.out_c)
+            .map(|_| rng.gen_range(-100_000..100_000))
+            .collect();
+        let rq = (0..p.out_c)
+            .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-5.0..-2.0))).unwrap())
+            .collect();
+        (p, x, w, b, rq)
+    }
+
+    #[test]
+    fn conv_equals_requant_of_exact_integer_sum_without_activation() {
+        let mut rng = SmallRng::seed_from_u64(11);
+        for case in 0..300 {
+            let (p, x, w, b, rq) = random_case(&mut rng, 1 + case % 2, false);
+            let mut out = std::vec![0i8; p.output_len()];
+            conv2d_3x3_s8(&p, &x, &w, &b, &rq, &mut out);
+            for oy in 0..p.out_h() {
+                for ox in 0..p.out_w() {
+                    for o in 0..p.out_c {
+                        let acc = exact_sum(&p, &x, &w, &b, oy, ox, o);
+                        let want =
+                            (exact_requant(acc, rq[o]) + p.output_zp as i64).clamp(-128, 127);
+                        let got = out[(oy * p.out_w() + ox) * p.out_c + o] as i64;
+                        assert_eq!(got, want, "case {case} p={p:?} at ({oy},{ox},{o})");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn conv_with_leaky_relu_is_within_1_lsb_of_exact() {
+        let mut rng = SmallRng::seed_from_u64(12);
+        let mut max_diff = 0;
+        for case in 0..300 {
+            let (p, x, w, b, rq) = random_case(&mut rng, 1 + case % 2, true);
+            let mut out = std::vec![0i8; p.output_len()];
+            conv2d_3x3_s8(&p, &x, &w, &b, &rq, &mut out);
+            for oy in 0..p.out_h() {
+                for ox in 0..p.out_w() {
+                    for o in 0..p.out_c {
+                        let acc = exact_sum(&p, &x, &w, &b, oy, ox, o);
+                        // Exact real result: acc·(acc<0 ? 0.3 : 1)·rq, rounded once.
+                        let real = if acc < 0 {
+                            0.3 * acc as f64
+                        } else {
+                            acc as f64
+                        } * rq[o].to_f64();
+                        let want =
+                            ((real + 0.5).floor() as i64 + p.output_zp as i64).clamp(-128, 127);
+                        let got = out[(oy * p.out_w() + ox) * p.out_c + o] as i64;
+                        let d = (got - want).abs();
+                        max_diff = max_diff.max(d);
+                        assert!(
+                            d <= 1,
+                            "case {case} at ({oy},{ox},{o}): got {got} want {want}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(max_diff <= 1);
+    }
+
+    /// Against an f64 conv of the *unquantized* data. Per output the test
+    /// derives the bound from the quantization steps:
+    /// `s_y/2 + Σ|w|·s_x/2 + Σ|x|·s_w/2 + (s_x/2)(s_w/2)·taps + s_b/2`,
+    /// plus saturation excluded by choosing scales that cover the range.
+    #[test]
+    fn conv_matches_f64_float_conv_within_quantization_bound() {
+        let mut rng = SmallRng::seed_from_u64(13);
+        for &(h, c_in, c_out, stride) in &[(9usize, 3usize, 5usize, 2usize), (8, 6, 4, 1)] {
+            let xr: Vec<f64> = (0..h * h * c_in)
+                .map(|_| rng.gen_range(-0.2..0.95))
+                .collect();
+            let wr: Vec<f64> = (0..c_out * 9 * c_in)
+                .map(|_| rng.gen_range(-0.5..0.5))
+                .collect();
+            let br: Vec<f64> = (0..c_out).map(|_| rng.gen_range(-0.3..0.3)).collect();
+            // Input affine over [-0.2, 1.0].
+            let s_x: f64 = 1.2 / 255.0;
+            let z_x = -128 + (0.2 / s_x).round() as i32;
+            let qx: Vec<i8> = xr
+                .iter()
+                .map(|&v| ((v / s_x).round() as i32 + z_x).clamp(-128, 127) as i8)
+                .collect();
+            let mut s_w = std::vec![0.0; c_out];
+            let mut qw = std::vec![0i8; wr.len()];
+            for o in 0..c_out {
+                let row = &wr[o * 9 * c_in..][..9 * c_in];
+                s_w[o] = row.iter().fold(0.0f64, |m, v| m.max(v.abs())) / 127.0;
+                for (k, v) in row.iter().enumerate() {
+                    qw[o * 9 * c_in + k] = (v / s_w[o]).round() as i8;
+                }
+            }
+            let qb: Vec<i32> = (0..c_out)
+                .map(|o| (br[o] / (s_x * s_w[o])).round() as i32)
+                .collect();
+            let p = Conv2dS8Params {
+                in_h: h,
+                in_w: h,
+                in_c: c_in,
+                out_c: c_out,
+                stride,
+                input_zp: z_x,
+                output_zp: 0,
+                leaky: None,
+            };
+            // f64 conv of the unquantized data, with the per-output error bound.
+            let mut want = Vec::new();
+            for oy in 0..p.out_h() {
+                for ox in 0..p.out_w() {
+                    for o in 0..c_out {
+                        let (mut y, mut sw_abs, mut sx_abs, mut taps) = (br[o], 0.0, 0.0, 0.0);
+                        for ky in 0..3 {
+                            for kx in 0..3 {
+                                let iy = (oy * stride + ky) as isize - 1;
+                                let ix = (ox * stride + kx) as isize - 1;
+                                if iy < 0 || ix < 0 || iy >= h as isize || ix >= h as isize {
+                                    continue;
+                                }
+                                for i in 0..c_in {
+                                    let xv = xr[(iy as usize * h + ix as usize) * c_in + i];
+                                    let wv = wr[((o * 3 + ky) * 3 + kx) * c_in + i];
+                                    y += xv * wv;
+                                    sw_abs += wv.abs();
+                                    sx_abs += xv.abs();
+                                    taps += 1.0;
+                                }
+                            }
+                        }
+                        want.push((y, sw_abs, sx_abs, taps));
+                    }
+                }
+            }
+            // Symmetric output scale covering the range, so nothing saturates.
+            let s_y = want.iter().fold(0.0f64, |m, w| m.max(w.0.abs())) * 1.05 / 127.0;
+            let rq: Vec<Requant> = (0..c_out)
+                .map(|o| Requant::from_f64(s_x * s_w[o] / s_y).unwrap())
+                .collect();
+            let mut out = std::vec![0i8; p.output_len()];
+            conv2d_3x3_s8(&p, &qx, &qw, &qb, &rq, &mut out);
+            for (k, &(y, sw_abs, sx_abs, taps)) in want.iter().enumerate() {
+                let o = k % c_out;
+                let bound = s_y / 2.0
+                    + sw_abs * s_x / 2.0
+                    + sx_abs * s_w[o] / 2.0
+                    + taps * s_x * s_w[o] / 4.0
+                    + s_x * s_w[o] / 2.0
+                    + 1e-9;
+                let got = s_y * out[k] as f64;
+                assert!(
+                    (got - y).abs() <= bound,
+                    "output {k}: got {got} want {y} bound {bound}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn shapes_ok_refuses_wrong_lengths_and_strides() {
+        let p = Conv2dS8Params {
+            in_h: 64,
+            in_w: 64,
+            in_c: 3,
+            out_c: 16,
+            stride: 2,
+            input_zp: 0,
+            output_zp: 0,
+            leaky: None,
+        };
+        assert_eq!((p.out_h(), p.out_w()), (32, 32));
+        assert!(p.shapes_ok(64 * 64 * 3, 16 * 27, 16, 16, 32 * 32 * 16));
+        assert!(!p.shapes_ok(64 * 64 * 3, 16 * 27, 16, 16, 32 * 32 * 16 - 1));
+        assert!(!Conv2dS8Params { stride: 3, ..p }.shapes_ok(
+            64 * 64 * 3,
+            16 * 27,
+            16,
+            16,
+            22 * 22 * 16
+        ));
+    }
+}
