@@ -9,7 +9,7 @@
 //! - [`coords`]: the coordinate convention of attention points.
 //! - [`fixed`]: Q-formats, saturation, the one requantization rule.
 //! - [`kernels`]: one fixed-point kernel per file, each tested against f64.
-//! - [`reference`]: the f32 path of the same kernels.
+//! - [`reference`](mod@reference): the f32 path of the same kernels.
 //! - [`blob`]: model blob format v1: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]

@@ -229,744 +229,747 @@ fn entry_at(i: usize) -> usize {
     layout::HEADER_LEN + i * layout::ENTRY_LEN
 }
 
-#[test]
-fn round_trip_every_accessor_returns_what_was_written() {
-    let (f, b) = valid();
-    let blob = b.parse().unwrap();
-    assert_eq!(*blob.config(), f.cfg);
-    assert_eq!(*blob.bounds(), f.bounds);
-    assert_eq!(blob.total_len(), b.len);
-    assert_eq!(blob.tensor_count(), f.tensors.len());
-    assert_eq!(blob.act_count(), f.acts.len());
-    assert_eq!(
-        blob.as_bytes().as_ptr(),
-        b.bytes().as_ptr(),
-        "data are read in place"
-    );
-    for (param, kind, shape, quant, data) in &f.tensors {
-        let t = blob.tensor(*param, *kind).unwrap();
+/// Named `blob` so `cargo test -p a3rnn-runtime blob` selects every test here.
+mod blob {
+    use super::*;
+
+    #[test]
+    fn round_trip_every_accessor_returns_what_was_written() {
+        let (f, b) = valid();
+        let blob = b.parse().unwrap();
+        assert_eq!(*blob.config(), f.cfg);
+        assert_eq!(*blob.bounds(), f.bounds);
+        assert_eq!(blob.total_len(), b.len);
+        assert_eq!(blob.tensor_count(), f.tensors.len());
+        assert_eq!(blob.act_count(), f.acts.len());
         assert_eq!(
-            (t.param, t.kind, t.shape, t.quant),
-            (*param, *kind, *shape, *quant)
+            blob.as_bytes().as_ptr(),
+            b.bytes().as_ptr(),
+            "data are read in place"
         );
-        assert_eq!(t.offset as usize % layout::ALIGN, 0);
-        assert!(t.offset as usize >= blob.payload_offset());
-        match data {
-            Owned::I8(v) => assert_eq!(blob.tensor_i8(*param, *kind).unwrap(), &v[..]),
-            Owned::I16(v) => assert_eq!(blob.tensor_i16(*param, *kind).unwrap(), &v[..]),
-            Owned::I32(v) => assert_eq!(blob.tensor_i32(*param, *kind).unwrap(), &v[..]),
-        }
-        // The typed accessors of the other dtypes say "not this type".
-        let dt = t.data.dtype();
-        assert_eq!(blob.tensor_i8(*param, *kind).is_some(), dt == DType::I8);
-        assert_eq!(blob.tensor_i16(*param, *kind).is_some(), dt == DType::I16);
-        assert_eq!(blob.tensor_i32(*param, *kind).is_some(), dt == DType::I32);
-    }
-    let order: Vec<(Param, Kind)> = blob.tensors().map(|t| (t.param, t.kind)).collect();
-    let want: Vec<(Param, Kind)> = f.tensors.iter().map(|t| (t.0, t.1)).collect();
-    assert_eq!(order, want);
-    for a in &f.acts {
-        let got = blob.act(a.act).unwrap();
-        assert_eq!((got.act, got.dtype, got.quant), (a.act, a.dtype, a.quant));
-    }
-    assert_eq!(blob.act(Act::TdMap), None);
-    assert_eq!(blob.acts().count(), f.acts.len());
-    let cr = blob.channel_requant(Param::Trunk1W).unwrap();
-    assert_eq!(cr.len(), f.cfg.trunk1 as usize);
-    for c in 0..cr.len() {
-        assert_eq!(cr.get(c), Requant::from_f64(1e-3 * (c + 1) as f64));
-    }
-    assert_eq!(cr.get(cr.len()), None);
-    assert!(blob.channel_requant(Param::Trunk2W).is_none());
-    let n = b.len;
-    assert_eq!(
-        blob.crc(),
-        u32::from_le_bytes(b.bytes()[n - 4..].try_into().unwrap())
-    );
-}
-
-#[test]
-fn every_variant_parses_with_exactly_its_parameters() {
-    for v in Variant::ALL {
-        let f = Fixture::tiny(v, 2);
-        let b = f.write();
-        let blob = b.parse().unwrap_or_else(|e| panic!("{v:?}: {e}"));
-        for &p in Param::ALL {
+        for (param, kind, shape, quant, data) in &f.tensors {
+            let t = blob.tensor(*param, *kind).unwrap();
             assert_eq!(
-                blob.tensor(p, Kind::Values).is_some(),
-                p.used_by(&f.cfg),
-                "{v:?} {p:?}"
+                (t.param, t.kind, t.shape, t.quant),
+                (*param, *kind, *shape, *quant)
             );
-        }
-    }
-}
-
-#[test]
-fn the_tiny_blob_is_a_few_kb() {
-    let (_, b) = valid();
-    assert!(b.len > 2_000 && b.len < 12_000, "{}", b.len);
-}
-
-#[test]
-fn every_single_bit_flip_is_refused() {
-    let (_, b) = valid();
-    let mut m = b.clone();
-    let mut accepted = Vec::new();
-    for byte in 0..b.len {
-        for bit in 0..8 {
-            m.bytes_mut()[byte] ^= 1 << bit;
-            if m.parse().is_ok() {
-                accepted.push((byte, bit));
+            assert_eq!(t.offset as usize % layout::ALIGN, 0);
+            assert!(t.offset as usize >= blob.payload_offset());
+            match data {
+                Owned::I8(v) => assert_eq!(blob.tensor_i8(*param, *kind).unwrap(), &v[..]),
+                Owned::I16(v) => assert_eq!(blob.tensor_i16(*param, *kind).unwrap(), &v[..]),
+                Owned::I32(v) => assert_eq!(blob.tensor_i32(*param, *kind).unwrap(), &v[..]),
             }
-            m.bytes_mut()[byte] ^= 1 << bit;
+            // The typed accessors of the other dtypes say "not this type".
+            let dt = t.data.dtype();
+            assert_eq!(blob.tensor_i8(*param, *kind).is_some(), dt == DType::I8);
+            assert_eq!(blob.tensor_i16(*param, *kind).is_some(), dt == DType::I16);
+            assert_eq!(blob.tensor_i32(*param, *kind).is_some(), dt == DType::I32);
         }
+        let order: Vec<(Param, Kind)> = blob.tensors().map(|t| (t.param, t.kind)).collect();
+        let want: Vec<(Param, Kind)> = f.tensors.iter().map(|t| (t.0, t.1)).collect();
+        assert_eq!(order, want);
+        for a in &f.acts {
+            let got = blob.act(a.act).unwrap();
+            assert_eq!((got.act, got.dtype, got.quant), (a.act, a.dtype, a.quant));
+        }
+        assert_eq!(blob.act(Act::TdMap), None);
+        assert_eq!(blob.acts().count(), f.acts.len());
+        let cr = blob.channel_requant(Param::Trunk1W).unwrap();
+        assert_eq!(cr.len(), f.cfg.trunk1 as usize);
+        for c in 0..cr.len() {
+            assert_eq!(cr.get(c), Requant::from_f64(1e-3 * (c + 1) as f64));
+        }
+        assert_eq!(cr.get(cr.len()), None);
+        assert!(blob.channel_requant(Param::Trunk2W).is_none());
+        let n = b.len;
+        assert_eq!(
+            blob.crc(),
+            u32::from_le_bytes(b.bytes()[n - 4..].try_into().unwrap())
+        );
     }
-    assert!(accepted.is_empty(), "accepted flips: {accepted:?}");
-    assert!(m.parse().is_ok(), "restored blob parses again");
-}
 
-#[test]
-fn every_truncation_is_refused_as_truncated() {
-    let (_, b) = valid();
-    for n in 0..b.len {
-        let t = Aligned::from_bytes(&b.bytes()[..n]);
-        match t.parse() {
-            Err(BlobError::Truncated { needed, len }) => {
-                assert_eq!(len, n);
-                assert!(needed > n);
+    #[test]
+    fn every_variant_parses_with_exactly_its_parameters() {
+        for v in Variant::ALL {
+            let f = Fixture::tiny(v, 2);
+            let b = f.write();
+            let blob = b.parse().unwrap_or_else(|e| panic!("{v:?}: {e}"));
+            for &p in Param::ALL {
+                assert_eq!(
+                    blob.tensor(p, Kind::Values).is_some(),
+                    p.used_by(&f.cfg),
+                    "{v:?} {p:?}"
+                );
             }
-            other => panic!("prefix of {n} bytes: {other:?}"),
         }
-    }
-}
-
-#[test]
-fn trailing_bytes_after_the_blob_are_ignored() {
-    let (_, b) = valid();
-    let mut long = b.bytes().to_vec();
-    long.extend_from_slice(&[0xa5; 100]);
-    let a = Aligned::from_bytes(&long);
-    let blob = a.parse().unwrap();
-    assert_eq!(blob.as_bytes().len(), b.len);
-}
-
-#[test]
-fn bad_magic_is_refused_before_anything_else() {
-    let (_, b) = valid();
-    let mut m = b.clone();
-    m.bytes_mut()[0..4].copy_from_slice(b"GGUF");
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadMagic { found: *b"GGUF" }
-    );
-    // Even a short file says "not a blob" rather than "truncated".
-    let short = Aligned::from_bytes(b"PK\x03\x04\x00");
-    assert!(matches!(short.parse(), Err(BlobError::BadMagic { .. })));
-}
-
-#[test]
-fn other_format_version_is_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, hdr::VERSION, &2u16.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::UnsupportedVersion {
-            found: 2,
-            supported: 1
-        }
-    );
-}
-
-#[test]
-fn undefined_flags_are_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, hdr::FLAGS, &1u16.to_le_bytes());
-    assert_eq!(m.parse().unwrap_err(), BlobError::UnknownFlags { found: 1 });
-}
-
-#[test]
-fn corrupted_payload_byte_is_a_crc_mismatch() {
-    let (_, b) = valid();
-    let mut m = b.clone();
-    let at = m.len - 20;
-    m.bytes_mut()[at] ^= 0x10;
-    let stored = u32::from_le_bytes(b.bytes()[b.len - 4..].try_into().unwrap());
-    match m.parse() {
-        Err(BlobError::CrcMismatch {
-            stored: s,
-            computed,
-        }) => {
-            assert_eq!(s, stored);
-            assert_ne!(computed, stored);
-        }
-        other => panic!("{other:?}"),
-    }
-}
-
-#[test]
-fn total_len_not_a_multiple_of_four_is_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, hdr::TOTAL_LEN, &((b.len - 2) as u32).to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadTotalLen {
-            found: (b.len - 2) as u32
-        }
-    );
-}
-
-#[test]
-fn misaligned_buffer_is_refused_with_its_offset() {
-    let (_, b) = valid();
-    let mut shifted = Aligned::zeroed(b.len + 1);
-    shifted.bytes_mut()[1..].copy_from_slice(b.bytes());
-    assert_eq!(
-        Blob::parse(&shifted.bytes()[1..]).unwrap_err(),
-        BlobError::MisalignedBuffer { addr_mod: 1 }
-    );
-}
-
-#[test]
-fn shape_disagreeing_with_the_config_is_refused() {
-    let (f, b) = valid();
-    let i = f.position(Param::Trunk2W, Kind::Values);
-    // [trunk2, trunk1, 3, 3] → [trunk2, trunk1, 9, 1]: same numel, wrong shape.
-    let mut d = Vec::new();
-    for x in [2u32, 2, 9, 1] {
-        d.extend_from_slice(&x.to_le_bytes());
-    }
-    let m = patch(&b, entry_at(i) + ent::DIMS, &d);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::ShapeMismatch {
-            param: Param::Trunk2W,
-            kind: Kind::Values,
-            expected: Shape::of(&[2, 2, 3, 3]),
-            found: Shape::of(&[2, 2, 9, 1]),
-        }
-    );
-    let msg = m.parse().unwrap_err().to_string();
-    assert!(
-        msg.contains("cnn.trunk2.weight")
-            && msg.contains("[2, 2, 9, 1]")
-            && msg.contains("[2, 2, 3, 3]"),
-        "{msg}"
-    );
-}
-
-#[test]
-fn rank_above_four_is_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, entry_at(0) + ent::RANK, &[5]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadRank {
-            param: Param::Trunk1W,
-            kind: Kind::Values,
-            rank: 5
-        }
-    );
-}
-
-#[test]
-fn tensor_past_the_payload_is_out_of_bounds() {
-    let (f, b) = valid();
-    let i = f.tensors.len() - 1;
-    let (param, kind) = (f.tensors[i].0, f.tensors[i].1);
-    let far = layout::align_up(b.len, 16).unwrap() as u32;
-    let m = patch(&b, entry_at(i) + ent::OFFSET, &far.to_le_bytes());
-    match m.parse().unwrap_err() {
-        BlobError::OutOfBounds {
-            param: p,
-            kind: k,
-            offset,
-            end,
-            ..
-        } => {
-            assert_eq!((p, k, offset, end), (param, kind, far, b.len - 4));
-        }
-        e => panic!("{e:?}"),
-    }
-    // An offset into the tables (before the payload) is out of bounds too.
-    let m = patch(
-        &b,
-        entry_at(i) + ent::OFFSET,
-        &(layout::HEADER_LEN as u32).to_le_bytes(),
-    );
-    assert!(matches!(m.parse(), Err(BlobError::OutOfBounds { .. })));
-    // A huge offset must not overflow the bounds arithmetic.
-    let m = patch(&b, entry_at(i) + ent::OFFSET, &0xffff_fff0u32.to_le_bytes());
-    assert!(matches!(m.parse(), Err(BlobError::OutOfBounds { .. })));
-}
-
-#[test]
-fn unaligned_tensor_offset_is_refused() {
-    let (f, b) = valid();
-    let i = f.position(Param::QueryW1, Kind::Values);
-    let t = b
-        .parse()
-        .unwrap()
-        .tensor(Param::QueryW1, Kind::Values)
-        .unwrap();
-    let m = patch(&b, entry_at(i) + ent::OFFSET, &(t.offset + 4).to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::Misaligned {
-            param: Param::QueryW1,
-            kind: Kind::Values,
-            offset: t.offset + 4
-        }
-    );
-}
-
-#[test]
-fn overlapping_tensors_are_refused() {
-    let (f, b) = valid();
-    let blob = b.parse().unwrap();
-    let i = f.position(Param::QueryB1, Kind::Values);
-    let prev = blob.tensor(Param::QueryW1, Kind::Values).unwrap();
-    let m = patch(&b, entry_at(i) + ent::OFFSET, &prev.offset.to_le_bytes());
-    assert!(matches!(
-        m.parse(),
-        Err(BlobError::Overlap {
-            param: Param::QueryB1,
-            ..
-        })
-    ));
-}
-
-#[test]
-fn byte_len_disagreeing_with_shape_is_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, entry_at(0) + ent::BYTE_LEN, &55u32.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadByteLen {
-            param: Param::Trunk1W,
-            kind: Kind::Values,
-            expected: 54,
-            found: 55
-        }
-    );
-}
-
-#[test]
-fn unknown_or_disallowed_dtype_is_refused() {
-    let (f, b) = valid();
-    let m = patch(&b, entry_at(0) + ent::DTYPE, &[9]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadDtype {
-            param: Param::Trunk1W,
-            kind: Kind::Values,
-            found: 9
-        }
-    );
-    let i = f.position(Param::Trunk1W, Kind::ChannelShift);
-    let m = patch(&b, entry_at(i) + ent::DTYPE, &[DType::I16 as u8]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadDtype {
-            param: Param::Trunk1W,
-            kind: Kind::ChannelShift,
-            found: 2
-        }
-    );
-}
-
-#[test]
-fn unknown_param_and_kind_are_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, entry_at(3) + ent::PARAM, &999u16.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::UnknownParam {
-            entry: 3,
-            index: 999
-        }
-    );
-    let m = patch(&b, entry_at(0) + ent::KIND, &[7]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::UnknownKind {
-            param: Param::Trunk1W,
-            found: 7
-        }
-    );
-}
-
-#[test]
-fn missing_used_tensor_is_refused_by_name() {
-    let mut f = Fixture::tiny(Variant::A3rnn, 1);
-    let i = f.position(Param::DecCaOutW, Kind::Values);
-    f.tensors.remove(i);
-    let e = f.write().parse().unwrap_err();
-    assert_eq!(
-        e,
-        BlobError::MissingTensor {
-            param: Param::DecCaOutW,
-            kind: Kind::Values
-        }
-    );
-    assert!(e
-        .to_string()
-        .contains("fusion.dec.cross_attn.out_proj.weight"));
-}
-
-#[test]
-fn half_a_per_channel_pair_is_a_missing_tensor() {
-    let mut f = Fixture::tiny(Variant::A3rnn, 1);
-    let i = f.position(Param::LstmJWih, Kind::ChannelShift);
-    f.tensors.remove(i);
-    assert_eq!(
-        f.write().parse().unwrap_err(),
-        BlobError::MissingTensor {
-            param: Param::LstmJWih,
-            kind: Kind::ChannelShift
-        }
-    );
-}
-
-#[test]
-fn tensor_of_another_variant_is_unexpected() {
-    let mut f = Fixture::tiny(Variant::A3rnn, 1);
-    let s = Param::FuseMlpB1.shape(&f.cfg);
-    f.tensors.push((
-        Param::FuseMlpB1,
-        Kind::Values,
-        s,
-        Quant::default(),
-        Owned::I32(vec![0; s.numel()]),
-    ));
-    assert_eq!(
-        f.write().parse().unwrap_err(),
-        BlobError::UnexpectedTensor {
-            param: Param::FuseMlpB1,
-            kind: Kind::Values
-        }
-    );
-}
-
-#[test]
-fn duplicate_tensor_is_refused() {
-    let mut f = Fixture::tiny(Variant::A3rnn, 1);
-    let t = f.tensors[f.position(Param::HeadJB, Kind::Values)].clone();
-    f.tensors.push(t);
-    assert_eq!(
-        f.write().parse().unwrap_err(),
-        BlobError::DuplicateTensor {
-            param: Param::HeadJB,
-            kind: Kind::Values
-        }
-    );
-}
-
-#[test]
-fn config_beyond_capacity_is_refused_with_the_field() {
-    let (_, b) = valid();
-    let n_bu_at = hdr::DIMS + 2 * 3;
-    let m = patch(&b, n_bu_at, &17u16.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::Config(ConfigError::Dimension {
-            field: "n_bu",
-            value: 17,
-            max: 16
-        })
-    );
-    let m = patch(&b, hdr::TAU_TD, &f32::NAN.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::Config(ConfigError::Temperature)
-    );
-    let m = patch(&b, hdr::VARIANT, &[6]);
-    assert_eq!(m.parse().unwrap_err(), BlobError::BadVariant { found: 6 });
-}
-
-#[test]
-fn config_changed_under_the_tensors_is_a_shape_mismatch() {
-    // A valid config that disagrees with the stored tensors (trunk1 2 → 3).
-    let (_, b) = valid();
-    let m = patch(&b, hdr::DIMS + 2, &3u16.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::ShapeMismatch {
-            param: Param::Trunk1W,
-            kind: Kind::Values,
-            expected: Shape::of(&[3, 3, 3, 3]),
-            found: Shape::of(&[2, 3, 3, 3]),
-        }
-    );
-}
-
-#[test]
-fn non_finite_or_inverted_bounds_are_refused() {
-    let (_, b) = valid();
-    let m = patch(&b, hdr::BOUNDS_MIN + 4 * 2, &f32::INFINITY.to_le_bytes());
-    assert!(matches!(
-        m.parse(),
-        Err(BlobError::BadBounds { joint: 2, .. })
-    ));
-    let m = patch(&b, hdr::BOUNDS_MIN + 4 * 5, &100f32.to_le_bytes());
-    assert!(matches!(
-        m.parse(),
-        Err(BlobError::BadBounds { joint: 5, .. })
-    ));
-}
-
-#[test]
-fn reserved_bytes_must_be_zero() {
-    let (_, b) = valid();
-    let m = patch(&b, hdr::RESERVED2 + 3, &[1]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::ReservedNonZero {
-            offset: hdr::RESERVED2 + 3
-        }
-    );
-    let m = patch(&b, entry_at(2) + ent::RESERVED1, &[1]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::ReservedNonZero {
-            offset: entry_at(2) + ent::RESERVED1
-        }
-    );
-}
-
-#[test]
-fn tables_or_payload_offset_that_do_not_fit_are_refused() {
-    let (f, b) = valid();
-    let m = patch(
-        &b,
-        hdr::TENSOR_COUNT,
-        &(cap::MAX_TENSORS as u16 + 1).to_le_bytes(),
-    );
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::TooManyTensors {
-            count: cap::MAX_TENSORS as u16 + 1,
-            max: cap::MAX_TENSORS
-        }
-    );
-    let m = patch(&b, hdr::ACT_COUNT, &1000u16.to_le_bytes());
-    assert!(matches!(
-        m.parse(),
-        Err(BlobError::TooManyActs { count: 1000, .. })
-    ));
-    let mut small = Fixture::tiny(Variant::A3rnn, 1);
-    small.tensors.truncate(1);
-    let s = small.write();
-    // 96 entries claimed in a blob of a few hundred bytes.
-    let m = patch(
-        &s,
-        hdr::TENSOR_COUNT,
-        &(cap::MAX_TENSORS as u16).to_le_bytes(),
-    );
-    assert!(matches!(m.parse(), Err(BlobError::TablesOverflow { .. })));
-    let m = patch(
-        &b,
-        hdr::PAYLOAD_OFFSET,
-        &(b.parse().unwrap().payload_offset() as u32 + 16).to_le_bytes(),
-    );
-    assert!(matches!(m.parse(), Err(BlobError::BadPayloadOffset { .. })));
-    drop(f);
-}
-
-#[test]
-fn invalid_quant_parameters_are_refused_with_their_owner() {
-    let (f, b) = valid();
-    let owner = QuantOwner::Tensor {
-        param: Param::Trunk1W,
-        kind: Kind::Values,
-    };
-    let m = patch(&b, entry_at(0) + ent::MULT, &5i32.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadRequant {
-            owner,
-            mult: 5,
-            shift: Requant::from_f64(0.25).unwrap().shift
-        }
-    );
-    let m = patch(&b, entry_at(0) + ent::SCALE, &(-1f32).to_le_bytes());
-    assert!(matches!(m.parse(), Err(BlobError::BadScale { owner: o, .. }) if o == owner));
-    // An i8 tensor's zero point must fit in i8.
-    let m = patch(&b, entry_at(0) + ent::ZERO_POINT, &200i32.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadZeroPoint {
-            owner,
-            zero_point: 200
-        }
-    );
-    // Activation table entries too.
-    let acts_at = entry_at(f.tensors.len());
-    let m = patch(&b, acts_at + layout::act::SHIFT, &40i8.to_le_bytes());
-    assert!(matches!(
-        m.parse(),
-        Err(BlobError::BadRequant {
-            owner: QuantOwner::Act(Act::Image),
-            shift: 40,
-            ..
-        })
-    ));
-}
-
-#[test]
-fn invalid_per_channel_requant_names_the_channel() {
-    let (f, b) = valid();
-    let t = b
-        .parse()
-        .unwrap()
-        .tensor(Param::Trunk1W, Kind::ChannelMult)
-        .unwrap();
-    let _ = f;
-    let m = patch(&b, t.offset as usize + 4, &12345i32.to_le_bytes());
-    assert!(matches!(
-        m.parse(),
-        Err(BlobError::BadChannelRequant {
-            param: Param::Trunk1W,
-            channel: 1,
-            mult: 12345,
-            ..
-        })
-    ));
-}
-
-#[test]
-fn bad_activation_entries_are_refused() {
-    let (f, b) = valid();
-    let acts_at = entry_at(f.tensors.len());
-    let second = acts_at + layout::ACT_ENTRY_LEN;
-    let m = patch(
-        &b,
-        second + layout::act::ACT,
-        &(Act::Image as u16).to_le_bytes(),
-    );
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::DuplicateAct { act: Act::Image }
-    );
-    let m = patch(&b, second + layout::act::ACT, &5000u16.to_le_bytes());
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::UnknownAct {
-            entry: 1,
-            index: 5000
-        }
-    );
-    let m = patch(&b, acts_at + layout::act::DTYPE, &[0]);
-    assert_eq!(
-        m.parse().unwrap_err(),
-        BlobError::BadActDtype {
-            act: Act::Image,
-            found: 0
-        }
-    );
-}
-
-#[test]
-fn writer_refuses_a_short_output_buffer() {
-    let f = Fixture::tiny(Variant::V4, 1);
-    let reprs: Vec<TensorRepr<'_>> = f
-        .tensors
-        .iter()
-        .map(|(param, kind, shape, quant, d)| TensorRepr {
-            param: *param,
-            kind: *kind,
-            shape: *shape,
-            quant: *quant,
-            data: d.data(),
-        })
-        .collect();
-    let repr = BlobRepr {
-        config: f.cfg,
-        bounds: f.bounds,
-        tensors: &reprs,
-        acts: &f.acts,
-    };
-    let need = encoded_len(&repr).unwrap();
-    let mut buf = vec![0u8; need - 1];
-    assert_eq!(
-        write_into(&repr, &mut buf),
-        Err(a3rnn_runtime::blob::WriteError::BufferTooSmall {
-            needed: need,
-            len: need - 1
-        })
-    );
-}
-
-#[test]
-fn every_error_message_is_a_sentence_with_a_next_step() {
-    let (_, b) = valid();
-    let mut m = b.clone();
-    m.bytes_mut()[200] ^= 1;
-    let msg = m.parse().unwrap_err().to_string();
-    assert!(
-        msg.contains("CRC mismatch") && msg.contains("re-flash"),
-        "{msg}"
-    );
-    let msg = BlobError::MisalignedBuffer { addr_mod: 4 }.to_string();
-    assert!(msg.contains("16-byte aligned"), "{msg}");
-}
-
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
-
-    #[test]
-    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..4096)) {
-        let a = Aligned::from_bytes(&bytes);
-        prop_assert!(a.parse().is_err());
     }
 
     #[test]
-    fn random_bytes_behind_a_valid_magic_and_version_never_panic(
-        tail in proptest::collection::vec(any::<u8>(), 0..4096),
-        total in 0u32..5000,
-    ) {
-        let mut bytes = Vec::from(layout::MAGIC);
-        bytes.extend_from_slice(&1u16.to_le_bytes());
-        bytes.extend_from_slice(&0u16.to_le_bytes());
-        bytes.extend_from_slice(&total.to_le_bytes());
-        bytes.extend_from_slice(&tail);
-        let mut a = Aligned::from_bytes(&bytes);
-        // Give the garbage a correct CRC too, so the structural checks see it.
-        if total as usize <= a.len && total >= 4 {
-            let t = total as usize;
-            recrc(&mut a.bytes_mut()[..t]);
-        }
-        let _ = a.parse();
+    fn the_tiny_blob_is_a_few_kb() {
+        let (_, b) = valid();
+        assert!(b.len > 2_000 && b.len < 12_000, "{}", b.len);
     }
 
     #[test]
-    fn random_table_corruption_with_a_fixed_crc_never_panics(
-        edits in proptest::collection::vec((0usize..4000, any::<u8>()), 1..12),
-    ) {
+    fn every_single_bit_flip_is_refused() {
         let (_, b) = valid();
         let mut m = b.clone();
-        let tables = b.parse().unwrap().payload_offset();
-        for (at, v) in edits {
-            let at = 8 + at % (tables - 8);
-            m.bytes_mut()[at] = v;
+        let mut accepted = Vec::new();
+        for byte in 0..b.len {
+            for bit in 0..8 {
+                m.bytes_mut()[byte] ^= 1 << bit;
+                if m.parse().is_ok() {
+                    accepted.push((byte, bit));
+                }
+                m.bytes_mut()[byte] ^= 1 << bit;
+            }
         }
-        recrc(m.bytes_mut());
-        if let Ok(blob) = m.parse() {
-            // If it still parses, every accessor stays within the buffer.
-            for t in blob.tensors() {
-                prop_assert!(t.offset as usize + t.data.byte_len() <= blob.total_len());
+        assert!(accepted.is_empty(), "accepted flips: {accepted:?}");
+        assert!(m.parse().is_ok(), "restored blob parses again");
+    }
+
+    #[test]
+    fn every_truncation_is_refused_as_truncated() {
+        let (_, b) = valid();
+        for n in 0..b.len {
+            let t = Aligned::from_bytes(&b.bytes()[..n]);
+            match t.parse() {
+                Err(BlobError::Truncated { needed, len }) => {
+                    assert_eq!(len, n);
+                    assert!(needed > n);
+                }
+                other => panic!("prefix of {n} bytes: {other:?}"),
             }
         }
     }
 
     #[test]
-    fn truncated_blob_is_always_refused(cut in 0usize..100_000, junk in any::<u8>()) {
+    fn trailing_bytes_after_the_blob_are_ignored() {
         let (_, b) = valid();
-        let n = cut % b.len;
-        let mut t = Aligned::from_bytes(&b.bytes()[..n]);
-        if n > 0 {
-            // Whatever the last surviving byte, still refused.
-            t.bytes_mut()[n - 1] ^= junk;
+        let mut long = b.bytes().to_vec();
+        long.extend_from_slice(&[0xa5; 100]);
+        let a = Aligned::from_bytes(&long);
+        let blob = a.parse().unwrap();
+        assert_eq!(blob.as_bytes().len(), b.len);
+    }
+
+    #[test]
+    fn bad_magic_is_refused_before_anything_else() {
+        let (_, b) = valid();
+        let mut m = b.clone();
+        m.bytes_mut()[0..4].copy_from_slice(b"GGUF");
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadMagic { found: *b"GGUF" }
+        );
+        // Even a short file says "not a blob" rather than "truncated".
+        let short = Aligned::from_bytes(b"PK\x03\x04\x00");
+        assert!(matches!(short.parse(), Err(BlobError::BadMagic { .. })));
+    }
+
+    #[test]
+    fn other_format_version_is_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, hdr::VERSION, &2u16.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::UnsupportedVersion {
+                found: 2,
+                supported: 1
+            }
+        );
+    }
+
+    #[test]
+    fn undefined_flags_are_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, hdr::FLAGS, &1u16.to_le_bytes());
+        assert_eq!(m.parse().unwrap_err(), BlobError::UnknownFlags { found: 1 });
+    }
+
+    #[test]
+    fn corrupted_payload_byte_is_a_crc_mismatch() {
+        let (_, b) = valid();
+        let mut m = b.clone();
+        let at = m.len - 20;
+        m.bytes_mut()[at] ^= 0x10;
+        let stored = u32::from_le_bytes(b.bytes()[b.len - 4..].try_into().unwrap());
+        match m.parse() {
+            Err(BlobError::CrcMismatch {
+                stored: s,
+                computed,
+            }) => {
+                assert_eq!(s, stored);
+                assert_ne!(computed, stored);
+            }
+            other => panic!("{other:?}"),
         }
-        prop_assert!(t.parse().is_err());
+    }
+
+    #[test]
+    fn total_len_not_a_multiple_of_four_is_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, hdr::TOTAL_LEN, &((b.len - 2) as u32).to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadTotalLen {
+                found: (b.len - 2) as u32
+            }
+        );
+    }
+
+    #[test]
+    fn misaligned_buffer_is_refused_with_its_offset() {
+        let (_, b) = valid();
+        let mut shifted = Aligned::zeroed(b.len + 1);
+        shifted.bytes_mut()[1..].copy_from_slice(b.bytes());
+        assert_eq!(
+            Blob::parse(&shifted.bytes()[1..]).unwrap_err(),
+            BlobError::MisalignedBuffer { addr_mod: 1 }
+        );
+    }
+
+    #[test]
+    fn shape_disagreeing_with_the_config_is_refused() {
+        let (f, b) = valid();
+        let i = f.position(Param::Trunk2W, Kind::Values);
+        // [trunk2, trunk1, 3, 3] → [trunk2, trunk1, 9, 1]: same numel, wrong shape.
+        let mut d = Vec::new();
+        for x in [2u32, 2, 9, 1] {
+            d.extend_from_slice(&x.to_le_bytes());
+        }
+        let m = patch(&b, entry_at(i) + ent::DIMS, &d);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::ShapeMismatch {
+                param: Param::Trunk2W,
+                kind: Kind::Values,
+                expected: Shape::of(&[2, 2, 3, 3]),
+                found: Shape::of(&[2, 2, 9, 1]),
+            }
+        );
+        let msg = m.parse().unwrap_err().to_string();
+        assert!(
+            msg.contains("cnn.trunk2.weight")
+                && msg.contains("[2, 2, 9, 1]")
+                && msg.contains("[2, 2, 3, 3]"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn rank_above_four_is_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, entry_at(0) + ent::RANK, &[5]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadRank {
+                param: Param::Trunk1W,
+                kind: Kind::Values,
+                rank: 5
+            }
+        );
+    }
+
+    #[test]
+    fn tensor_past_the_payload_is_out_of_bounds() {
+        let (f, b) = valid();
+        let i = f.tensors.len() - 1;
+        let (param, kind) = (f.tensors[i].0, f.tensors[i].1);
+        let far = layout::align_up(b.len, 16).unwrap() as u32;
+        let m = patch(&b, entry_at(i) + ent::OFFSET, &far.to_le_bytes());
+        match m.parse().unwrap_err() {
+            BlobError::OutOfBounds {
+                param: p,
+                kind: k,
+                offset,
+                end,
+                ..
+            } => {
+                assert_eq!((p, k, offset, end), (param, kind, far, b.len - 4));
+            }
+            e => panic!("{e:?}"),
+        }
+        // An offset into the tables (before the payload) is out of bounds too.
+        let m = patch(
+            &b,
+            entry_at(i) + ent::OFFSET,
+            &(layout::HEADER_LEN as u32).to_le_bytes(),
+        );
+        assert!(matches!(m.parse(), Err(BlobError::OutOfBounds { .. })));
+        // A huge offset must not overflow the bounds arithmetic.
+        let m = patch(&b, entry_at(i) + ent::OFFSET, &0xffff_fff0u32.to_le_bytes());
+        assert!(matches!(m.parse(), Err(BlobError::OutOfBounds { .. })));
+    }
+
+    #[test]
+    fn unaligned_tensor_offset_is_refused() {
+        let (f, b) = valid();
+        let i = f.position(Param::QueryW1, Kind::Values);
+        let t = b
+            .parse()
+            .unwrap()
+            .tensor(Param::QueryW1, Kind::Values)
+            .unwrap();
+        let m = patch(&b, entry_at(i) + ent::OFFSET, &(t.offset + 4).to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::Misaligned {
+                param: Param::QueryW1,
+                kind: Kind::Values,
+                offset: t.offset + 4
+            }
+        );
+    }
+
+    #[test]
+    fn overlapping_tensors_are_refused() {
+        let (f, b) = valid();
+        let blob = b.parse().unwrap();
+        let i = f.position(Param::QueryB1, Kind::Values);
+        let prev = blob.tensor(Param::QueryW1, Kind::Values).unwrap();
+        let m = patch(&b, entry_at(i) + ent::OFFSET, &prev.offset.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::Overlap {
+                param: Param::QueryB1,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn byte_len_disagreeing_with_shape_is_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, entry_at(0) + ent::BYTE_LEN, &55u32.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadByteLen {
+                param: Param::Trunk1W,
+                kind: Kind::Values,
+                expected: 54,
+                found: 55
+            }
+        );
+    }
+
+    #[test]
+    fn unknown_or_disallowed_dtype_is_refused() {
+        let (f, b) = valid();
+        let m = patch(&b, entry_at(0) + ent::DTYPE, &[9]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadDtype {
+                param: Param::Trunk1W,
+                kind: Kind::Values,
+                found: 9
+            }
+        );
+        let i = f.position(Param::Trunk1W, Kind::ChannelShift);
+        let m = patch(&b, entry_at(i) + ent::DTYPE, &[DType::I16 as u8]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadDtype {
+                param: Param::Trunk1W,
+                kind: Kind::ChannelShift,
+                found: 2
+            }
+        );
+    }
+
+    #[test]
+    fn unknown_param_and_kind_are_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, entry_at(3) + ent::PARAM, &999u16.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::UnknownParam {
+                entry: 3,
+                index: 999
+            }
+        );
+        let m = patch(&b, entry_at(0) + ent::KIND, &[7]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::UnknownKind {
+                param: Param::Trunk1W,
+                found: 7
+            }
+        );
+    }
+
+    #[test]
+    fn missing_used_tensor_is_refused_by_name() {
+        let mut f = Fixture::tiny(Variant::A3rnn, 1);
+        let i = f.position(Param::DecCaOutW, Kind::Values);
+        f.tensors.remove(i);
+        let e = f.write().parse().unwrap_err();
+        assert_eq!(
+            e,
+            BlobError::MissingTensor {
+                param: Param::DecCaOutW,
+                kind: Kind::Values
+            }
+        );
+        assert!(e
+            .to_string()
+            .contains("fusion.dec.cross_attn.out_proj.weight"));
+    }
+
+    #[test]
+    fn half_a_per_channel_pair_is_a_missing_tensor() {
+        let mut f = Fixture::tiny(Variant::A3rnn, 1);
+        let i = f.position(Param::LstmJWih, Kind::ChannelShift);
+        f.tensors.remove(i);
+        assert_eq!(
+            f.write().parse().unwrap_err(),
+            BlobError::MissingTensor {
+                param: Param::LstmJWih,
+                kind: Kind::ChannelShift
+            }
+        );
+    }
+
+    #[test]
+    fn tensor_of_another_variant_is_unexpected() {
+        let mut f = Fixture::tiny(Variant::A3rnn, 1);
+        let s = Param::FuseMlpB1.shape(&f.cfg);
+        f.tensors.push((
+            Param::FuseMlpB1,
+            Kind::Values,
+            s,
+            Quant::default(),
+            Owned::I32(vec![0; s.numel()]),
+        ));
+        assert_eq!(
+            f.write().parse().unwrap_err(),
+            BlobError::UnexpectedTensor {
+                param: Param::FuseMlpB1,
+                kind: Kind::Values
+            }
+        );
+    }
+
+    #[test]
+    fn duplicate_tensor_is_refused() {
+        let mut f = Fixture::tiny(Variant::A3rnn, 1);
+        let t = f.tensors[f.position(Param::HeadJB, Kind::Values)].clone();
+        f.tensors.push(t);
+        assert_eq!(
+            f.write().parse().unwrap_err(),
+            BlobError::DuplicateTensor {
+                param: Param::HeadJB,
+                kind: Kind::Values
+            }
+        );
+    }
+
+    #[test]
+    fn config_beyond_capacity_is_refused_with_the_field() {
+        let (_, b) = valid();
+        let n_bu_at = hdr::DIMS + 2 * 3;
+        let m = patch(&b, n_bu_at, &17u16.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::Config(ConfigError::Dimension {
+                field: "n_bu",
+                value: 17,
+                max: 16
+            })
+        );
+        let m = patch(&b, hdr::TAU_TD, &f32::NAN.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::Config(ConfigError::Temperature)
+        );
+        let m = patch(&b, hdr::VARIANT, &[6]);
+        assert_eq!(m.parse().unwrap_err(), BlobError::BadVariant { found: 6 });
+    }
+
+    #[test]
+    fn config_changed_under_the_tensors_is_a_shape_mismatch() {
+        // A valid config that disagrees with the stored tensors (trunk1 2 → 3).
+        let (_, b) = valid();
+        let m = patch(&b, hdr::DIMS + 2, &3u16.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::ShapeMismatch {
+                param: Param::Trunk1W,
+                kind: Kind::Values,
+                expected: Shape::of(&[3, 3, 3, 3]),
+                found: Shape::of(&[2, 3, 3, 3]),
+            }
+        );
+    }
+
+    #[test]
+    fn non_finite_or_inverted_bounds_are_refused() {
+        let (_, b) = valid();
+        let m = patch(&b, hdr::BOUNDS_MIN + 4 * 2, &f32::INFINITY.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::BadBounds { joint: 2, .. })
+        ));
+        let m = patch(&b, hdr::BOUNDS_MIN + 4 * 5, &100f32.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::BadBounds { joint: 5, .. })
+        ));
+    }
+
+    #[test]
+    fn reserved_bytes_must_be_zero() {
+        let (_, b) = valid();
+        let m = patch(&b, hdr::RESERVED2 + 3, &[1]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::ReservedNonZero {
+                offset: hdr::RESERVED2 + 3
+            }
+        );
+        let m = patch(&b, entry_at(2) + ent::RESERVED1, &[1]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::ReservedNonZero {
+                offset: entry_at(2) + ent::RESERVED1
+            }
+        );
+    }
+
+    #[test]
+    fn tables_or_payload_offset_that_do_not_fit_are_refused() {
+        let (_, b) = valid();
+        let m = patch(
+            &b,
+            hdr::TENSOR_COUNT,
+            &(cap::MAX_TENSORS as u16 + 1).to_le_bytes(),
+        );
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::TooManyTensors {
+                count: cap::MAX_TENSORS as u16 + 1,
+                max: cap::MAX_TENSORS
+            }
+        );
+        let m = patch(&b, hdr::ACT_COUNT, &1000u16.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::TooManyActs { count: 1000, .. })
+        ));
+        let mut small = Fixture::tiny(Variant::A3rnn, 1);
+        small.tensors.truncate(1);
+        let s = small.write();
+        // 96 entries claimed in a blob of a few hundred bytes.
+        let m = patch(
+            &s,
+            hdr::TENSOR_COUNT,
+            &(cap::MAX_TENSORS as u16).to_le_bytes(),
+        );
+        assert!(matches!(m.parse(), Err(BlobError::TablesOverflow { .. })));
+        let m = patch(
+            &b,
+            hdr::PAYLOAD_OFFSET,
+            &(b.parse().unwrap().payload_offset() as u32 + 16).to_le_bytes(),
+        );
+        assert!(matches!(m.parse(), Err(BlobError::BadPayloadOffset { .. })));
+    }
+
+    #[test]
+    fn invalid_quant_parameters_are_refused_with_their_owner() {
+        let (f, b) = valid();
+        let owner = QuantOwner::Tensor {
+            param: Param::Trunk1W,
+            kind: Kind::Values,
+        };
+        let m = patch(&b, entry_at(0) + ent::MULT, &5i32.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadRequant {
+                owner,
+                mult: 5,
+                shift: Requant::from_f64(0.25).unwrap().shift
+            }
+        );
+        let m = patch(&b, entry_at(0) + ent::SCALE, &(-1f32).to_le_bytes());
+        assert!(matches!(m.parse(), Err(BlobError::BadScale { owner: o, .. }) if o == owner));
+        // An i8 tensor's zero point must fit in i8.
+        let m = patch(&b, entry_at(0) + ent::ZERO_POINT, &200i32.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadZeroPoint {
+                owner,
+                zero_point: 200
+            }
+        );
+        // Activation table entries too.
+        let acts_at = entry_at(f.tensors.len());
+        let m = patch(&b, acts_at + layout::act::SHIFT, &40i8.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::BadRequant {
+                owner: QuantOwner::Act(Act::Image),
+                shift: 40,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn invalid_per_channel_requant_names_the_channel() {
+        let (_, b) = valid();
+        let t = b
+            .parse()
+            .unwrap()
+            .tensor(Param::Trunk1W, Kind::ChannelMult)
+            .unwrap();
+        let m = patch(&b, t.offset as usize + 4, &12345i32.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::BadChannelRequant {
+                param: Param::Trunk1W,
+                channel: 1,
+                mult: 12345,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn bad_activation_entries_are_refused() {
+        let (f, b) = valid();
+        let acts_at = entry_at(f.tensors.len());
+        let second = acts_at + layout::ACT_ENTRY_LEN;
+        let m = patch(
+            &b,
+            second + layout::act::ACT,
+            &(Act::Image as u16).to_le_bytes(),
+        );
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::DuplicateAct { act: Act::Image }
+        );
+        let m = patch(&b, second + layout::act::ACT, &5000u16.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::UnknownAct {
+                entry: 1,
+                index: 5000
+            }
+        );
+        let m = patch(&b, acts_at + layout::act::DTYPE, &[0]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::BadActDtype {
+                act: Act::Image,
+                found: 0
+            }
+        );
+    }
+
+    #[test]
+    fn writer_refuses_a_short_output_buffer() {
+        let f = Fixture::tiny(Variant::V4, 1);
+        let reprs: Vec<TensorRepr<'_>> = f
+            .tensors
+            .iter()
+            .map(|(param, kind, shape, quant, d)| TensorRepr {
+                param: *param,
+                kind: *kind,
+                shape: *shape,
+                quant: *quant,
+                data: d.data(),
+            })
+            .collect();
+        let repr = BlobRepr {
+            config: f.cfg,
+            bounds: f.bounds,
+            tensors: &reprs,
+            acts: &f.acts,
+        };
+        let need = encoded_len(&repr).unwrap();
+        let mut buf = vec![0u8; need - 1];
+        assert_eq!(
+            write_into(&repr, &mut buf),
+            Err(a3rnn_runtime::blob::WriteError::BufferTooSmall {
+                needed: need,
+                len: need - 1
+            })
+        );
+    }
+
+    #[test]
+    fn every_error_message_is_a_sentence_with_a_next_step() {
+        let (_, b) = valid();
+        let mut m = b.clone();
+        m.bytes_mut()[200] ^= 1;
+        let msg = m.parse().unwrap_err().to_string();
+        assert!(
+            msg.contains("CRC mismatch") && msg.contains("re-flash"),
+            "{msg}"
+        );
+        let msg = BlobError::MisalignedBuffer { addr_mod: 4 }.to_string();
+        assert!(msg.contains("16-byte aligned"), "{msg}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..4096)) {
+            let a = Aligned::from_bytes(&bytes);
+            prop_assert!(a.parse().is_err());
+        }
+
+        #[test]
+        fn random_bytes_behind_a_valid_magic_and_version_never_panic(
+            tail in proptest::collection::vec(any::<u8>(), 0..4096),
+            total in 0u32..5000,
+        ) {
+            let mut bytes = Vec::from(layout::MAGIC);
+            bytes.extend_from_slice(&1u16.to_le_bytes());
+            bytes.extend_from_slice(&0u16.to_le_bytes());
+            bytes.extend_from_slice(&total.to_le_bytes());
+            bytes.extend_from_slice(&tail);
+            let mut a = Aligned::from_bytes(&bytes);
+            // Give the garbage a correct CRC too, so the structural checks see it.
+            if total as usize <= a.len && total >= 4 {
+                let t = total as usize;
+                recrc(&mut a.bytes_mut()[..t]);
+            }
+            let _ = a.parse();
+        }
+
+        #[test]
+        fn random_table_corruption_with_a_fixed_crc_never_panics(
+            edits in proptest::collection::vec((0usize..4000, any::<u8>()), 1..12),
+        ) {
+            let (_, b) = valid();
+            let mut m = b.clone();
+            let tables = b.parse().unwrap().payload_offset();
+            for (at, v) in edits {
+                let at = 8 + at % (tables - 8);
+                m.bytes_mut()[at] = v;
+            }
+            recrc(m.bytes_mut());
+            if let Ok(blob) = m.parse() {
+                // If it still parses, every accessor stays within the buffer.
+                for t in blob.tensors() {
+                    prop_assert!(t.offset as usize + t.data.byte_len() <= blob.total_len());
+                }
+            }
+        }
+
+        #[test]
+        fn truncated_blob_is_always_refused(cut in 0usize..100_000, junk in any::<u8>()) {
+            let (_, b) = valid();
+            let n = cut % b.len;
+            let mut t = Aligned::from_bytes(&b.bytes()[..n]);
+            if n > 0 {
+                // Whatever the last surviving byte, still refused.
+                t.bytes_mut()[n - 1] ^= junk;
+            }
+            prop_assert!(t.parse().is_err());
+        }
     }
 }

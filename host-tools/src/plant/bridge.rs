@@ -240,7 +240,7 @@ impl Plant {
         if wrote.is_err() {
             return Err(self.died(&format!("sending {what}")));
         }
-        let payload = self.recv(&format!("{what}"), self.timeout)?;
+        let payload = self.recv(what, self.timeout)?;
         match Reply::decode(&payload)? {
             Reply::Ok(body) => Ok(body.to_vec()),
             Reply::Err(reason) => Err(PlantError::Refused {

@@ -375,48 +375,64 @@ fn tiny(variant: Variant) -> ModelConfig {
     }
 }
 
-/// Check the model's gradient of one loss term on a random subset of every tensor.
-fn model_check(variant: Variant, t: usize, learn_tau: bool) {
-    let cfg = tiny(variant);
+/// Check the model's gradient of each loss term in `terms` separately (all other
+/// terms switched off) on a random subset of every tensor, at weights perturbed
+/// by ±`spread` around the init (large enough that hinge and bounds are active). The finite differences
+/// read every term's value from one pair of runs; the analytic gradient of each
+/// term comes from its own backward with only that term on.
+fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, spread: f64) {
+    let cfg = ModelConfig { tau_td, ..tiny(variant) };
     let model = A3Model { cfg, learn_tau_td: learn_tau, threads: 1 };
     let ps = model.init(3);
-    let mut rng = StdRng::seed_from_u64(17 + t as u64);
+    let mut rng = StdRng::seed_from_u64(17);
     // Non-zero biases and perturbed gains, so no path is degenerate at the check point.
-    let w: Vec<Vec<f64>> = ps.values.iter().map(|v| v.iter().map(|&x| x as f64 + rng.gen_range(-0.3..0.3)).collect()).collect();
+    let w: Vec<Vec<f64>> = ps.values.iter().map(|v| v.iter().map(|&x| x as f64 + rng.gen_range(-spread..spread)).collect()).collect();
     let eps = model::synthetic_episodes(8, 4, 2, 5);
     let batch = Batch { episodes: eps.iter().collect(), bounds: compute_bounds(&eps) };
     let data = BatchData::<f64>::from_batch(&cfg, &batch);
-    let mut weights = [0.0; N_TERMS];
-    weights[t] = 1.0;
-    let opts = RunOpts { weights, sigma2: 0.1, learn_tau_td: learn_tau, joint_noise: 0.05, image_noise: 0.02, noise_seed: 9 };
-    let mut g: Vec<Vec<f64>> = w.iter().map(|v| vec![0.0; v.len()]).collect();
-    let out = model.run(&ps.names, &w, Some(&mut g), &data, &opts, None, Par::Seq);
-    assert!(out.terms[t] > 0.0, "{variant:?} term {t}: the term is zero, the check would be vacuous");
-    let loss = |w: &[Vec<f64>]| model.run(&ps.names, w, None, &data, &opts, None, Par::Seq).total;
+    let opts = |weights| RunOpts { weights, sigma2: 0.1, learn_tau_td: learn_tau, joint_noise: 0.05, image_noise: 0.02, noise_seed: 9 };
+    let grads: Vec<Vec<Vec<f64>>> = terms
+        .iter()
+        .map(|&t| {
+            let mut weights = [0.0; N_TERMS];
+            weights[t] = 1.0;
+            let mut g: Vec<Vec<f64>> = w.iter().map(|v| vec![0.0; v.len()]).collect();
+            let out = model.run(&ps.names, &w, Some(&mut g), &data, &opts(weights), None, Par::Seq);
+            assert!(out.terms[t] > 0.0, "{variant:?} term {t}: the term is zero, the check would be vacuous");
+            g
+        })
+        .collect();
+    let all_on = opts([1.0; N_TERMS]);
+    let values = |w: &[Vec<f64>]| model.run(&ps.names, w, None, &data, &all_on, None, Par::Seq).terms;
     let h = 1e-6;
-    let mut checked_nonzero = 0;
+    let mut nonzero = vec![0usize; terms.len()];
     let mut failures = Vec::new();
     for (pi, name) in ps.names.iter().enumerate() {
         let n = w[pi].len();
-        let picks: Vec<usize> = (0..3.min(n)).map(|_| rng.gen_range(0..n)).collect();
-        for &i in &picks {
+        for _ in 0..2.min(n) {
+            let i = rng.gen_range(0..n);
             let mut wp = w.clone();
             wp[pi][i] += h;
             let mut wm = w.clone();
             wm[pi][i] -= h;
-            let num = (loss(&wp) - loss(&wm)) / (2.0 * h);
-            let a = g[pi][i];
-            let err = (a - num).abs() / (1e-7 + a.abs().max(num.abs()));
-            if !((a - num).abs() < 1e-8 || err < 1e-3) {
-                failures.push(format!("{name}[{i}]: analytic {a:e} vs numeric {num:e}"));
-            }
-            if num.abs() > 1e-8 {
-                checked_nonzero += 1;
+            let (vp, vm) = (values(&wp), values(&wm));
+            for (k, &t) in terms.iter().enumerate() {
+                let num = (vp[t] - vm[t]) / (2.0 * h);
+                let a = grads[k][pi][i];
+                let err = (a - num).abs() / (1e-7 + a.abs().max(num.abs()));
+                if !((a - num).abs() < 1e-8 || err < 1e-3) {
+                    failures.push(format!("term {t} {name}[{i}]: analytic {a:e} vs numeric {num:e}"));
+                }
+                if num.abs() > 1e-8 {
+                    nonzero[k] += 1;
+                }
             }
         }
     }
-    assert!(failures.is_empty(), "{variant:?} term {t}: gradient mismatches:\n{}", failures.join("\n"));
-    assert!(checked_nonzero > 5, "{variant:?} term {t}: only {checked_nonzero} non-zero gradient entries checked");
+    assert!(failures.is_empty(), "{variant:?}: gradient mismatches:\n{}", failures.join("\n"));
+    for (k, &t) in terms.iter().enumerate() {
+        assert!(nonzero[k] > 5, "{variant:?} term {t}: only {} non-zero gradient entries checked", nonzero[k]);
+    }
 }
 
 const ALL_TERMS: [usize; N_TERMS] = [
@@ -432,30 +448,30 @@ const ALL_TERMS: [usize; N_TERMS] = [
 
 #[test]
 fn a3rnn_model_gradient_matches_finite_differences_for_every_loss_term() {
-    for t in ALL_TERMS {
-        model_check(Variant::A3rnn, t, false);
-    }
+    // A low τ_TD makes the TD points jump more than the hinge's 10% margin.
+    model_check(Variant::A3rnn, &ALL_TERMS[..6], false, 0.3, 0.3);
+    model_check(Variant::A3rnn, &[term::REG_BOUNDS], false, 0.3, 1.0);
+    model_check(Variant::A3rnn, &[term::REG_MOVE], false, 0.02, 1.0);
 }
 
 #[test]
 fn a3rnn_learned_td_temperature_gradient_matches_finite_differences() {
-    model_check(Variant::A3rnn, term::BODY, true);
-    model_check(Variant::A3rnn, term::FOV_ENC, true);
+    model_check(Variant::A3rnn, &[term::BODY, term::FOV_ENC], true, 0.3, 0.3);
 }
 
 #[test]
 fn a2rnn_model_gradient_matches_finite_differences_for_every_loss_term() {
     // A²RNN has no BU branch: no foveal consistency term.
-    for t in ALL_TERMS.into_iter().filter(|&t| t != term::REG_FOV) {
-        model_check(Variant::A2rnn, t, false);
-    }
+    let terms: Vec<usize> = ALL_TERMS.into_iter().filter(|&t| t != term::REG_FOV && t != term::REG_MOVE).collect();
+    model_check(Variant::A2rnn, &terms, false, 0.3, 0.3);
+    model_check(Variant::A2rnn, &[term::REG_MOVE], false, 0.02, 1.0);
 }
 
 #[test]
 fn v4_mlp_fusion_model_gradient_matches_finite_differences_for_every_loss_term() {
-    for t in ALL_TERMS {
-        model_check(Variant::V4, t, false);
-    }
+    model_check(Variant::V4, &ALL_TERMS[..6], false, 0.3, 0.3);
+    model_check(Variant::V4, &[term::REG_BOUNDS], false, 0.3, 1.0);
+    model_check(Variant::V4, &[term::REG_MOVE], false, 0.02, 1.0);
 }
 
 #[test]

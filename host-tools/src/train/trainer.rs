@@ -788,6 +788,10 @@ pub(crate) mod tests {
         let out = train(&model, &data, &cfg, &o).unwrap();
         let first = out.rows[0].loss;
         let last = out.rows.last().unwrap().loss;
+        eprintln!(
+            "tiny A3RNN, 30 epochs: total {:.4} → {:.4}, body {:.4} → {:.4}",
+            first.total, last.total, first.body, last.body
+        );
         assert!(
             last.total < 0.7 * first.total,
             "total {} → {}",

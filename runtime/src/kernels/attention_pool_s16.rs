@@ -15,6 +15,10 @@ use crate::config::cap;
 use crate::fixed::{requant_to_i16, round_shift_i64, sat_i32, Requant};
 use nalgebra::ComplexField;
 
+/// Largest map mass `Σm` [`bu_pool_s16`] accepts (`Σm·128 < 2^31`); a softmax
+/// map has `Σm = 2^15 ± h·w/2`.
+pub const MAX_MAP_MASS: i32 = 1 << 23;
+
 /// Host side: the Requant of [`bu_pool_s16`] for features of scale `s_f` and
 /// output tokens of scale `s_tok`: `s_f / (2^15 · s_tok)`.
 pub fn bu_pool_requant(s_f: f64, s_tok: f64) -> Option<Requant> {
@@ -37,6 +41,8 @@ pub fn td_requant(s_q: f64, s_f: f64, d: usize, tau: f64) -> Option<Requant> {
 /// BU pooling: `q[n] = Σ_hw m[n,hw]·(f[hw,:] − zp_f) / Σ_hw m[n,hw]`, requantized
 /// by `rq` ([`bu_pool_requant`]) into int16 tokens `[n_maps, d]`. `feat` has
 /// shape `h × w × d` (HWC; `shape.c = d`), `maps` is `n_maps × h·w` (CHW).
+/// A map whose mass is outside `(0, MAX_MAP_MASS)` — not a softmax output —
+/// gives a zero token.
 ///
 /// Dividing by the map's actual mass `Σm` (≈ 2^15) rather than by 2^15 keeps
 /// the Q15 map's rounding (up to ±0.5 LSB per position, i.e. up to ±HW/2 LSB
@@ -68,7 +74,9 @@ pub fn bu_pool_s16(
         .take(n_maps)
     {
         let msum: i32 = map.iter().map(|&m| m as i32).sum();
-        if msum <= 0 {
+        // A softmax map has Σm ≈ 2^15; the bound keeps Σm·f inside i32.
+        // Maps outside it (not softmax outputs) give zero tokens, not garbage.
+        if msum <= 0 || msum >= MAX_MAP_MASS {
             tok.fill(0);
             continue;
         }
@@ -290,7 +298,7 @@ mod tests {
     }
 
     #[test]
-    fn bu_pool_of_an_empty_map_gives_zero_tokens() {
+    fn bu_pool_of_an_empty_or_overweight_map_gives_zero_tokens() {
         let maps = [0i16; 16];
         let feat = [7i8; 16 * 4];
         let mut out = [1i16; 4];
@@ -298,6 +306,17 @@ mod tests {
         let rq = Requant::from_f64(1.0).unwrap();
         bu_pool_s16(&maps, 1, &feat, shape, 0, rq, &mut out);
         assert_eq!(out, [0; 4]);
+        // 2^10 positions of 2^15 − 1: Σm ≥ 2^23 would overflow Σm·f in i32.
+        let shape = MapShape { h: 32, w: 32, c: 1 };
+        let heavy = std::vec![i16::MAX; 1024];
+        let mut out = [1i16; 1];
+        bu_pool_s16(&heavy, 1, &[100i8; 1024], shape, 0, rq, &mut out);
+        assert_eq!(out, [0]);
+        // The same map scaled to a softmax's mass pools to the feature value.
+        let light = std::vec![32i16; 1024];
+        let rq = bu_pool_requant(1.0, 1.0).unwrap();
+        bu_pool_s16(&light, 1, &[100i8; 1024], shape, 0, rq, &mut out);
+        assert_eq!(out, [100]);
     }
 
     /// f64 TD scores as real logits for query `q` (integers exact).

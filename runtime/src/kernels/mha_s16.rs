@@ -11,7 +11,7 @@
 //! # Arithmetic
 //! - scores: exact i64 dot products (int16·int16 over `hd` terms can exceed
 //!   i32); the difference to the row maximum is rounded down by
-//!   [`SCORE_SHIFT`] bits (fine: one unit is then `2^6·s_q·s_k/√hd`, ~1e−6 of
+//!   [`SCORE_SHIFT`] bits (fine: one unit is then `2^6·s_q·s_k/√hd`, ~2e−7 of
 //!   the exponent for tokens near ±4) so it fits the i32 a [`Requant`] takes,
 //!   and enters the exponent domain of [`super::softmax_s16`].
 //! - weights: Q0.31 (`round(e_j/S · 2^31)`, one [`Normalizer`] per row), not

@@ -222,7 +222,9 @@ pub(crate) mod tests {
     const MAP_BOUND_LSB: f64 = 0.5 + 1.0 / 64.0;
 
     /// Run fixed vs f64 on one map; return (worst point error, worst map LSB error).
-    fn check(f: &[i8], h: usize, w: usize, c: usize, s_in: f64, tau: f64) -> (f64, f64) {
+    /// Also returns the smallest and largest peak probability seen, so the
+    /// test can show it covered near-uniform and near-one-hot maps.
+    fn check(f: &[i8], h: usize, w: usize, c: usize, s_in: f64, tau: f64) -> (f64, f64, f64, f64) {
         let rq = spatial_requant(s_in, tau).unwrap();
         let n = h * w;
         let mut exps = std::vec![0u32; n];
@@ -230,9 +232,12 @@ pub(crate) mod tests {
         let mut pts = std::vec![PointQ15::default(); c];
         spatial_softmax_s16(f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts);
         let (mut wp, mut wm) = (0.0f64, 0.0f64);
+        let (mut pmin, mut pmax) = (1.0f64, 0.0f64);
         for ch in 0..c {
             let logits: Vec<f64> = (0..n).map(|i| f[i * c + ch] as f64 * s_in / tau).collect();
             let (m, x, y) = reference_map(h, w, &logits);
+            let peak = m.iter().cloned().fold(0.0, f64::max);
+            (pmin, pmax) = (pmin.min(peak), pmax.max(peak));
             wp = wp.max((pts[ch].x as f64 / 32767.0 - x).abs());
             wp = wp.max((pts[ch].y as f64 / 32767.0 - y).abs());
             for i in 0..n {
@@ -240,7 +245,7 @@ pub(crate) mod tests {
                 wm = wm.max((maps[ch * n + i] as f64 - want).abs());
             }
         }
-        (wp, wm)
+        (wp, wm, pmin, pmax)
     }
 
     #[test]
@@ -248,13 +253,15 @@ pub(crate) mod tests {
         let mut rng = SmallRng::seed_from_u64(21);
         let (h, w, c) = (32, 32, 4);
         let mut worst = (0.0f64, 0.0f64);
+        let mut peaks = (1.0f64, 0.0f64);
         for &tau in &[1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0] {
             for kind in 0..3u8 {
                 for _ in 0..3 {
                     let f = make_map(&mut rng, h, w, c, kind);
                     let s_in = 10f64.powf(rng.gen_range(-2.7..-1.0));
-                    let (wp, wm) = check(&f, h, w, c, s_in, tau);
+                    let (wp, wm, pmin, pmax) = check(&f, h, w, c, s_in, tau);
                     worst = (worst.0.max(wp), worst.1.max(wm));
+                    peaks = (peaks.0.min(pmin), peaks.1.max(pmax));
                     assert!(wp <= POINT_BOUND, "tau={tau} kind={kind} point err {wp:e}");
                     assert!(
                         wm <= MAP_BOUND_LSB,
@@ -264,10 +271,15 @@ pub(crate) mod tests {
             }
         }
         std::eprintln!(
-            "spatial softmax worst point err {:e}, map err {} LSB",
+            "spatial softmax worst point err {:e}, map err {} LSB, peak p in [{:e}, {}]",
             worst.0,
-            worst.1
+            worst.1,
+            peaks.0,
+            peaks.1
         );
+        // The sweep covered both regimes: a near-uniform map (peak < 4/1024)
+        // and a near-one-hot one (peak > 0.99).
+        assert!(peaks.0 < 4.0 / 1024.0 && peaks.1 > 0.99, "peaks {peaks:?}");
     }
 
     #[test]

@@ -158,11 +158,14 @@ pub struct ConvWs<S> {
 }
 
 impl<S: Scalar> ConvWs<S> {
-    fn fit(&mut self, g: &ConvGeom) {
+    fn fit(&mut self, g: &ConvGeom, nf: usize) {
         let n = g.kkc() * g.cout;
         self.wk.resize(n, S::zero());
         self.dwk.resize(n, S::zero());
-        self.cols.resize(g.chunk() * g.ho * g.wo * g.kkc(), S::zero());
+        let c = g.chunk().min(nf) * g.ho * g.wo * g.kkc();
+        if self.cols.len() < c {
+            self.cols.resize(c, S::zero());
+        }
     }
 }
 
@@ -178,7 +181,7 @@ pub fn forward<S: Scalar>(
     ws: &mut ConvWs<S>,
     par: Par,
 ) {
-    ws.fit(g);
+    ws.fit(g, nf);
     pack_weight(g, w, &mut ws.wk);
     let (rows_f, kkc) = (g.ho * g.wo, g.kkc());
     let mut f0 = 0;
@@ -207,7 +210,7 @@ pub fn backward<S: Scalar>(
     ws: &mut ConvWs<S>,
     par: Par,
 ) {
-    ws.fit(g);
+    ws.fit(g, nf);
     pack_weight(g, w, &mut ws.wk);
     ws.dwk.iter_mut().for_each(|v| *v = S::zero());
     let (rows_f, kkc) = (g.ho * g.wo, g.kkc());

@@ -54,11 +54,14 @@ pub struct ConvTWs<S> {
 }
 
 impl<S: Scalar> ConvTWs<S> {
-    fn fit(&mut self, g: &ConvTGeom) {
+    fn fit(&mut self, g: &ConvTGeom, nf: usize) {
         let n = g.cin() * g.kkco();
         self.wt.resize(n, S::zero());
         self.dwt.resize(n, S::zero());
-        self.cols.resize(g.conv.chunk() * g.conv.ho * g.conv.wo * g.kkco(), S::zero());
+        let c = g.conv.chunk().min(nf) * g.conv.ho * g.conv.wo * g.kkco();
+        if self.cols.len() < c {
+            self.cols.resize(c, S::zero());
+        }
     }
 }
 
@@ -101,7 +104,7 @@ pub fn forward<S: Scalar>(
     ws: &mut ConvTWs<S>,
     par: Par,
 ) {
-    ws.fit(g);
+    ws.fit(g, nf);
     pack(g, w, &mut ws.wt);
     let rows_f = g.conv.ho * g.conv.wo;
     y[..nf * g.out_len()].iter_mut().for_each(|v| *v = S::zero());
@@ -132,7 +135,7 @@ pub fn backward<S: Scalar>(
     ws: &mut ConvTWs<S>,
     par: Par,
 ) {
-    ws.fit(g);
+    ws.fit(g, nf);
     pack(g, w, &mut ws.wt);
     ws.dwt.iter_mut().for_each(|v| *v = S::zero());
     let rows_f = g.conv.ho * g.conv.wo;
