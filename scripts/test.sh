@@ -14,6 +14,7 @@ echo "== cargo test"
 cargo test --workspace
 echo "== runtime for Cortex-M7 (own invocation, so host features cannot leak in)"
 cargo build -p a3rnn-runtime --target thumbv7em-none-eabihf --release
+cargo build -p a3rnn-firmware-sim --lib --target thumbv7em-none-eabihf --release
 bash scripts/check-no-std.sh
 echo "== docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps

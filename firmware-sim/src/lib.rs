@@ -1,2 +1,118 @@
-//! The a3rnn controller as firmware. Filled in by the firmware issue.
+//! The a3rnn controller as firmware.
+//!
+//! This crate is the firmware's logic, `no_std` so the same code runs as a host
+//! process and on a Cortex-M7. Today it owns the boot path: find the model blob
+//! in the flash image, validate it once with the runtime's checked parser, and
+//! either come up ready or refuse with the reason. A refused blob is never
+//! half-run: the controller stays in [`Mode::Safe`] and holds a safe command.
 #![no_std]
+#![deny(missing_docs)]
+#![forbid(unsafe_code)]
+
+use a3rnn_runtime::blob::{Blob, BlobError};
+use a3rnn_runtime::config::ModelConfig;
+use core::fmt;
+
+/// Why the firmware refused to come up.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BootError {
+    /// The flash partition holds no bytes at all (nothing was flashed).
+    EmptyFlash,
+    /// The blob in flash failed validation; the runtime says why.
+    Blob(BlobError),
+}
+
+impl fmt::Display for BootError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BootError::EmptyFlash => write!(f, "flash is empty: flash a model blob first"),
+            BootError::Blob(e) => write!(f, "model blob refused at boot: {e}"),
+        }
+    }
+}
+
+/// The controller's operating mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Blob validated; the controller may step.
+    Ready,
+    /// No valid blob: hold the safe command, never run the model.
+    Safe,
+}
+
+/// What boot found, for the boot log line.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BootReport {
+    /// Bytes of the validated blob.
+    pub blob_len: usize,
+    /// CRC-32 stored in (and verified over) the blob.
+    pub crc: u32,
+    /// Number of tensors in the blob's table.
+    pub tensors: usize,
+    /// The model configuration the blob carries.
+    pub config: ModelConfig,
+}
+
+/// A booted controller: the validated blob, read in place from flash.
+#[derive(Debug)]
+pub struct Controller<'flash> {
+    blob: Blob<'flash>,
+}
+
+impl<'flash> Controller<'flash> {
+    /// Boot from a flash partition whose first byte is the blob's first byte.
+    /// Bytes after the blob (erased flash) are ignored.
+    pub fn boot(flash: &'flash [u8]) -> Result<Controller<'flash>, BootError> {
+        if flash.is_empty() {
+            return Err(BootError::EmptyFlash);
+        }
+        let blob = Blob::parse(flash).map_err(BootError::Blob)?;
+        Ok(Controller { blob })
+    }
+
+    /// What boot validated.
+    pub fn report(&self) -> BootReport {
+        BootReport {
+            blob_len: self.blob.total_len(),
+            crc: self.blob.crc(),
+            tensors: self.blob.tensor_count(),
+            config: *self.blob.config(),
+        }
+    }
+
+    /// The validated blob.
+    pub fn blob(&self) -> &Blob<'flash> {
+        &self.blob
+    }
+}
+
+/// Boot, turning a refusal into [`Mode::Safe`] with its reason (never a panic).
+pub fn boot_or_safe(flash: &[u8]) -> (Mode, Result<Controller<'_>, BootError>) {
+    match Controller::boot(flash) {
+        Ok(c) => (Mode::Ready, Ok(c)),
+        Err(e) => (Mode::Safe, Err(e)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_flash_is_refused_with_its_reason() {
+        let (mode, r) = boot_or_safe(&[]);
+        assert_eq!(mode, Mode::Safe);
+        assert_eq!(r.unwrap_err(), BootError::EmptyFlash);
+    }
+
+    #[test]
+    fn erased_flash_is_refused_by_the_blob_parser() {
+        // Erased NOR flash reads 0xFF; aligned so only the content is judged.
+        #[repr(align(16))]
+        struct Aligned([u8; 256]);
+        let flash = Aligned([0xFF; 256]);
+        let (mode, r) = boot_or_safe(&flash.0);
+        assert_eq!(mode, Mode::Safe);
+        assert!(matches!(r, Err(BootError::Blob(_))));
+    }
+}

@@ -175,8 +175,7 @@ impl AlignedBlob {
 /// pseudo-random values: i8 matrices, i16 recurrent matrices, i32 vectors and
 /// one per-channel requantization pair. For tests of the writer, `a3 inspect`
 /// and the firmware's boot path; it is not a trained model.
-#[cfg(test)]
-pub(crate) fn synthetic_spec(config: ModelConfig, seed: u64) -> BlobSpec {
+pub fn synthetic_spec(config: ModelConfig, seed: u64) -> BlobSpec {
     use a3rnn_runtime::blob::{Act, DType};
     use a3rnn_runtime::config::cap;
     use a3rnn_runtime::fixed::Requant;

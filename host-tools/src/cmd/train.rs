@@ -52,10 +52,10 @@ pub struct TrainArgs {
     /// Joint input noise std, as a fraction of the normalised range.
     #[arg(long, default_value_t = 0.1)]
     pub joint_noise: f32,
-    /// Image input noise std, in [0,1] pixel units.
+    /// Image input noise std, in `[0, 1]` pixel units.
     #[arg(long, default_value_t = 0.0)]
     pub image_noise: f32,
-    /// σ² of the peripheral heatmaps, [0,1] units.
+    /// σ² of the peripheral heatmaps, in `[0, 1]` units.
     #[arg(long, default_value_t = 0.1)]
     pub heatmap_sigma2: f32,
     /// Write the checkpoint every N epochs (always at the end too); 0 = end only.

@@ -62,9 +62,9 @@ pub struct TrainConfig {
     pub beta: f32,
     /// Joint input noise, as a fraction of the normalised range (std of N(0, ·)).
     pub joint_noise: f32,
-    /// Image input noise std, in [0,1] pixel units.
+    /// Image input noise std, in `[0,1]` pixel units.
     pub image_noise: f32,
-    /// σ² of the peripheral heatmaps, in [0,1] units.
+    /// σ² of the peripheral heatmaps, in `[0,1]` units.
     pub heatmap_sigma2: f32,
     /// Learn log τ_TD (named option; off = the paper's fixed temperature).
     pub learn_tau_td: bool,

@@ -323,11 +323,11 @@ fn heatmap_backward_matches_finite_differences() {
     let s2 = 0.05;
     let fwd = |p: &[f64]| {
         let mut o = vec![0.0; h * w];
-        heatmap::forward(p, h, w, s2, &mut o);
+        heatmap::forward(p, h, w, s2, &mut o, &mut Default::default());
         dot(&o, &r)
     };
     let mut dp = vec![0.0; 6];
-    heatmap::backward(&pts, h, w, s2, &r, &mut dp);
+    heatmap::backward(&pts, h, w, s2, &r, &mut dp, &mut Default::default());
     assert_grad("heatmap.pts", &pts, &dp, &fwd);
 }
 

@@ -750,13 +750,14 @@ impl A3Model {
         let gfov2 = ConvGeom::new(FOV_IMG, FOV_IMG, REC_CH, 3, 3, 1, 1);
         let mut ctws: ConvTWs<S> = ConvTWs::default();
         let sigma2 = S::from_f64(opts.sigma2);
+        let mut hws = heatmap::HeatWs::default();
         let (heat_pts, heat_w) = if bu { (&phbu, 2 * nbu) } else { (&phtd, 2 * ntd) };
         let (mut heat, mut masked, mut pd1, mut pd2) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         if per_on {
             heat = zeros::<S>(nr * hw);
             masked = zeros::<S>(nr * hw * d);
             for f in 0..nr {
-                heatmap::forward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &mut heat[f * hw..(f + 1) * hw]);
+                heatmap::forward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &mut heat[f * hw..(f + 1) * hw], &mut hws);
                 for q in 0..hw {
                     let hv = heat[f * hw + q];
                     let o = (f * hw + q) * d;
@@ -923,7 +924,7 @@ impl A3Model {
                     }
                     dheat[q] = s;
                 }
-                heatmap::backward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &dheat, &mut dheat_pts[f * heat_w..(f + 1) * heat_w]);
+                heatmap::backward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &dheat, &mut dheat_pts[f * heat_w..(f + 1) * heat_w], &mut hws);
             }
         }
         // Foveal decoder, both sides.

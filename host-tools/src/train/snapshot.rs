@@ -4,8 +4,8 @@
 //! of the training set, tick by tick with its state carried, fed the recorded
 //! joints (open loop). For a few fixed frames it writes one PNG (Fig. 4
 //! style): the input image upscaled, the BU attention maps as a heat overlay,
-//! TD points as coloured circles, BU points as white dots and the ground-truth
-//! cube pixel as a green cross; plus the points as JSON. Over the whole
+//! TD points as coloured circles, BU points as yellow dots and the ground-truth
+//! cube pixel as a black cross; plus the points as JSON. Over the whole
 //! episode it averages `query_bu_cos` (Fig. 3) into `query_bu_cos.csv` and
 //! plots it.
 use super::api::{ParamStore, Trainable};
@@ -62,8 +62,12 @@ struct FramePoints {
     cube_px: [f32; 2],
 }
 
+/// Colour of the BU dots.
+const BU_COLOUR: [u8; 3] = [255, 220, 0];
+/// Colour of the ground-truth cube cross.
+const CUBE_COLOUR: [u8; 3] = [0, 0, 0];
 /// Colours of the TD circles, one per query (cycled).
-const TD_COLOURS: [[u8; 3]; 4] = [[0, 160, 255], [255, 0, 200], [0, 255, 120], [255, 255, 255]];
+const TD_COLOURS: [[u8; 3]; 4] = [[0, 160, 255], [255, 0, 200], [0, 200, 60], [255, 128, 0]];
 
 /// Point `(x, y)` in the `[0,1]` feature convention → upscaled pixel centre.
 fn to_canvas(p: [f32; 2]) -> (f32, f32) {
@@ -150,13 +154,13 @@ pub fn render_frame(
         }
     }
     for p in bu {
-        dot(&mut img, to_canvas(*p), 3.0, [255, 255, 255]);
+        dot(&mut img, to_canvas(*p), 3.0, BU_COLOUR);
     }
     let cube = (
         (cube_px[0] + 0.5) * SCALE as f32,
         (cube_px[1] + 0.5) * SCALE as f32,
     );
-    cross(&mut img, cube, 5, [0, 255, 0]);
+    cross(&mut img, cube, 5, CUBE_COLOUR);
     for (k, p) in td.iter().enumerate() {
         ring(
             &mut img,

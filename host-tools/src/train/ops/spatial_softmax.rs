@@ -24,27 +24,45 @@ pub struct Scores {
     pub ps: usize,
 }
 
+/// Exponent floor: `exp` below it underflows toward subnormals (slow, and
+/// irrelevant next to the map's maximum of 1).
+const EXP_FLOOR: f64 = -80.0;
+
 /// `a[r] = softmax_p(scale · x[r, p])` and `pt[r] = Σ_p a[r,p]·(x_p, y_p)`.
 pub fn forward<S: Scalar>(v: &Scores, x: &[S], scale: S, a: &mut [S], pt: &mut [S]) {
     let hw = v.h * v.w;
+    let floor = S::from_f64(EXP_FLOOR);
+    let xs: Vec<S> = (0..v.w).map(|c| S::from_f64(pos_f32(c, v.w) as f64)).collect();
+    let ys: Vec<S> = (0..v.h).map(|r| S::from_f64(pos_f32(r, v.h) as f64)).collect();
     for r in 0..v.rows {
         let ar = &mut a[r * hw..(r + 1) * hw];
         let mut m = S::from_f64(f64::NEG_INFINITY);
-        for p in 0..hw {
-            ar[p] = scale * x[r * v.rs + p * v.ps];
-            m = m.max(ar[p]);
+        if v.ps == 1 {
+            for (e, &s) in ar.iter_mut().zip(&x[r * v.rs..r * v.rs + hw]) {
+                *e = scale * s;
+                m = m.max(*e);
+            }
+        } else {
+            for (p, e) in ar.iter_mut().enumerate() {
+                *e = scale * x[r * v.rs + p * v.ps];
+                m = m.max(*e);
+            }
         }
         let mut s = S::zero();
         for e in ar.iter_mut() {
-            *e = (*e - m).exp();
+            *e = (*e - m).max(floor).exp();
             s += *e;
         }
         let inv = S::one() / s;
         let (mut px, mut py) = (S::zero(), S::zero());
-        for (p, e) in ar.iter_mut().enumerate() {
-            *e *= inv;
-            px += *e * S::from_f64(pos_f32(p % v.w, v.w) as f64);
-            py += *e * S::from_f64(pos_f32(p / v.w, v.h) as f64);
+        for (yr, row) in ar.chunks_exact_mut(v.w).enumerate() {
+            let mut rs = S::zero();
+            for (e, &xc) in row.iter_mut().zip(&xs) {
+                *e *= inv;
+                px += *e * xc;
+                rs += *e;
+            }
+            py += rs * ys[yr];
         }
         pt[2 * r] = px;
         pt[2 * r + 1] = py;
@@ -66,13 +84,15 @@ pub fn backward<S: Scalar>(
     tmp: &mut [S],
 ) -> S {
     let hw = v.h * v.w;
+    let xs: Vec<S> = (0..v.w).map(|c| S::from_f64(pos_f32(c, v.w) as f64)).collect();
+    let ys: Vec<S> = (0..v.h).map(|r| S::from_f64(pos_f32(r, v.h) as f64)).collect();
     let mut dscale = S::zero();
     for r in 0..v.rows {
         let ar = &a[r * hw..(r + 1) * hw];
         let (gx, gy) = (dpt[2 * r], dpt[2 * r + 1]);
         let mut dot = S::zero();
         for p in 0..hw {
-            let mut g = gx * S::from_f64(pos_f32(p % v.w, v.w) as f64) + gy * S::from_f64(pos_f32(p / v.w, v.h) as f64);
+            let mut g = gx * xs[p % v.w] + gy * ys[p / v.w];
             if let Some(da) = da {
                 g += da[r * hw + p];
             }

@@ -1,0 +1,106 @@
+//! `a3 eval`'s closed loop on the real simulator, driven by an oracle "model"
+//! that predicts a recorded demonstration's commands: the loop must feed the
+//! model exactly what the dataset records (joints, smoothed gripper), and the
+//! commands it issues must lift the cube like the demonstration did.
+//! Needs the venv (`bash scripts/setup.sh`, which `scripts/test.sh` runs first).
+use a3rnn_host_tools::cmd::eval::run_episode;
+use a3rnn_host_tools::demo::{self, DemoSpec};
+use a3rnn_host_tools::plant::{self, venv};
+use a3rnn_host_tools::train::api::{
+    AttnMetrics, Batch, LossTerms, ParamStore, TickView, TrainConfig, Trainable,
+};
+use a3rnn_runtime::config::{cap, JointBounds};
+use std::cell::RefCell;
+
+/// Predicts, at tick t, the demonstration's command of tick t, and records
+/// the (de-normalised) inputs it was given.
+struct Oracle {
+    commands: Vec<[f32; cap::JOINTS]>,
+    bounds: JointBounds,
+    inputs: RefCell<Vec<[f32; cap::JOINTS]>>,
+}
+
+impl Trainable for Oracle {
+    fn init(&self, _: u64) -> ParamStore {
+        ParamStore::default()
+    }
+    fn forward_backward(
+        &self,
+        _: &mut ParamStore,
+        _: &Batch,
+        _: &TrainConfig,
+        _: u64,
+    ) -> (LossTerms, AttnMetrics) {
+        (LossTerms::default(), AttnMetrics::default())
+    }
+    type State = usize;
+    fn zero_state(&self) -> usize {
+        0
+    }
+    fn step(&self, _: &ParamStore, t: &mut usize, image: &[u8], joints: &[f32]) -> TickView {
+        assert_eq!(image.len(), 64 * 64 * 3);
+        let mut j = [0.0; cap::JOINTS];
+        j.copy_from_slice(joints);
+        self.inputs.borrow_mut().push(self.bounds.denormalize(&j));
+        let next = self.bounds.normalize(&self.commands[*t]);
+        *t += 1;
+        TickView {
+            joints_next: next.to_vec(),
+            ..Default::default()
+        }
+    }
+}
+
+#[test]
+fn eval_loop_feeds_the_recorded_inputs_and_an_oracle_lifts_the_cube() {
+    assert!(
+        venv::venv_ready(&venv::venv_dir()),
+        "the simulator venv is missing — run `bash scripts/setup.sh`"
+    );
+    let mut p = plant::start().expect("the plant starts");
+    let spec = DemoSpec::new(2, [0.0, 0.1], 77);
+    let shown = demo::demonstrate(&mut p, &spec, true).unwrap();
+    assert!(shown.lifted(), "the demonstration lifts the cube");
+    let ep = shown.to_episode().unwrap();
+
+    let oracle = Oracle {
+        commands: ep.targets.clone(),
+        // Wide bounds, so normalising is a plain affine map on every dimension.
+        bounds: JointBounds {
+            min: [-4.0; cap::JOINTS],
+            max: [4.0; cap::JOINTS],
+        },
+        inputs: RefCell::new(Vec::new()),
+    };
+    let lifted = run_episode(
+        &oracle,
+        &ParamStore::default(),
+        &oracle.bounds,
+        &mut p,
+        spec.cube_xy,
+        spec.seed,
+        demo::TICKS,
+        demo::STEPS_PER_TICK,
+    )
+    .unwrap();
+    p.close().unwrap();
+
+    let t = lifted.expect("the oracle's commands lift the cube in closed loop");
+    assert!(
+        t > spec.plan.close_at,
+        "lifted at tick {t}, before the gripper even closed (tick {})",
+        spec.plan.close_at
+    );
+    let inputs = oracle.inputs.borrow();
+    assert_eq!(inputs.len(), t, "one model step per tick until the lift");
+    for (t, (got, want)) in inputs.iter().zip(&ep.joints).enumerate() {
+        for k in 0..cap::JOINTS {
+            assert!(
+                (got[k] - want[k]).abs() < 1e-3,
+                "tick {t} input {k}: loop fed {} , the dataset records {}",
+                got[k],
+                want[k]
+            );
+        }
+    }
+}
