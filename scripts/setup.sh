@@ -11,7 +11,8 @@ if ! rustup target list --installed | grep -q '^thumbv7em-none-eabihf$'; then
     rustup target add thumbv7em-none-eabihf
 fi
 
-APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm"
+# GL for the simulator; QEMU for the Cortex-M7 firmware; fontconfig/freetype + a font for plot text.
+APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm pkg-config libfontconfig-dev libfreetype-dev fonts-dejavu-core"
 missing=""
 for p in $APT_PKGS; do
     dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"

@@ -3,6 +3,9 @@
 //! - [`blob_writer`]: builds model blobs (format v1) on the runtime's own types.
 //! - [`cli`]: the `a3` subcommands.
 //! - [`cmd`]: one module per subcommand (`inspect`, …).
+//! - [`plant`]: the simulator bridge (robosuite Lift in a Python process, plant protocol v1).
+//! - [`demo`]: the scripted demonstrator and its replay.
+//! - [`dataset`]: episodes, normalisation bounds, `demos.mcap` read/write.
 pub mod blob_writer;
 pub mod cli;
 pub mod cmd;

@@ -112,18 +112,23 @@ pub fn missing_gl_packages() -> Vec<&'static str> {
     else {
         return Vec::new();
     };
-    let listing = String::from_utf8_lossy(&out.stdout);
-    let mut missing: Vec<&str> = GL_LIBS
-        .iter()
-        .filter(|(lib, _)| !listing.contains(lib))
-        .map(|(_, pkg)| *pkg)
-        .collect();
     let dri = [
         "/usr/lib/x86_64-linux-gnu/dri",
         "/usr/lib/aarch64-linux-gnu/dri",
         "/usr/lib/dri",
     ];
-    if !dri.iter().any(|d| Path::new(d).is_dir()) {
+    let dri_present = dri.iter().any(|d| Path::new(d).is_dir());
+    missing_from_listing(&String::from_utf8_lossy(&out.stdout), dri_present)
+}
+
+/// The packages missing from an `ldconfig -p` listing (and the Mesa DRI drivers).
+pub fn missing_from_listing(listing: &str, dri_present: bool) -> Vec<&'static str> {
+    let mut missing: Vec<&str> = GL_LIBS
+        .iter()
+        .filter(|(lib, _)| !listing.contains(lib))
+        .map(|(_, pkg)| *pkg)
+        .collect();
+    if !dri_present {
         missing.push("libgl1-mesa-dri");
     }
     missing
@@ -141,4 +146,34 @@ pub fn check_gl() -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gl_check_names_the_debian_package_of_each_missing_library() {
+        let all = "libEGL.so.1 (libc6,x86-64) => /lib/libEGL.so.1\n\
+                   libEGL_mesa.so.0 => x\nlibOSMesa.so.8 => x\nlibGL.so.1 => x\n";
+        assert!(missing_from_listing(all, true).is_empty());
+        let no_osmesa = all.replace("libOSMesa.so.8", "libfoo.so");
+        assert_eq!(missing_from_listing(&no_osmesa, true), ["libosmesa6"]);
+        assert_eq!(
+            missing_from_listing("", false),
+            [
+                "libegl1",
+                "libegl-mesa0",
+                "libosmesa6",
+                "libgl1",
+                "libgl1-mesa-dri"
+            ]
+        );
+    }
+
+    #[test]
+    fn this_machine_has_the_gl_libraries_setup_installs() {
+        // scripts/setup.sh installs them; if this fails, the error names the packages.
+        check_gl().unwrap();
+    }
 }

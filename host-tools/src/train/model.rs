@@ -13,8 +13,8 @@
 //! allocated once per batch.
 //!
 //! Choices the design page leaves to us (documented here, the one place):
-//! - Reconstruction decoders (`rec.` names): peripheral `ConvT(D_TD→16, 4, s2, p1)`
-//!   → LeakyReLU → `Conv(16→3, 3, p1)` → sigmoid (32×32 → 64×64); foveal the same
+//! - Reconstruction decoders (`rec.` names): peripheral `ConvT(D_TD→8, 4, s2, p1)`
+//!   → LeakyReLU → `Conv(8→3, 3, p1)` → sigmoid (32×32 → 64×64); foveal the same
 //!   layers on a 5×5 cut (→ 10×10). One foveal decoder serves both sides.
 //! - Foveal targets are bilinear cuts of the clean image of tick t+1 at the same
 //!   point; the loss is differentiated exactly, i.e. also through the target cut's
@@ -42,30 +42,32 @@ use rand_distr::{Distribution, Normal};
 /// Name of the learned TD log-temperature (named option, model.md §2.5).
 pub const LOG_TAU_TD: &str = "attn.log_tau_td";
 /// Channels of the reconstruction decoders' hidden layer (ours).
-pub const REC_CH: usize = 16;
+pub const REC_CH: usize = 8;
 /// Side of the foveal feature cut (model.md §4).
 pub const FOV_FEAT: usize = 5;
 /// Side of the foveal image patch (model.md §4).
 pub const FOV_IMG: usize = 10;
+/// Frames per chunk of the fused peripheral decoder.
+const PER_CHUNK: usize = 32;
 /// Largest TD movement per tick before the hinge bites (model.md §5).
 pub const MOVE_MARGIN: f64 = 0.1;
 
 /// Names of the reconstruction decoder tensors (PyTorch layouts: ConvTranspose2d
 /// `[in, out, k, k]`, Conv2d `[out, in, k, k]`).
 pub mod rec {
-    /// Peripheral transposed conv weight `[d_td, 16, 4, 4]`.
+    /// Peripheral transposed conv weight `[d_td, 8, 4, 4]`.
     pub const PER0_W: &str = "rec.per.0.weight";
-    /// `[16]`.
+    /// `[8]`.
     pub const PER0_B: &str = "rec.per.0.bias";
-    /// Peripheral output conv `[3, 16, 3, 3]`.
+    /// Peripheral output conv `[3, 8, 3, 3]`.
     pub const PER2_W: &str = "rec.per.2.weight";
     /// `[3]`.
     pub const PER2_B: &str = "rec.per.2.bias";
-    /// Foveal transposed conv weight `[d_td, 16, 4, 4]`.
+    /// Foveal transposed conv weight `[d_td, 8, 4, 4]`.
     pub const FOV0_W: &str = "rec.fov.0.weight";
-    /// `[16]`.
+    /// `[8]`.
     pub const FOV0_B: &str = "rec.fov.0.bias";
-    /// Foveal output conv `[3, 16, 3, 3]`.
+    /// Foveal output conv `[3, 8, 3, 3]`.
     pub const FOV2_W: &str = "rec.fov.2.weight";
     /// `[3]`.
     pub const FOV2_B: &str = "rec.fov.2.bias";
@@ -452,11 +454,13 @@ impl A3Model {
             fusion,
         } = dm;
         let ids = Ids::new(names);
+        let mut prof = Prof::new();
         let p = |q: Param| &w[ids.at(q)][..];
         let wt = &opts.weights;
         // Input noise (training recipe); zero in closed loop.
         let (x_in, j_in) = self.noisy_inputs(data, opts);
 
+        prof.mark("cnn_fwd");
         // ---------------- CNN over every frame ----------------
         let g1 = ConvGeom::new(img, img, 3, t1, 3, 2, 1);
         let g2 = ConvGeom::new(feat, feat, t1, t2, 3, 1, 1);
@@ -473,6 +477,7 @@ impl A3Model {
         conv2d::forward(&gtd, &a2, n, p(Param::TdHeadW), p(Param::TdHeadB), &mut ftd, &mut cws, par);
         leaky_relu(&mut ftd);
 
+        prof.mark("bu_fwd");
         // ---------------- BU maps, points, pseudo-queries ----------------
         let bu_scale = S::from_f64(1.0 / self.cfg.tau_bu as f64);
         let bu_view = Scores {
@@ -508,6 +513,7 @@ impl A3Model {
             }
         }
 
+        prof.mark("enc_fwd");
         // ---------------- Transformer encoder over every frame ----------------
         let enc_m = MhaDims {
             nb: n,
@@ -548,6 +554,7 @@ impl A3Model {
             linear::forward(&enc.lnf.y, r, &wi[2 * d * d..], &bi[2 * d..], &mut vc, par);
         }
 
+        prof.mark("loop_fwd");
         // ---------------- Recurrent loop ----------------
         let tau_td = match (opts.learn_tau_td, ids.log_tau) {
             (true, Some(i)) => w[i][0].exp(),
@@ -727,6 +734,7 @@ impl A3Model {
             lstm_step(&mut hc, 6, t, b, hs, &xs[f0 * nm * h..f1 * nm * h], p(Param::LstmSWih), p(Param::LstmSWhh), p(Param::LstmSB), &mut gs_[f0 * 4 * hs..f1 * 4 * hs]);
         }
 
+        prof.mark("heads_fwd");
         // ---------------- Heads over every tick ----------------
         let mut phtd = zeros::<S>(n * 2 * ntd);
         linear::forward(&hc[0][b * h..], n, p(Param::HeadTdW), p(Param::HeadTdB), &mut phtd, par);
@@ -737,6 +745,7 @@ impl A3Model {
         let mut jhat = zeros::<S>(n * nj);
         linear::forward(&hc[4][b * h..], n, p(Param::HeadJW), p(Param::HeadJB), &mut jhat, par);
 
+        prof.mark("rec_fwd");
         // ---------------- Reconstruction (ticks 0..T-1, targets at t+1) ----------------
         let nr = (tt - 1) * b;
         let ws = |i: usize| S::from_f64(wt[i]);
@@ -752,26 +761,78 @@ impl A3Model {
         let sigma2 = S::from_f64(opts.sigma2);
         let mut hws = heatmap::HeatWs::default();
         let (heat_pts, heat_w) = if bu { (&phbu, 2 * nbu) } else { (&phtd, 2 * ntd) };
-        let (mut heat, mut masked, mut pd1, mut pd2) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut terms = [0.0f64; N_TERMS];
+        let train = grads.is_some();
+        let mut dftd = zeros::<S>(if train { n * hw * d } else { 0 });
+        let mut dphtd = zeros::<S>(n * 2 * ntd);
+        let mut dphbu = zeros::<S>(phbu.len());
         if per_on {
-            heat = zeros::<S>(nr * hw);
-            masked = zeros::<S>(nr * hw * d);
-            for f in 0..nr {
-                heatmap::forward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &mut heat[f * hw..(f + 1) * hw], &mut hws);
-                for q in 0..hw {
-                    let hv = heat[f * hw + q];
-                    let o = (f * hw + q) * d;
-                    for c in 0..d {
-                        masked[o + c] = hv * ftd[o + c];
+            // Peripheral decoder, fused forward + loss + backward per chunk of frames:
+            // its activations are the largest of the model (64×64×16 per frame) and
+            // nothing else needs them, so they live in one chunk-sized workspace.
+            let ch = PER_CHUNK.min(nr);
+            let mut heat = zeros::<S>(ch * hw);
+            let mut masked = zeros::<S>(ch * hw * d);
+            let mut pd1 = zeros::<S>(ch * img * img * REC_CH);
+            let mut pd2 = zeros::<S>(ch * img_len);
+            let (mut dpd1, mut dmask, mut dheat) = if train { (zeros::<S>(pd1.len()), zeros::<S>(masked.len()), zeros::<S>(hw)) } else { (Vec::new(), Vec::new(), Vec::new()) };
+            let scale = S::from_f64(2.0 * wt[term::REC_PER] / (nr * img_len) as f64);
+            let mut gper = grads.as_deref_mut().map(|g| take(g, ids.per));
+            let dheat_pts = if bu { &mut dphbu } else { &mut dphtd };
+            let mut sq = 0.0f64;
+            for c0 in (0..nr).step_by(ch) {
+                let m = ch.min(nr - c0);
+                for i in 0..m {
+                    let f = c0 + i;
+                    heatmap::forward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &mut heat[i * hw..(i + 1) * hw], &mut hws);
+                    for q in 0..hw {
+                        let hv = heat[i * hw + q];
+                        let (o, oi) = ((f * hw + q) * d, (i * hw + q) * d);
+                        for c in 0..d {
+                            masked[oi + c] = hv * ftd[o + c];
+                        }
                     }
                 }
+                conv_transpose::forward(&gper0, &masked, m, &w[ids.per[0]], &w[ids.per[1]], &mut pd1, &mut ctws, par);
+                leaky_relu(&mut pd1[..m * img * img * REC_CH]);
+                conv2d::forward(&gper2, &pd1, m, &w[ids.per[2]], &w[ids.per[3]], &mut pd2, &mut cws, par);
+                let out = &mut pd2[..m * img_len];
+                sigmoid(out);
+                let tgt = &data.images[(c0 + b) * img_len..(c0 + b + m) * img_len];
+                for (o, &t) in out.iter_mut().zip(tgt) {
+                    let e = *o - t;
+                    sq += (e * e).to_f64();
+                    if train {
+                        // Reuse the output buffer for ∂L/∂(pre-sigmoid).
+                        *o = scale * e * *o * (S::one() - *o);
+                    }
+                }
+                let Some(gp) = gper.as_mut() else { continue };
+                let [g0w, g0b, g2w, g2b] = gp;
+                dpd1[..m * img * img * REC_CH].iter_mut().for_each(|v| *v = S::zero());
+                conv2d::backward(&gper2, &pd1, m, &w[ids.per[2]], &pd2, Some(&mut dpd1), g2w, g2b, &mut cws, par);
+                leaky_relu_backward(&pd1[..m * img * img * REC_CH], &mut dpd1[..m * img * img * REC_CH]);
+                dmask[..m * hw * d].iter_mut().for_each(|v| *v = S::zero());
+                conv_transpose::backward(&gper0, &masked, m, &w[ids.per[0]], &dpd1, Some(&mut dmask), g0w, g0b, &mut ctws, par);
+                for i in 0..m {
+                    let f = c0 + i;
+                    for q in 0..hw {
+                        let (o, oi) = ((f * hw + q) * d, (i * hw + q) * d);
+                        let hv = heat[i * hw + q];
+                        let mut acc = S::zero();
+                        for c in 0..d {
+                            acc += dmask[oi + c] * ftd[o + c];
+                            dftd[o + c] += dmask[oi + c] * hv;
+                        }
+                        dheat[q] = acc;
+                    }
+                    heatmap::backward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &dheat, &mut dheat_pts[f * heat_w..(f + 1) * heat_w], &mut hws);
+                }
             }
-            pd1 = zeros::<S>(nr * img * img * REC_CH);
-            conv_transpose::forward(&gper0, &masked, nr, &w[ids.per[0]], &w[ids.per[1]], &mut pd1, &mut ctws, par);
-            leaky_relu(&mut pd1);
-            pd2 = zeros::<S>(nr * img_len);
-            conv2d::forward(&gper2, &pd1, nr, &w[ids.per[2]], &w[ids.per[3]], &mut pd2, &mut cws, par);
-            sigmoid(&mut pd2);
+            if let (Some(gp), Some(g)) = (gper, grads.as_deref_mut()) {
+                put(g, ids.per, gp);
+            }
+            terms[term::REC_PER] = sq / (nr * img_len) as f64;
         }
         let fmd = MapDims { h: feat, w: feat, c: d };
         let imd = MapDims { h: img, w: img, c: 3 };
@@ -805,22 +866,16 @@ impl A3Model {
             }
         }
 
+        prof.mark("losses");
         // ---------------- Losses (values and their gradients) ----------------
-        let mut terms = [0.0f64; N_TERMS];
         let mut djhat = zeros::<S>(n * nj);
-        let mut dphtd = zeros::<S>(n * 2 * ntd);
-        let mut dphbu = zeros::<S>(phbu.len());
         let mut dpttd = zeros::<S>(n * 2 * ntd);
         let mut dptbu = zeros::<S>(ptbu.len());
-        let mut dpd2 = zeros::<S>(pd2.len());
         let mut dfo: [Vec<S>; 2] = [zeros(fov[0].out.len()), zeros(fov[1].out.len())];
         let mut dtg: [Vec<S>; 2] = [zeros(fov[0].target.len()), zeros(fov[1].target.len())];
         if nr > 0 {
             if want(term::BODY) {
                 terms[term::BODY] = losses::mse(&jhat[..nr * nj], &data.joints[b * nj..], ws(term::BODY), Some(&mut djhat[..nr * nj]), None).to_f64();
-            }
-            if per_on {
-                terms[term::REC_PER] = losses::mse(&pd2, &data.images[b * img_len..], ws(term::REC_PER), Some(&mut dpd2), None).to_f64();
             }
             if fov_on {
                 let [d0, d1] = &mut dfo;
@@ -893,40 +948,9 @@ impl A3Model {
             return out;
         };
 
+        prof.mark("bwd_start");
         // ================= Backward =================
-        let mut dftd = zeros::<S>(n * hw * d);
-        // Peripheral decoder.
-        if per_on {
-            sigmoid_backward(&pd2, &mut dpd2);
-            let mut dpd1 = zeros::<S>(pd1.len());
-            {
-                let [mut gw, mut gb] = take(g, [ids.per[2], ids.per[3]]);
-                conv2d::backward(&gper2, &pd1, nr, &w[ids.per[2]], &dpd2, Some(&mut dpd1), &mut gw, &mut gb, &mut cws, par);
-                put(g, [ids.per[2], ids.per[3]], [gw, gb]);
-            }
-            leaky_relu_backward(&pd1, &mut dpd1);
-            let mut dmask = zeros::<S>(masked.len());
-            {
-                let [mut gw, mut gb] = take(g, [ids.per[0], ids.per[1]]);
-                conv_transpose::backward(&gper0, &masked, nr, &w[ids.per[0]], &dpd1, Some(&mut dmask), &mut gw, &mut gb, &mut ctws, par);
-                put(g, [ids.per[0], ids.per[1]], [gw, gb]);
-            }
-            let dheat_pts = if bu { &mut dphbu } else { &mut dphtd };
-            let mut dheat = zeros::<S>(hw);
-            for f in 0..nr {
-                for q in 0..hw {
-                    let o = (f * hw + q) * d;
-                    let hv = heat[f * hw + q];
-                    let mut s = S::zero();
-                    for c in 0..d {
-                        s += dmask[o + c] * ftd[o + c];
-                        dftd[o + c] += dmask[o + c] * hv;
-                    }
-                    dheat[q] = s;
-                }
-                heatmap::backward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &dheat, &mut dheat_pts[f * heat_w..(f + 1) * heat_w], &mut hws);
-            }
-        }
+        prof.mark("fov_bwd");
         // Foveal decoder, both sides.
         if fov_on {
             for side in 0..2 {
@@ -973,6 +997,7 @@ impl A3Model {
                 }
             }
         }
+        prof.mark("heads_bwd");
         // Heads → gradients on the cells' outputs (slots 1..=T).
         let mut dhc: Vec<Vec<S>> = hc.iter().map(|v| zeros::<S>(v.len())).collect();
         for (k, pw, pb, dy) in [(0, Param::HeadTdW, Param::HeadTdB, &dphtd), (2, Param::HeadBuW, Param::HeadBuB, &dphbu), (4, Param::HeadJW, Param::HeadJB, &djhat)] {
@@ -984,6 +1009,7 @@ impl A3Model {
             linear::backward(&hc[k][b * h..], n, &w[iw], dy, Some(&mut dhc[k][b * h..]), &mut gw, &mut gb, par);
             put(g, [iw, ib], [gw, gb]);
         }
+        prof.mark("loop_bwd");
         // Reverse time.
         let mut dgtd = zeros::<S>(gtd_.len());
         let mut dgbu = zeros::<S>(gbu_.len());
@@ -1158,6 +1184,7 @@ impl A3Model {
             let o = t * b * hs;
             lin_bwd(g, &ids, Param::QueryW1, Param::QueryB1, w, &hc[6][o..o + b * hs], b, &dq1, Some(&mut dhc[6][o..o + b * hs]));
         }
+        prof.mark("lstm_w");
         // LSTM weights over all ticks at once (h_prev = slots 0..T).
         for (k, pw, ph, pb, x, dgts, hd) in [
             (0usize, Param::LstmTdWih, Param::LstmTdWhh, Param::LstmTdB, &xtd, &dgtd, h),
@@ -1177,6 +1204,7 @@ impl A3Model {
             // scale = 1/(√d·e^{lt}) ⇒ ∂scale/∂lt = −scale.
             g[i][0] += -td_scale * dtd_scale;
         }
+        prof.mark("enc_bwd");
         // Encoder side: cross K/V projections, encoder layer, BU embedding.
         if fusion == Fusion::Transformer {
             let r = n * nbu;
@@ -1206,6 +1234,7 @@ impl A3Model {
             }
             add_to(&mut dqbu, &dx0);
         }
+        prof.mark("bu_bwd");
         // BU pool and spatial softmax → f_BU, f_TD.
         let mut dfbu = zeros::<S>(fbu.len());
         if bu {
@@ -1234,6 +1263,7 @@ impl A3Model {
                 );
             }
         }
+        prof.mark("cnn_bwd");
         // CNN.
         leaky_relu_backward(&ftd, &mut dftd);
         let mut da2 = zeros::<S>(a2.len());
@@ -1246,7 +1276,42 @@ impl A3Model {
         conv_bwd(g, &ids, Param::Trunk2W, Param::Trunk2B, w, &g2, &a1, n, &da2, Some(&mut da1), &mut cws, par);
         leaky_relu_backward(&a1, &mut da1);
         conv_bwd(g, &ids, Param::Trunk1W, Param::Trunk1B, w, &g1, &x_in, n, &da1, None, &mut cws, par);
+        prof.mark("end");
+        prof.report();
         out
+    }
+}
+
+/// Phase timer of [`A3Model::run`], on when `A3_PROFILE` is set (profiling aid;
+/// prints each phase's wall time to stderr).
+struct Prof {
+    on: bool,
+    last: std::time::Instant,
+    phases: Vec<(&'static str, f64)>,
+    cur: &'static str,
+}
+impl Prof {
+    fn new() -> Self {
+        Prof {
+            on: std::env::var_os("A3_PROFILE").is_some(),
+            last: std::time::Instant::now(),
+            phases: Vec::new(),
+            cur: "setup",
+        }
+    }
+    fn mark(&mut self, name: &'static str) {
+        if self.on {
+            let now = std::time::Instant::now();
+            self.phases.push((self.cur, (now - self.last).as_secs_f64()));
+            self.last = now;
+            self.cur = name;
+        }
+    }
+    fn report(&self) {
+        if self.on {
+            let s: Vec<String> = self.phases.iter().map(|(n, t)| format!("{n} {:.0}ms", t * 1e3)).collect();
+            eprintln!("[a3 profile] {}", s.join(", "));
+        }
     }
 }
 

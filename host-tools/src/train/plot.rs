@@ -15,6 +15,8 @@ pub struct Panel {
     pub title: String,
     /// The curve.
     pub points: Vec<(f64, f64)>,
+    /// Logarithmic y axis (losses span decades); ignored unless every y > 0.
+    pub log_y: bool,
 }
 
 /// Pixel size of one panel.
@@ -45,12 +47,30 @@ pub fn plot_losses(rows: &[EpochRow], path: &Path) -> Result<Text> {
     let panels: Vec<Panel> = COLUMNS
         .iter()
         .filter(|(name, _)| *name != "seconds")
-        .map(|(name, get)| Panel {
+        .enumerate()
+        .map(|(i, (name, get))| Panel {
             title: (*name).to_string(),
             points: rows.iter().map(|r| (r.epoch as f64, get(r))).collect(),
+            log_y: i < LOSS_COLUMNS,
         })
         .collect();
     plot_panels(path, &panels, 4)
+}
+
+/// The first columns of [`COLUMNS`] are loss terms (log axis); the rest are metrics.
+const LOSS_COLUMNS: usize = 9;
+
+/// Tick label: plain for ordinary magnitudes, scientific otherwise.
+fn tick(v: f64) -> String {
+    let a = v.abs();
+    if a < 1e-12 {
+        "0".into()
+    } else if (1e-2..1e4).contains(&a) {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        format!("{v:.1e}")
+    }
 }
 
 fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -74,18 +94,30 @@ fn draw(path: &Path, panels: &[Panel], cols: usize, text: bool) -> Result<()> {
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let areas = root.split_evenly((rows, cols));
     for (panel, area) in panels.iter().zip(areas.iter()) {
-        let pts: Vec<(f64, f64)> = panel
+        let mut pts: Vec<(f64, f64)> = panel
             .points
             .iter()
             .copied()
             .filter(|(x, y)| x.is_finite() && y.is_finite())
             .collect();
+        // Log axis by plotting log10(y) and labelling ticks 10^v.
+        let log = panel.log_y && !pts.is_empty() && pts.iter().all(|p| p.1 > 0.0);
+        if log {
+            pts.iter_mut().for_each(|p| p.1 = p.1.log10());
+        }
+        let ylab = |v: &f64| if log { tick(10f64.powf(*v)) } else { tick(*v) };
+        let xlab = |v: &f64| format!("{v:.0}");
         let (x0, x1) = range(pts.iter().map(|p| p.0));
         let (y0, y1) = range(pts.iter().map(|p| p.1));
         let mut b = ChartBuilder::on(area);
         b.margin(8);
         if text {
-            b.caption(&panel.title, ("sans-serif", 18))
+            let title = if log {
+                format!("{} (log)", panel.title)
+            } else {
+                panel.title.clone()
+            };
+            b.caption(title, ("sans-serif", 18))
                 .x_label_area_size(24)
                 .y_label_area_size(56);
         }
@@ -95,6 +127,8 @@ fn draw(path: &Path, panels: &[Panel], cols: usize, text: bool) -> Result<()> {
                 .configure_mesh()
                 .x_labels(5)
                 .y_labels(5)
+                .x_label_formatter(&xlab)
+                .y_label_formatter(&ylab)
                 .label_style(("sans-serif", 12))
                 .draw()
                 .map_err(|x| e(&x))?;
@@ -149,6 +183,16 @@ mod tests {
     }
 
     #[test]
+    fn loss_columns_come_first_and_ticks_read_well() {
+        assert_eq!(COLUMNS[LOSS_COLUMNS - 1].0, "total");
+        assert_eq!(COLUMNS[LOSS_COLUMNS].0, "td_px_dist");
+        assert_eq!(tick(0.25), "0.25");
+        assert_eq!(tick(12.0), "12");
+        assert_eq!(tick(0.00123), "1.2e-3");
+        assert_eq!(tick(-0.0), "0");
+    }
+
+    #[test]
     fn empty_and_flat_series_still_plot() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.png");
@@ -156,10 +200,12 @@ mod tests {
             Panel {
                 title: "flat".into(),
                 points: vec![(1.0, 0.0), (2.0, 0.0)],
+                log_y: true,
             },
             Panel {
                 title: "none".into(),
                 points: vec![(1.0, f64::NAN)],
+                log_y: false,
             },
         ];
         plot_panels(&path, &panels, 2).unwrap();

@@ -345,6 +345,7 @@ impl CosLog {
                 .iter()
                 .map(|r| (r.epoch as f64, r.mean))
                 .collect(),
+            log_y: false,
         };
         plot_panels(&self.png, &[panel], 1)?;
         Ok(())

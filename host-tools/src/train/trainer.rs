@@ -17,7 +17,7 @@ use anyhow::{bail, ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rand::seq::SliceRandom;
 use serde::Serialize;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// Name of the latest checkpoint in the run folder.
@@ -67,7 +67,8 @@ pub struct TrainSummary {
     pub td_entropy: f32,
     /// Wall time of this invocation's epochs, seconds.
     pub seconds: f64,
-    /// Training throughput: sequence-ticks (forward + backward + Adam) per second.
+    /// Training throughput: sequence-ticks (forward + backward + Adam) per second
+    /// of epoch time (checkpoint and snapshot time excluded).
     pub seq_ticks_per_s: f64,
     /// The checkpoint written last.
     pub checkpoint: PathBuf,
@@ -395,6 +396,8 @@ fn train_in_pool<M: Trainable>(
     let seconds = started.elapsed().as_secs_f64();
     let last = all_rows.last().copied().unwrap_or_default();
     let ticks = rows.len() as f64 * (n * len) as f64;
+    // Throughput over the epochs' own time (checkpoints and snapshots excluded).
+    let train_seconds: f64 = rows.iter().map(|r| r.seconds).sum();
     Ok(TrainOutcome {
         summary: TrainSummary {
             epochs: opts.epochs,
@@ -405,18 +408,17 @@ fn train_in_pool<M: Trainable>(
             td_within_3px: last.attn.td_within_3px,
             td_entropy: last.attn.td_entropy,
             seconds,
-            seq_ticks_per_s: if seconds > 0.0 { ticks / seconds } else { 0.0 },
+            seq_ticks_per_s: if train_seconds > 0.0 {
+                ticks / train_seconds
+            } else {
+                0.0
+            },
             checkpoint: ckpt_path,
         },
         params,
         adam,
         rows,
     })
-}
-
-/// Path of the run's checkpoint.
-pub fn checkpoint_path(out_dir: &Path) -> PathBuf {
-    out_dir.join(CKPT_NAME)
 }
 
 #[cfg(test)]
@@ -429,6 +431,7 @@ pub(crate) mod tests {
     use a3rnn_runtime::config::{cap, ModelConfig, Variant};
     use rand::Rng;
     use rand_distr::{Distribution, Normal};
+    use std::path::Path;
 
     /// A stand-in model for testing the harness: linear next-joint regression
     /// `ĵ_{t+1} = W·(j_t + noise) + b` on normalised joints, plus fake
@@ -872,5 +875,59 @@ pub(crate) mod tests {
         let resumed = train(&model, &data, &cfg, &o).unwrap();
         assert_eq!(bits(&resumed.params), bits(&full.params));
         assert_eq!(resumed.adam, full.adam);
+    }
+
+    #[test]
+    fn real_model_on_two_threads_repeats_itself_for_a_seed() {
+        use crate::train::model::{synthetic_episodes, A3Model};
+        let episodes = synthetic_episodes(64, 4, 2, 6);
+        let data = Dataset {
+            bounds: compute_bounds(&episodes),
+            episodes,
+        };
+        let mut cfg = tiny_cfg();
+        cfg.model = tiny_model_cfg(Variant::A3rnn, 64);
+        cfg.image_noise = 0.02;
+        let mut model = A3Model::new(cfg.model, false);
+        model.threads = 2;
+        let run = || {
+            let dir = tempfile::tempdir().unwrap();
+            let mut o = opts(dir.path(), 2);
+            o.threads = 2;
+            bits(&train(&model, &data, &cfg, &o).unwrap().params)
+        };
+        assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn resumed_run_keeps_earlier_snapshot_records_once() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        let plan = SnapshotPlan {
+            epochs: vec![0, 2, 4],
+            episode: 0,
+            frames: vec![3],
+        };
+        let mut o = opts(dir.path(), 3);
+        o.ckpt_every = 2;
+        o.snapshots = Some(plan.clone());
+        train(&LinearJoints, &data, &tiny_cfg(), &o).unwrap();
+        // The first run stops at epoch 3 (its last checkpoint); continue it to 4.
+        let mut o = opts(dir.path(), 4);
+        o.snapshots = Some(plan);
+        o.resume = Some(dir.path().join(CKPT_NAME));
+        train(&LinearJoints, &data, &tiny_cfg(), &o).unwrap();
+        let cos = std::fs::read_to_string(dir.path().join("query_bu_cos.csv")).unwrap();
+        let epochs: Vec<&str> = cos
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap())
+            .collect();
+        assert_eq!(epochs, ["0", "2", "4"]);
+        let rows = read_csv(&dir.path().join("losses.csv")).unwrap();
+        assert_eq!(
+            rows.iter().map(|r| r.epoch).collect::<Vec<_>>(),
+            [1, 2, 3, 4]
+        );
     }
 }

@@ -153,10 +153,29 @@ macro_rules! impl_scalar {
                     Accum::Replace
                 };
                 matmul(cm, acc, am, bm, 1.0, par);
+                clear_upper_simd_state();
             }
         }
     };
 }
+/// Leave the AVX upper register state clean after faer's AVX-512 kernels.
+///
+/// Measured: without it every later non-VEX (SSE) instruction of this crate's
+/// scalar loops paid the AVX→SSE transition penalty (libm `expf` went from 5 ns
+/// to ~200 ns per call), which made the whole trainer ~3× slower.
+#[inline]
+fn clear_upper_simd_state() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: `vzeroupper` only zeroes the upper halves of the vector
+            // registers, which no live value occupies between function calls;
+            // the CPU supports AVX (checked above).
+            unsafe { std::arch::x86_64::_mm256_zeroupper() }
+        }
+    }
+}
+
 impl_scalar!(f32);
 impl_scalar!(f64);
 

@@ -24,9 +24,11 @@ pub struct Scores {
     pub ps: usize,
 }
 
-/// Exponent floor: `exp` below it underflows toward subnormals (slow, and
-/// irrelevant next to the map's maximum of 1).
-const EXP_FLOOR: f64 = -80.0;
+/// Logit gap below the map's maximum at which a weight is set to exactly 0:
+/// `e^−30 ≈ 1e−13` is irrelevant next to the maximum's 1, while keeping such
+/// weights would breed f32 subnormals in every product downstream (the pooling
+/// matmul, the backward), which are two orders of magnitude slower on x86.
+const EXP_FLOOR: f64 = -30.0;
 
 /// `a[r] = softmax_p(scale · x[r, p])` and `pt[r] = Σ_p a[r,p]·(x_p, y_p)`.
 pub fn forward<S: Scalar>(v: &Scores, x: &[S], scale: S, a: &mut [S], pt: &mut [S]) {
@@ -50,7 +52,8 @@ pub fn forward<S: Scalar>(v: &Scores, x: &[S], scale: S, a: &mut [S], pt: &mut [
         }
         let mut s = S::zero();
         for e in ar.iter_mut() {
-            *e = (*e - m).max(floor).exp();
+            let z = *e - m;
+            *e = if z < floor { S::zero() } else { z.exp() };
             s += *e;
         }
         let inv = S::one() / s;
