@@ -12,13 +12,22 @@ use std::time::Instant;
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
     let arg = |i: usize, d: usize| a.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
-    let variant = a.first().and_then(|s| Variant::from_name(s)).unwrap_or(Variant::A3rnn);
+    let variant = a
+        .first()
+        .and_then(|s| Variant::from_name(s))
+        .unwrap_or(Variant::A3rnn);
     let (b, t, reps, threads) = (arg(1, 15), arg(2, 120), arg(3, 3), arg(4, 2));
-    let cfg = ModelConfig { variant, ..Default::default() };
+    let cfg = ModelConfig {
+        variant,
+        ..Default::default()
+    };
     let mut model = A3Model::new(cfg, false);
     model.threads = threads;
     let eps = synthetic_episodes(64, t, b, 1);
-    let batch = Batch { episodes: eps.iter().collect(), bounds: compute_bounds(&eps) };
+    let batch = Batch {
+        episodes: eps.iter().collect(),
+        bounds: compute_bounds(&eps),
+    };
     let tc = TrainConfig {
         model: cfg,
         losses: variant.losses(),

@@ -283,7 +283,6 @@ impl ModelConfig {
     }
 }
 
-
 /// Per-dimension min/max normalisation bounds of the joint state, taken from
 /// the training sequences and stored with the model (model.md §1).
 ///
@@ -305,7 +304,11 @@ impl JointBounds {
         let mut out = [0.0; cap::JOINTS];
         for i in 0..cap::JOINTS {
             let r = self.max[i] - self.min[i];
-            out[i] = if r > 0.0 { (j[i] - self.min[i]) / r } else { 0.0 };
+            out[i] = if r > 0.0 {
+                (j[i] - self.min[i]) / r
+            } else {
+                0.0
+            };
         }
         out
     }

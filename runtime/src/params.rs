@@ -237,7 +237,13 @@ impl Param {
     pub fn shape(self, cfg: &ModelConfig) -> Shape {
         use Param::*;
         let c = |v: u16| v as usize;
-        let (t1, t2, nbu, d, ntd) = (c(cfg.trunk1), c(cfg.trunk2), c(cfg.n_bu), c(cfg.d_td), c(cfg.n_td));
+        let (t1, t2, nbu, d, ntd) = (
+            c(cfg.trunk1),
+            c(cfg.trunk2),
+            c(cfg.n_bu),
+            c(cfg.d_td),
+            c(cfg.n_td),
+        );
         let (ffn, qh, h, hs, nj) = (
             c(cfg.ffn),
             c(cfg.query_hidden),

@@ -47,7 +47,10 @@ fn assert_grad(name: &str, x: &[f64], analytic: &[f64], f: &dyn Fn(&[f64]) -> f6
         worst = worst.max(err);
         norm += num * num;
     }
-    assert!(norm > 0.0, "{name}: gradient is identically zero, the check would be vacuous");
+    assert!(
+        norm > 0.0,
+        "{name}: gradient is identically zero, the check would be vacuous"
+    );
     let _ = worst;
 }
 
@@ -67,7 +70,18 @@ fn conv2d_backward_matches_finite_differences() {
             dot(&y, &r)
         };
         let (mut dx, mut dw, mut db) = (vec![0.0; x.len()], vec![0.0; w.len()], vec![0.0; b.len()]);
-        conv2d::backward(&g, &x, nf, &w, &r, Some(&mut dx), &mut dw, &mut db, &mut ConvWs::default(), Par::Seq);
+        conv2d::backward(
+            &g,
+            &x,
+            nf,
+            &w,
+            &r,
+            Some(&mut dx),
+            &mut dw,
+            &mut db,
+            &mut ConvWs::default(),
+            Par::Seq,
+        );
         assert_grad("conv.x", &x, &dx, &|v| fwd(v, &w, &b));
         assert_grad("conv.w", &w, &dw, &|v| fwd(&x, v, &b));
         assert_grad("conv.b", &b, &db, &|v| fwd(&x, &w, v));
@@ -78,11 +92,15 @@ fn conv2d_backward_matches_finite_differences() {
 fn conv_transpose_backward_matches_finite_differences() {
     let mut rng = StdRng::seed_from_u64(2);
     let g = ConvTGeom::new(3, 4, 3, 2, 4, 2, 1);
-    assert_eq!((g.conv.h, g.conv.w), (6, 8), "4×4, stride 2, pad 1 doubles the side");
+    assert_eq!(
+        (g.conv.h, g.conv.w),
+        (6, 8),
+        "4×4, stride 2, pad 1 doubles the side"
+    );
     let nf = 2;
     let x = rnd(&mut rng, nf * g.in_len(), 1.0);
-    let w = rnd(&mut rng, g.cin() * g.cout() * 16, 1.0);
-    let b = rnd(&mut rng, g.cout(), 1.0);
+    let w = rnd(&mut rng, g.in_ch() * g.out_ch() * 16, 1.0);
+    let b = rnd(&mut rng, g.out_ch(), 1.0);
     let r = rnd(&mut rng, nf * g.out_len(), 1.0);
     let fwd = |x: &[f64], w: &[f64], b: &[f64]| {
         let mut y = vec![0.0; nf * g.out_len()];
@@ -90,7 +108,18 @@ fn conv_transpose_backward_matches_finite_differences() {
         dot(&y, &r)
     };
     let (mut dx, mut dw, mut db) = (vec![0.0; x.len()], vec![0.0; w.len()], vec![0.0; b.len()]);
-    conv_transpose::backward(&g, &x, nf, &w, &r, Some(&mut dx), &mut dw, &mut db, &mut ConvTWs::default(), Par::Seq);
+    conv_transpose::backward(
+        &g,
+        &x,
+        nf,
+        &w,
+        &r,
+        Some(&mut dx),
+        &mut dw,
+        &mut db,
+        &mut ConvTWs::default(),
+        Par::Seq,
+    );
     assert_grad("convT.x", &x, &dx, &|v| fwd(v, &w, &b));
     assert_grad("convT.w", &w, &dw, &|v| fwd(&x, v, &b));
     assert_grad("convT.b", &b, &db, &|v| fwd(&x, &w, v));
@@ -102,14 +131,32 @@ fn conv_transpose_is_the_adjoint_of_conv() {
     let mut rng = StdRng::seed_from_u64(3);
     let t = ConvTGeom::new(3, 3, 2, 3, 4, 2, 1);
     let c = t.conv;
-    let w = rnd(&mut rng, t.cin() * t.cout() * 16, 1.0);
+    let w = rnd(&mut rng, t.in_ch() * t.out_ch() * 16, 1.0);
     let x = rnd(&mut rng, c.in_len(), 1.0);
     let y = rnd(&mut rng, c.out_len(), 1.0);
     let mut cx = vec![0.0; c.out_len()];
     // conv weight OIHW [cout=cin_T, cin=cout_T, k, k] is exactly the ConvT layout.
-    conv2d::forward(&c, &x, 1, &w, &vec![0.0; c.cout], &mut cx, &mut ConvWs::default(), Par::Seq);
+    conv2d::forward(
+        &c,
+        &x,
+        1,
+        &w,
+        &vec![0.0; c.cout],
+        &mut cx,
+        &mut ConvWs::default(),
+        Par::Seq,
+    );
     let mut ty = vec![0.0; t.out_len()];
-    conv_transpose::forward(&t, &y, 1, &w, &vec![0.0; t.cout()], &mut ty, &mut ConvTWs::default(), Par::Seq);
+    conv_transpose::forward(
+        &t,
+        &y,
+        1,
+        &w,
+        &vec![0.0; t.out_ch()],
+        &mut ty,
+        &mut ConvTWs::default(),
+        Par::Seq,
+    );
     assert!((dot(&cx, &y) - dot(&x, &ty)).abs() < 1e-9);
 }
 
@@ -137,7 +184,10 @@ fn linear_backward_matches_finite_differences() {
 fn activations_backward_match_finite_differences() {
     let mut rng = StdRng::seed_from_u64(5);
     // Keep inputs away from the kinks at 0.
-    let x: Vec<f64> = rnd(&mut rng, 20, 2.0).into_iter().map(|v| if v.abs() < 0.05 { v + 0.1 } else { v }).collect();
+    let x: Vec<f64> = rnd(&mut rng, 20, 2.0)
+        .into_iter()
+        .map(|v| if v.abs() < 0.05 { v + 0.1 } else { v })
+        .collect();
     let r = rnd(&mut rng, 20, 1.0);
     type Fw = fn(&mut [f64]);
     type Bw = fn(&[f64], &mut [f64]);
@@ -165,7 +215,13 @@ fn spatial_softmax_backward_matches_finite_differences_in_scores_and_temperature
     let mut rng = StdRng::seed_from_u64(6);
     let (h, w, c) = (3, 4, 2);
     // Channels-last view (the BU layout): entry (r, p) at p·c + r.
-    let v = Scores { rows: c, h, w, rs: 1, ps: c };
+    let v = Scores {
+        rows: c,
+        h,
+        w,
+        rs: 1,
+        ps: c,
+    };
     let x = rnd(&mut rng, h * w * c, 2.0);
     let ra = rnd(&mut rng, c * h * w, 1.0);
     let rp = rnd(&mut rng, c * 2, 1.0);
@@ -186,7 +242,10 @@ fn spatial_softmax_backward_matches_finite_differences_in_scores_and_temperature
     let mut peaked = vec![0.0; h * w * c];
     peaked[(2 * w + 3) * c] = 50.0;
     spatial_softmax::forward(&v, &peaked, 1.0, &mut a, &mut pt);
-    assert!((pt[0] - 1.0).abs() < 1e-9 && (pt[1] - 1.0).abs() < 1e-9, "{pt:?}");
+    assert!(
+        (pt[0] - 1.0).abs() < 1e-9 && (pt[1] - 1.0).abs() < 1e-9,
+        "{pt:?}"
+    );
 }
 
 #[test]
@@ -210,7 +269,13 @@ fn attention_pool_backward_matches_finite_differences() {
 #[test]
 fn mha_backward_matches_finite_differences_for_cross_attention() {
     let mut rng = StdRng::seed_from_u64(8);
-    let m = MhaDims { nb: 2, lq: 2, lk: 3, d: 4, heads: 2 };
+    let m = MhaDims {
+        nb: 2,
+        lq: 2,
+        lk: 3,
+        d: 4,
+        heads: 2,
+    };
     let q = rnd(&mut rng, m.nb * m.lq * m.d, 1.0);
     let k = rnd(&mut rng, m.nb * m.lk * m.d, 1.0);
     let v = rnd(&mut rng, m.nb * m.lk * m.d, 1.0);
@@ -223,7 +288,18 @@ fn mha_backward_matches_finite_differences_for_cross_attention() {
     let (mut att, mut o) = (vec![0.0; m.att_len()], vec![0.0; q.len()]);
     mha::forward(&m, &q, &k, &v, &mut att, &mut o);
     let (mut dq, mut dk, mut dv) = (vec![0.0; q.len()], vec![0.0; k.len()], vec![0.0; v.len()]);
-    mha::backward(&m, &q, &k, &v, &att, &r, &mut dq, &mut dk, &mut dv, &mut [0.0; 3]);
+    mha::backward(
+        &m,
+        &q,
+        &k,
+        &v,
+        &att,
+        &r,
+        &mut dq,
+        &mut dk,
+        &mut dv,
+        &mut [0.0; 3],
+    );
     assert_grad("mha.q", &q, &dq, &|u| fwd(u, &k, &v));
     assert_grad("mha.k", &k, &dk, &|u| fwd(&q, u, &v));
     assert_grad("mha.v", &v, &dv, &|u| fwd(&q, &k, u));
@@ -270,7 +346,18 @@ fn lstm_bptt_over_three_steps_matches_finite_differences() {
             let s = rows * hd;
             let (hl, hr) = h.split_at_mut((t + 1) * s);
             let (cl, cr) = c.split_at_mut((t + 1) * s);
-            lstm::forward(&xs[t * rows * inp..(t + 1) * rows * inp], &hl[t * s..], &cl[t * s..], wih, whh, b, rows, &mut gates[t * rows * g4..(t + 1) * rows * g4], &mut cr[..s], &mut hr[..s]);
+            lstm::forward(
+                &xs[t * rows * inp..(t + 1) * rows * inp],
+                &hl[t * s..],
+                &cl[t * s..],
+                wih,
+                whh,
+                b,
+                rows,
+                &mut gates[t * rows * g4..(t + 1) * rows * g4],
+                &mut cr[..s],
+                &mut hr[..s],
+            );
         }
         (dot(&h[rows * hd..], &rh), gates, c, h)
     };
@@ -283,10 +370,35 @@ fn lstm_bptt_over_three_steps_matches_finite_differences() {
     let mut dx = vec![0.0; xs.len()];
     for t in (0..steps).rev() {
         let (lo, hi) = dh.split_at_mut((t + 1) * s);
-        lstm::backward(&gates[t * rows * g4..(t + 1) * rows * g4], &c[t * s..(t + 1) * s], &c[(t + 1) * s..(t + 2) * s], &wih, &whh, rows, &hi[..s], &mut dc, &mut dg[t * rows * g4..(t + 1) * rows * g4], &mut dx[t * rows * inp..(t + 1) * rows * inp], &mut lo[t * s..]);
+        lstm::backward(
+            &gates[t * rows * g4..(t + 1) * rows * g4],
+            &c[t * s..(t + 1) * s],
+            &c[(t + 1) * s..(t + 2) * s],
+            &wih,
+            &whh,
+            rows,
+            &hi[..s],
+            &mut dc,
+            &mut dg[t * rows * g4..(t + 1) * rows * g4],
+            &mut dx[t * rows * inp..(t + 1) * rows * inp],
+            &mut lo[t * s..],
+        );
     }
-    let (mut dwih, mut dwhh, mut db) = (vec![0.0; wih.len()], vec![0.0; whh.len()], vec![0.0; b.len()]);
-    lstm::weight_grads(&dg, &xs, &h[..steps * s], steps * rows, &mut dwih, &mut dwhh, &mut db, Par::Seq);
+    let (mut dwih, mut dwhh, mut db) = (
+        vec![0.0; wih.len()],
+        vec![0.0; whh.len()],
+        vec![0.0; b.len()],
+    );
+    lstm::weight_grads(
+        &dg,
+        &xs,
+        &h[..steps * s],
+        steps * rows,
+        &mut dwih,
+        &mut dwhh,
+        &mut db,
+        Par::Seq,
+    );
     assert_grad("lstm.x", &xs, &dx, &|v| run(v, &wih, &whh, &b).0);
     assert_grad("lstm.wih", &wih, &dwih, &|v| run(&xs, v, &whh, &b).0);
     assert_grad("lstm.whh", &whh, &dwhh, &|v| run(&xs, &wih, v, &b).0);
@@ -310,7 +422,9 @@ fn bilinear_cut_backward_matches_finite_differences_in_map_and_centre() {
         let mut dm = vec![0.0; map.len()];
         let (gy, gx) = bilinear::backward(&md, &map, cy, cx, p, &r, Some(&mut dm));
         assert_grad("bilinear.map", &map, &dm, &|v| fwd(v, cy, cx));
-        assert_grad("bilinear.centre", &[cy, cx], &[gy, gx], &|v| fwd(&map, v[0], v[1]));
+        assert_grad("bilinear.centre", &[cy, cx], &[gy, gx], &|v| {
+            fwd(&map, v[0], v[1])
+        });
     }
 }
 
@@ -338,19 +452,33 @@ fn loss_terms_backward_match_finite_differences() {
     let b = rnd(&mut rng, 8, 1.0);
     let (mut da, mut db) = (vec![0.0; 8], vec![0.0; 8]);
     losses::mse(&a, &b, 0.7, Some(&mut da), Some(&mut db));
-    assert_grad("mse.pred", &a, &da, &|v| 0.7 * losses::mse(v, &b, 1.0, None, None));
-    assert_grad("mse.target", &b, &db, &|v| 0.7 * losses::mse(&a, v, 1.0, None, None));
+    assert_grad("mse.pred", &a, &da, &|v| {
+        0.7 * losses::mse(v, &b, 1.0, None, None)
+    });
+    assert_grad("mse.target", &b, &db, &|v| {
+        0.7 * losses::mse(&a, v, 1.0, None, None)
+    });
     let (mut da, mut db) = (vec![0.0; 8], vec![0.0; 8]);
     let hv = losses::hinge_move(&a, &b, 0.1, 1.0, &mut da, &mut db);
     assert!(hv > 0.0);
-    assert_grad("hinge.a", &a, &da, &|v| losses::hinge_move(v, &b, 0.1, 1.0, &mut [0.0; 8], &mut [0.0; 8]));
-    assert_grad("hinge.b", &b, &db, &|v| losses::hinge_move(&a, v, 0.1, 1.0, &mut [0.0; 8], &mut [0.0; 8]));
+    assert_grad("hinge.a", &a, &da, &|v| {
+        losses::hinge_move(v, &b, 0.1, 1.0, &mut [0.0; 8], &mut [0.0; 8])
+    });
+    assert_grad("hinge.b", &b, &db, &|v| {
+        losses::hinge_move(&a, v, 0.1, 1.0, &mut [0.0; 8], &mut [0.0; 8])
+    });
     let pts = [-0.3, 0.5, 1.2, 1.4, 0.5, 0.5, 0.2, -0.1];
     let mut dp = vec![0.0; 8];
     let bv = losses::bounds(&pts, 1.0, &mut dp);
     assert!(bv > 0.0);
-    assert_grad("bounds", &pts, &dp, &|v| losses::bounds(v, 1.0, &mut [0.0; 8]));
-    assert_eq!(&dp[4..6], &[0.0, 0.0], "a point inside the square costs nothing");
+    assert_grad("bounds", &pts, &dp, &|v| {
+        losses::bounds(v, 1.0, &mut [0.0; 8])
+    });
+    assert_eq!(
+        &dp[4..6],
+        &[0.0, 0.0],
+        "a point inside the square costs nothing"
+    );
 }
 
 /// A tiny config (img 8, a few channels) of `variant`.
@@ -381,29 +509,69 @@ fn tiny(variant: Variant) -> ModelConfig {
 /// read every term's value from one pair of runs; the analytic gradient of each
 /// term comes from its own backward with only that term on.
 fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, spread: f64) {
-    let cfg = ModelConfig { tau_td, ..tiny(variant) };
-    let model = A3Model { cfg, learn_tau_td: learn_tau, threads: 1 };
+    let cfg = ModelConfig {
+        tau_td,
+        ..tiny(variant)
+    };
+    let model = A3Model {
+        cfg,
+        learn_tau_td: learn_tau,
+        threads: 1,
+    };
     let ps = model.init(3);
     let mut rng = StdRng::seed_from_u64(17);
     // Non-zero biases and perturbed gains, so no path is degenerate at the check point.
-    let w: Vec<Vec<f64>> = ps.values.iter().map(|v| v.iter().map(|&x| x as f64 + rng.gen_range(-spread..spread)).collect()).collect();
+    let w: Vec<Vec<f64>> = ps
+        .values
+        .iter()
+        .map(|v| {
+            v.iter()
+                .map(|&x| x as f64 + rng.gen_range(-spread..spread))
+                .collect()
+        })
+        .collect();
     let eps = model::synthetic_episodes(8, 4, 2, 5);
-    let batch = Batch { episodes: eps.iter().collect(), bounds: compute_bounds(&eps) };
+    let batch = Batch {
+        episodes: eps.iter().collect(),
+        bounds: compute_bounds(&eps),
+    };
     let data = BatchData::<f64>::from_batch(&cfg, &batch);
-    let opts = |weights| RunOpts { weights, sigma2: 0.1, learn_tau_td: learn_tau, joint_noise: 0.05, image_noise: 0.02, noise_seed: 9 };
+    let opts = |weights| RunOpts {
+        weights,
+        sigma2: 0.1,
+        learn_tau_td: learn_tau,
+        joint_noise: 0.05,
+        image_noise: 0.02,
+        noise_seed: 9,
+    };
     let grads: Vec<Vec<Vec<f64>>> = terms
         .iter()
         .map(|&t| {
             let mut weights = [0.0; N_TERMS];
             weights[t] = 1.0;
             let mut g: Vec<Vec<f64>> = w.iter().map(|v| vec![0.0; v.len()]).collect();
-            let out = model.run(&ps.names, &w, Some(&mut g), &data, &opts(weights), None, Par::Seq);
-            assert!(out.terms[t] > 0.0, "{variant:?} term {t}: the term is zero, the check would be vacuous");
+            let out = model.run(
+                &ps.names,
+                &w,
+                Some(&mut g),
+                &data,
+                &opts(weights),
+                None,
+                Par::Seq,
+            );
+            assert!(
+                out.terms[t] > 0.0,
+                "{variant:?} term {t}: the term is zero, the check would be vacuous"
+            );
             g
         })
         .collect();
     let all_on = opts([1.0; N_TERMS]);
-    let values = |w: &[Vec<f64>]| model.run(&ps.names, w, None, &data, &all_on, None, Par::Seq).terms;
+    let values = |w: &[Vec<f64>]| {
+        model
+            .run(&ps.names, w, None, &data, &all_on, None, Par::Seq)
+            .terms
+    };
     let h = 1e-6;
     let mut nonzero = vec![0usize; terms.len()];
     let mut failures = Vec::new();
@@ -421,7 +589,9 @@ fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, 
                 let a = grads[k][pi][i];
                 let err = (a - num).abs() / (1e-7 + a.abs().max(num.abs()));
                 if !((a - num).abs() < 1e-8 || err < 1e-3) {
-                    failures.push(format!("term {t} {name}[{i}]: analytic {a:e} vs numeric {num:e}"));
+                    failures.push(format!(
+                        "term {t} {name}[{i}]: analytic {a:e} vs numeric {num:e}"
+                    ));
                 }
                 if num.abs() > 1e-8 {
                     nonzero[k] += 1;
@@ -429,9 +599,17 @@ fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, 
             }
         }
     }
-    assert!(failures.is_empty(), "{variant:?}: gradient mismatches:\n{}", failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{variant:?}: gradient mismatches:\n{}",
+        failures.join("\n")
+    );
     for (k, &t) in terms.iter().enumerate() {
-        assert!(nonzero[k] > 5, "{variant:?} term {t}: only {} non-zero gradient entries checked", nonzero[k]);
+        assert!(
+            nonzero[k] > 5,
+            "{variant:?} term {t}: only {} non-zero gradient entries checked",
+            nonzero[k]
+        );
     }
 }
 
@@ -462,7 +640,10 @@ fn a3rnn_learned_td_temperature_gradient_matches_finite_differences() {
 #[test]
 fn a2rnn_model_gradient_matches_finite_differences_for_every_loss_term() {
     // A²RNN has no BU branch: no foveal consistency term.
-    let terms: Vec<usize> = ALL_TERMS.into_iter().filter(|&t| t != term::REG_FOV && t != term::REG_MOVE).collect();
+    let terms: Vec<usize> = ALL_TERMS
+        .into_iter()
+        .filter(|&t| t != term::REG_FOV && t != term::REG_MOVE)
+        .collect();
     model_check(Variant::A2rnn, &terms, false, 0.3, 0.3);
     model_check(Variant::A2rnn, &[term::REG_MOVE], false, 0.02, 1.0);
 }
@@ -488,10 +669,17 @@ fn table_ii_variants_switch_their_loss_terms() {
 fn every_variant_runs_forward_backward_with_finite_losses() {
     for v in Variant::ALL {
         let cfg = tiny(v);
-        let model = A3Model { cfg, learn_tau_td: false, threads: 1 };
+        let model = A3Model {
+            cfg,
+            learn_tau_td: false,
+            threads: 1,
+        };
         let mut ps = model.init(1);
         let eps = model::synthetic_episodes(8, 5, 2, 2);
-        let batch = Batch { episodes: eps.iter().collect(), bounds: compute_bounds(&eps) };
+        let batch = Batch {
+            episodes: eps.iter().collect(),
+            bounds: compute_bounds(&eps),
+        };
         let tc = super::api::TrainConfig {
             model: cfg,
             losses: v.losses(),
@@ -513,19 +701,46 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
 #[test]
 fn closed_loop_step_reproduces_the_training_forward_tick_by_tick() {
     let cfg = tiny(Variant::A3rnn);
-    let model = A3Model { cfg, learn_tau_td: false, threads: 1 };
+    let model = A3Model {
+        cfg,
+        learn_tau_td: false,
+        threads: 1,
+    };
     let ps = model.init(4);
     let eps = model::synthetic_episodes(8, 4, 1, 3);
-    let batch = Batch { episodes: eps.iter().collect(), bounds: compute_bounds(&eps) };
+    let batch = Batch {
+        episodes: eps.iter().collect(),
+        bounds: compute_bounds(&eps),
+    };
     let data = BatchData::<f32>::from_batch(&cfg, &batch);
-    let opts = RunOpts { weights: [0.0; N_TERMS], sigma2: 0.1, learn_tau_td: false, joint_noise: 0.0, image_noise: 0.0, noise_seed: 0 };
+    let opts = RunOpts {
+        weights: [0.0; N_TERMS],
+        sigma2: 0.1,
+        learn_tau_td: false,
+        joint_noise: 0.0,
+        image_noise: 0.0,
+        noise_seed: 0,
+    };
     let mut st = model.zero_state();
     let fl = 8 * 8 * 3;
     for t in 0..4 {
-        let view = model.step(&ps, &mut st, &eps[0].images[t * fl..(t + 1) * fl], &data.joints[t * 8..(t + 1) * 8]);
+        let view = model.step(
+            &ps,
+            &mut st,
+            &eps[0].images[t * fl..(t + 1) * fl],
+            &data.joints[t * 8..(t + 1) * 8],
+        );
         // The training forward over ticks 0..=t from zero state ends in the same view.
-        let sub = BatchData { b: 1, t: t + 1, images: data.images[..(t + 1) * fl].to_vec(), joints: data.joints[..(t + 1) * 8].to_vec(), cube_px: data.cube_px[..t + 1].to_vec() };
-        let full = model.run(&ps.names, &ps.values, None, &sub, &opts, None, Par::Seq).last;
+        let sub = BatchData {
+            b: 1,
+            t: t + 1,
+            images: data.images[..(t + 1) * fl].to_vec(),
+            joints: data.joints[..(t + 1) * 8].to_vec(),
+            cube_px: data.cube_px[..t + 1].to_vec(),
+        };
+        let full = model
+            .run(&ps.names, &ps.values, None, &sub, &opts, None, Par::Seq)
+            .last;
         for (a, b) in view.joints_next.iter().zip(&full.joints_next) {
             assert!((a - b).abs() < 1e-5, "tick {t}: {a} vs {b}");
         }
@@ -542,4 +757,90 @@ fn feature_to_pixel_rule_matches_the_runtime_helper_at_64_px() {
         let ours = model::feat_px(x as f64, 32);
         assert!((ours - a3rnn_runtime::coords::feat_to_image_px(x) as f64).abs() < 1e-5);
     }
+}
+
+#[test]
+fn thread_split_gives_the_same_gradients_and_repeats_bit_exactly() {
+    let cfg = tiny(Variant::A3rnn);
+    let eps = model::synthetic_episodes(8, 6, 3, 8);
+    let batch = Batch {
+        episodes: eps.iter().collect(),
+        bounds: compute_bounds(&eps),
+    };
+    let tc = super::api::TrainConfig {
+        model: cfg,
+        losses: Variant::A3rnn.losses(),
+        alpha: 0.1,
+        beta: 1.0,
+        joint_noise: 0.1,
+        image_noise: 0.05,
+        heatmap_sigma2: 0.1,
+        learn_tau_td: false,
+    };
+    let grads = |threads: usize| {
+        let model = A3Model {
+            cfg,
+            learn_tau_td: false,
+            threads,
+        };
+        let mut ps = model.init(2);
+        let (l, _) = model.forward_backward(&mut ps, &batch, &tc, 5);
+        (l, ps.grads)
+    };
+    let (l1, g1) = grads(1);
+    let (l2, g2) = grads(2);
+    let (l2b, g2b) = grads(2);
+    assert_eq!(
+        (l2, &g2),
+        (l2b, &g2b),
+        "same seed and thread count must repeat bit-exactly"
+    );
+    assert!((l1.total - l2.total).abs() <= 1e-5 * l1.total.abs());
+    for (a, b) in g1.iter().flatten().zip(g2.iter().flatten()) {
+        assert!(
+            (a - b).abs() <= 1e-4 * (a.abs() + b.abs()) + 1e-7,
+            "{a} vs {b}"
+        );
+    }
+}
+
+#[test]
+fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
+    let cfg = tiny(Variant::A3rnn);
+    let model = A3Model {
+        cfg,
+        learn_tau_td: true,
+        threads: 1,
+    };
+    let eps = model::synthetic_episodes(8, 8, 2, 4);
+    let batch = Batch {
+        episodes: eps.iter().collect(),
+        bounds: compute_bounds(&eps),
+    };
+    let tc = super::api::TrainConfig {
+        model: cfg,
+        losses: Variant::A3rnn.losses(),
+        alpha: 0.1,
+        beta: 1.0,
+        joint_noise: 0.0,
+        image_noise: 0.0,
+        heatmap_sigma2: 0.1,
+        learn_tau_td: true,
+    };
+    let mut ps = model.init(6);
+    let mut first = None;
+    let mut last = 0.0;
+    for step in 0..60 {
+        ps.zero_grad();
+        let (l, _) = model.forward_backward(&mut ps, &batch, &tc, step);
+        first.get_or_insert(l.total);
+        last = l.total;
+        for (v, g) in ps.values.iter_mut().zip(&ps.grads) {
+            for (x, d) in v.iter_mut().zip(g) {
+                *x -= 0.1 * d;
+            }
+        }
+    }
+    let first = first.unwrap();
+    assert!(last < 0.7 * first, "loss {first} → {last}");
 }

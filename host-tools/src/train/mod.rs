@@ -4,12 +4,12 @@
 pub mod adam;
 pub mod api;
 pub mod checkpoint;
+#[cfg(test)]
+mod gradcheck;
 pub mod init;
 pub mod metrics_log;
 pub mod model;
 pub mod ops;
-#[cfg(test)]
-mod gradcheck;
 pub mod plot;
 pub mod snapshot;
 pub mod trainer;

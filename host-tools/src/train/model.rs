@@ -16,6 +16,9 @@
 //! - Reconstruction decoders (`rec.` names): peripheral `ConvT(D_TD→8, 4, s2, p1)`
 //!   → LeakyReLU → `Conv(8→3, 3, p1)` → sigmoid (32×32 → 64×64); foveal the same
 //!   layers on a 5×5 cut (→ 10×10). One foveal decoder serves both sides.
+//!   Width 8 keeps both decoders near 6 M MAC per tick, the budget of the PyTorch
+//!   reference (27.9 M training forward − 20.3 M control path). The peripheral
+//!   decoder runs forward, loss and backward fused per chunk of frames.
 //! - Foveal targets are bilinear cuts of the clean image of tick t+1 at the same
 //!   point; the loss is differentiated exactly, i.e. also through the target cut's
 //!   dependence on the point (the image itself is data).
@@ -25,7 +28,9 @@
 //!   `ln τ_TD`), present only when [`A3Model::learn_tau_td`] is set.
 use super::api::{AttnMetrics, Batch, LossTerms, ParamStore, TickView, TrainConfig, Trainable};
 use super::init;
-use super::ops::activations::{leaky_relu, leaky_relu_backward, relu, relu_backward, sigmoid, sigmoid_backward};
+use super::ops::activations::{
+    leaky_relu, leaky_relu_backward, relu, relu_backward, sigmoid, sigmoid_backward,
+};
 use super::ops::bilinear::{self, MapDims};
 use super::ops::conv2d::{self, ConvGeom, ConvWs};
 use super::ops::conv_transpose::{self, ConvTGeom, ConvTWs};
@@ -38,6 +43,7 @@ use a3rnn_runtime::params::Param;
 use faer::Par;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
 
 /// Name of the learned TD log-temperature (named option, model.md §2.5).
 pub const LOG_TAU_TD: &str = "attn.log_tau_td";
@@ -141,7 +147,7 @@ pub struct RunOpts {
     pub learn_tau_td: bool,
     /// Joint input noise std (normalised units).
     pub joint_noise: f64,
-    /// Image input noise std ([0,1] units).
+    /// Image input noise std (`[0,1]` units).
     pub image_noise: f64,
     /// Noise seed.
     pub noise_seed: u64,
@@ -154,7 +160,7 @@ pub struct BatchData<S> {
     pub b: usize,
     /// Ticks.
     pub t: usize,
-    /// Clean images in [0,1], `[T·B, img, img, 3]`.
+    /// Clean images in `[0,1]`, `[T·B, img, img, 3]`.
     pub images: Vec<S>,
     /// Normalised joints, `[T·B, joints]`.
     pub joints: Vec<S>,
@@ -179,8 +185,15 @@ impl<S: Scalar> BatchData<S> {
         let mut cube_px = Vec::with_capacity(t * b);
         for ti in 0..t {
             for e in &batch.episodes {
-                assert!(e.images.len() >= t * fl, "episode images do not match cfg.img");
-                images.extend(e.images[ti * fl..(ti + 1) * fl].iter().map(|&v| S::from_f64(v as f64 / 255.0)));
+                assert!(
+                    e.images.len() >= t * fl,
+                    "episode images do not match cfg.img"
+                );
+                images.extend(
+                    e.images[ti * fl..(ti + 1) * fl]
+                        .iter()
+                        .map(|&v| S::from_f64(v as f64 / 255.0)),
+                );
                 let jn = batch.bounds.normalize(&e.joints[ti]);
                 joints.extend(jn[..nj].iter().map(|&v| S::from_f64(v as f64)));
                 cube_px.push(e.cube_px.get(ti).copied().unwrap_or([f32::NAN; 2]));
@@ -294,14 +307,28 @@ impl Ids {
         let f = |n: &str| names.iter().position(|x| x == n).unwrap_or(usize::MAX);
         Ids {
             p: Param::ALL.iter().map(|p| f(p.name())).collect(),
-            per: [f(rec::PER0_W), f(rec::PER0_B), f(rec::PER2_W), f(rec::PER2_B)],
-            fov: [f(rec::FOV0_W), f(rec::FOV0_B), f(rec::FOV2_W), f(rec::FOV2_B)],
+            per: [
+                f(rec::PER0_W),
+                f(rec::PER0_B),
+                f(rec::PER2_W),
+                f(rec::PER2_B),
+            ],
+            fov: [
+                f(rec::FOV0_W),
+                f(rec::FOV0_B),
+                f(rec::FOV2_W),
+                f(rec::FOV2_B),
+            ],
             log_tau: names.iter().position(|x| x == LOG_TAU_TD),
         }
     }
     fn at(&self, p: Param) -> usize {
         let i = self.p[p as usize];
-        assert!(i != usize::MAX, "parameter {} missing from the store", p.name());
+        assert!(
+            i != usize::MAX,
+            "parameter {} missing from the store",
+            p.name()
+        );
         i
     }
 }
@@ -382,7 +409,10 @@ impl A3Model {
             .filter(|p| p.used_by(&self.cfg))
             .map(|p| {
                 let s = p.shape(&self.cfg);
-                (p.name().to_string(), s.dims().iter().map(|&d| d as usize).collect())
+                (
+                    p.name().to_string(),
+                    s.dims().iter().map(|&d| d as usize).collect(),
+                )
             })
             .collect();
         let d = self.cfg.d_td as usize;
@@ -408,11 +438,13 @@ impl A3Model {
         let mut j = data.joints.clone();
         if o.image_noise > 0.0 {
             let nd = Normal::new(0.0, o.image_noise).expect("finite image noise");
-            img.iter_mut().for_each(|v| *v += S::from_f64(nd.sample(&mut rng)));
+            img.iter_mut()
+                .for_each(|v| *v += S::from_f64(nd.sample(&mut rng)));
         }
         if o.joint_noise > 0.0 {
             let nd = Normal::new(0.0, o.joint_noise).expect("finite joint noise");
-            j.iter_mut().for_each(|v| *v += S::from_f64(nd.sample(&mut rng)));
+            j.iter_mut()
+                .for_each(|v| *v += S::from_f64(nd.sample(&mut rng)));
         }
         (img, j)
     }
@@ -420,7 +452,7 @@ impl A3Model {
     /// Forward over a batch and (if `grads` is given) full BPTT, adding into
     /// `grads` (same layout as `w`). `state` seeds and receives the recurrent state
     /// (closed loop); `None` starts at zero as training does.
-    #[allow(clippy::too_many_arguments)]
+    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
     pub fn run<S: Scalar>(
         &self,
         names: &[String],
@@ -468,13 +500,40 @@ impl A3Model {
         let gtd = ConvGeom::new(feat, feat, t2, d, 3, 1, 1);
         let mut cws: ConvWs<S> = ConvWs::default();
         let mut a1 = zeros::<S>(n * hw * t1);
-        conv2d::forward(&g1, &x_in, n, p(Param::Trunk1W), p(Param::Trunk1B), &mut a1, &mut cws, par);
+        conv2d::forward(
+            &g1,
+            &x_in,
+            n,
+            p(Param::Trunk1W),
+            p(Param::Trunk1B),
+            &mut a1,
+            &mut cws,
+            par,
+        );
         leaky_relu(&mut a1);
         let mut a2 = zeros::<S>(n * hw * t2);
-        conv2d::forward(&g2, &a1, n, p(Param::Trunk2W), p(Param::Trunk2B), &mut a2, &mut cws, par);
+        conv2d::forward(
+            &g2,
+            &a1,
+            n,
+            p(Param::Trunk2W),
+            p(Param::Trunk2B),
+            &mut a2,
+            &mut cws,
+            par,
+        );
         leaky_relu(&mut a2);
         let mut ftd = zeros::<S>(n * hw * d);
-        conv2d::forward(&gtd, &a2, n, p(Param::TdHeadW), p(Param::TdHeadB), &mut ftd, &mut cws, par);
+        conv2d::forward(
+            &gtd,
+            &a2,
+            n,
+            p(Param::TdHeadW),
+            p(Param::TdHeadB),
+            &mut ftd,
+            &mut cws,
+            par,
+        );
         leaky_relu(&mut ftd);
 
         prof.mark("bu_fwd");
@@ -487,30 +546,44 @@ impl A3Model {
             rs: 1,
             ps: nbu,
         };
-        let (mut fbu, mut mbu, mut ptbu, mut qbu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut fbu, mut mbu, mut ptbu, mut qbu) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         if bu {
             fbu = zeros::<S>(n * hw * nbu);
-            conv2d::forward(&gbu, &a2, n, p(Param::BuHeadW), p(Param::BuHeadB), &mut fbu, &mut cws, par);
+            conv2d::forward(
+                &gbu,
+                &a2,
+                n,
+                p(Param::BuHeadW),
+                p(Param::BuHeadB),
+                &mut fbu,
+                &mut cws,
+                par,
+            );
             mbu = zeros::<S>(n * nbu * hw);
             ptbu = zeros::<S>(n * nbu * 2);
             qbu = zeros::<S>(n * nbu * d);
-            for f in 0..n {
-                spatial_softmax::forward(
-                    &bu_view,
-                    &fbu[f * hw * nbu..(f + 1) * hw * nbu],
-                    bu_scale,
-                    &mut mbu[f * nbu * hw..(f + 1) * nbu * hw],
-                    &mut ptbu[f * nbu * 2..(f + 1) * nbu * 2],
-                );
-                attention_pool::forward(
-                    &mbu[f * nbu * hw..(f + 1) * nbu * hw],
-                    &ftd[f * hw * d..(f + 1) * hw * d],
-                    nbu,
-                    hw,
-                    d,
-                    &mut qbu[f * nbu * d..(f + 1) * nbu * d],
-                );
-            }
+            // Frames are independent (disjoint writes): split over threads when allowed.
+            let min_len = if matches!(par, Par::Rayon(_)) {
+                1
+            } else {
+                usize::MAX
+            };
+            mbu.par_chunks_mut(nbu * hw)
+                .zip(ptbu.par_chunks_mut(nbu * 2))
+                .zip(qbu.par_chunks_mut(nbu * d))
+                .enumerate()
+                .with_min_len(min_len)
+                .for_each(|(f, ((m, pt), q))| {
+                    spatial_softmax::forward(
+                        &bu_view,
+                        &fbu[f * hw * nbu..(f + 1) * hw * nbu],
+                        bu_scale,
+                        m,
+                        pt,
+                    );
+                    attention_pool::forward(m, &ftd[f * hw * d..(f + 1) * hw * d], nbu, hw, d, q);
+                });
         }
 
         prof.mark("enc_fwd");
@@ -534,23 +607,70 @@ impl A3Model {
                 }
             }
             enc.ln1 = Ln::new(r, d);
-            layernorm::forward(&enc.x0, p(Param::EncLn1W), p(Param::EncLn1B), &mut enc.ln1.y, &mut enc.ln1.xhat, &mut enc.ln1.rstd);
+            layernorm::forward(
+                &enc.x0,
+                p(Param::EncLn1W),
+                p(Param::EncLn1B),
+                &mut enc.ln1.y,
+                &mut enc.ln1.xhat,
+                &mut enc.ln1.rstd,
+            );
             enc.sa = Att::new(&enc_m, true);
-            self_attn_fwd(&enc_m, &enc.ln1.y, p(Param::EncSaInW), p(Param::EncSaInB), p(Param::EncSaOutW), p(Param::EncSaOutB), &mut enc.sa, par);
+            self_attn_fwd(
+                &enc_m,
+                &enc.ln1.y,
+                p(Param::EncSaInW),
+                p(Param::EncSaInB),
+                p(Param::EncSaOutW),
+                p(Param::EncSaOutB),
+                &mut enc.sa,
+                par,
+            );
             enc.x1 = add(&enc.x0, &enc.sa.out);
             enc.ln2 = Ln::new(r, d);
-            layernorm::forward(&enc.x1, p(Param::EncLn2W), p(Param::EncLn2B), &mut enc.ln2.y, &mut enc.ln2.xhat, &mut enc.ln2.rstd);
+            layernorm::forward(
+                &enc.x1,
+                p(Param::EncLn2W),
+                p(Param::EncLn2B),
+                &mut enc.ln2.y,
+                &mut enc.ln2.xhat,
+                &mut enc.ln2.rstd,
+            );
             enc.fh = zeros(r * ffn);
             enc.fo = zeros(r * d);
-            ffn_fwd(&enc.ln2.y, r, p(Param::EncFfnW1), p(Param::EncFfnB1), p(Param::EncFfnW2), p(Param::EncFfnB2), &mut enc.fh, &mut enc.fo, par);
+            ffn_fwd(
+                &enc.ln2.y,
+                r,
+                p(Param::EncFfnW1),
+                p(Param::EncFfnB1),
+                p(Param::EncFfnW2),
+                p(Param::EncFfnB2),
+                &mut enc.fh,
+                &mut enc.fo,
+                par,
+            );
             enc.x2 = add(&enc.x1, &enc.fo);
             enc.lnf = Ln::new(r, d);
-            layernorm::forward(&enc.x2, p(Param::EncNormW), p(Param::EncNormB), &mut enc.lnf.y, &mut enc.lnf.xhat, &mut enc.lnf.rstd);
+            layernorm::forward(
+                &enc.x2,
+                p(Param::EncNormW),
+                p(Param::EncNormB),
+                &mut enc.lnf.y,
+                &mut enc.lnf.xhat,
+                &mut enc.lnf.rstd,
+            );
             // Cross-attention K/V of the encoded BU tokens: once per frame.
             kc = zeros(r * d);
             vc = zeros(r * d);
             let (wi, bi) = (p(Param::DecCaInW), p(Param::DecCaInB));
-            linear::forward(&enc.lnf.y, r, &wi[d * d..2 * d * d], &bi[d..2 * d], &mut kc, par);
+            linear::forward(
+                &enc.lnf.y,
+                r,
+                &wi[d * d..2 * d * d],
+                &bi[d..2 * d],
+                &mut kc,
+                par,
+            );
             linear::forward(&enc.lnf.y, r, &wi[2 * d * d..], &bi[2 * d..], &mut vc, par);
         }
 
@@ -572,7 +692,10 @@ impl A3Model {
         let nm = if bu { 3 } else { 2 };
         let (xin_td, xin_bu, xin_j) = (2 * ntd + hs, 2 * nbu + hs, nj + hs);
         // h/c arrays hold T+1 slots: slot 0 = initial state.
-        let mut hc: Vec<Vec<S>> = [h, h, h, h, h, h, hs, hs].iter().map(|&k| zeros::<S>((tt + 1) * b * k)).collect();
+        let mut hc: Vec<Vec<S>> = [h, h, h, h, h, h, hs, hs]
+            .iter()
+            .map(|&k| zeros::<S>((tt + 1) * b * k))
+            .collect();
         if let Some(st) = state.as_deref() {
             for (dst, src) in hc.iter_mut().zip(&st.hc) {
                 if src.len() == dst.len() / (tt + 1) {
@@ -639,9 +762,23 @@ impl A3Model {
             let (f0, f1) = (t * b, (t + 1) * b);
             let hsr = t * b * hs..(t + 1) * b * hs;
             // TD queries from the previous shared state.
-            linear::forward(&hc[6][hsr.clone()], b, p(Param::QueryW1), p(Param::QueryB1), &mut q1[f0 * qh..f1 * qh], Par::Seq);
+            linear::forward(
+                &hc[6][hsr.clone()],
+                b,
+                p(Param::QueryW1),
+                p(Param::QueryB1),
+                &mut q1[f0 * qh..f1 * qh],
+                Par::Seq,
+            );
             leaky_relu(&mut q1[f0 * qh..f1 * qh]);
-            linear::forward(&q1[f0 * qh..f1 * qh], b, p(Param::QueryW2), p(Param::QueryB2), &mut qtd[f0 * ntd * d..f1 * ntd * d], Par::Seq);
+            linear::forward(
+                &q1[f0 * qh..f1 * qh],
+                b,
+                p(Param::QueryW2),
+                p(Param::QueryB2),
+                &mut qtd[f0 * ntd * d..f1 * ntd * d],
+                Par::Seq,
+            );
             let qr = f0 * ntd * d..f1 * ntd * d;
             match fusion {
                 Fusion::None => {
@@ -654,9 +791,23 @@ impl A3Model {
                         row[..ntd * d].copy_from_slice(&qtd[f * ntd * d..(f + 1) * ntd * d]);
                         row[ntd * d..].copy_from_slice(&qbu[f * nbu * d..(f + 1) * nbu * d]);
                     }
-                    linear::forward(&fcat[f0 * fin..f1 * fin], b, p(Param::FuseMlpW1), p(Param::FuseMlpB1), &mut fmh[f0 * ffn..f1 * ffn], Par::Seq);
+                    linear::forward(
+                        &fcat[f0 * fin..f1 * fin],
+                        b,
+                        p(Param::FuseMlpW1),
+                        p(Param::FuseMlpB1),
+                        &mut fmh[f0 * ffn..f1 * ffn],
+                        Par::Seq,
+                    );
                     leaky_relu(&mut fmh[f0 * ffn..f1 * ffn]);
-                    linear::forward(&fmh[f0 * ffn..f1 * ffn], b, p(Param::FuseMlpW2), p(Param::FuseMlpB2), &mut qa[qr.clone()], Par::Seq);
+                    linear::forward(
+                        &fmh[f0 * ffn..f1 * ffn],
+                        b,
+                        p(Param::FuseMlpW2),
+                        p(Param::FuseMlpB2),
+                        &mut qa[qr.clone()],
+                        Par::Seq,
+                    );
                 }
                 Fusion::Transformer => {
                     let blk = &mut dec[t];
@@ -667,27 +818,112 @@ impl A3Model {
                             *v += e;
                         }
                     }
-                    layernorm::forward(&blk.x0, p(Param::DecLn1W), p(Param::DecLn1B), &mut blk.ln1.y, &mut blk.ln1.xhat, &mut blk.ln1.rstd);
-                    self_attn_fwd(&dec_m, &blk.ln1.y, p(Param::DecSaInW), p(Param::DecSaInB), p(Param::DecSaOutW), p(Param::DecSaOutB), &mut blk.sa, Par::Seq);
+                    layernorm::forward(
+                        &blk.x0,
+                        p(Param::DecLn1W),
+                        p(Param::DecLn1B),
+                        &mut blk.ln1.y,
+                        &mut blk.ln1.xhat,
+                        &mut blk.ln1.rstd,
+                    );
+                    self_attn_fwd(
+                        &dec_m,
+                        &blk.ln1.y,
+                        p(Param::DecSaInW),
+                        p(Param::DecSaInB),
+                        p(Param::DecSaOutW),
+                        p(Param::DecSaOutB),
+                        &mut blk.sa,
+                        Par::Seq,
+                    );
                     add_into(&blk.x0, &blk.sa.out, &mut blk.x1);
-                    layernorm::forward(&blk.x1, p(Param::DecLn2W), p(Param::DecLn2B), &mut blk.ln2.y, &mut blk.ln2.xhat, &mut blk.ln2.rstd);
+                    layernorm::forward(
+                        &blk.x1,
+                        p(Param::DecLn2W),
+                        p(Param::DecLn2B),
+                        &mut blk.ln2.y,
+                        &mut blk.ln2.xhat,
+                        &mut blk.ln2.rstd,
+                    );
                     let (wi, bi) = (p(Param::DecCaInW), p(Param::DecCaInB));
-                    linear::forward(&blk.ln2.y, rb, &wi[..d * d], &bi[..d], &mut blk.ca.q, Par::Seq);
+                    linear::forward(
+                        &blk.ln2.y,
+                        rb,
+                        &wi[..d * d],
+                        &bi[..d],
+                        &mut blk.ca.q,
+                        Par::Seq,
+                    );
                     let kr = f0 * nbu * d..f1 * nbu * d;
-                    mha::forward(&cross_m, &blk.ca.q, &kc[kr.clone()], &vc[kr], &mut blk.ca.att, &mut blk.ca.o);
-                    linear::forward(&blk.ca.o, rb, p(Param::DecCaOutW), p(Param::DecCaOutB), &mut blk.ca.out, Par::Seq);
+                    mha::forward(
+                        &cross_m,
+                        &blk.ca.q,
+                        &kc[kr.clone()],
+                        &vc[kr],
+                        &mut blk.ca.att,
+                        &mut blk.ca.o,
+                    );
+                    linear::forward(
+                        &blk.ca.o,
+                        rb,
+                        p(Param::DecCaOutW),
+                        p(Param::DecCaOutB),
+                        &mut blk.ca.out,
+                        Par::Seq,
+                    );
                     add_into(&blk.x1, &blk.ca.out, &mut blk.x2);
-                    layernorm::forward(&blk.x2, p(Param::DecLn3W), p(Param::DecLn3B), &mut blk.ln3.y, &mut blk.ln3.xhat, &mut blk.ln3.rstd);
-                    ffn_fwd(&blk.ln3.y, rb, p(Param::DecFfnW1), p(Param::DecFfnB1), p(Param::DecFfnW2), p(Param::DecFfnB2), &mut blk.fh, &mut blk.fo, Par::Seq);
+                    layernorm::forward(
+                        &blk.x2,
+                        p(Param::DecLn3W),
+                        p(Param::DecLn3B),
+                        &mut blk.ln3.y,
+                        &mut blk.ln3.xhat,
+                        &mut blk.ln3.rstd,
+                    );
+                    ffn_fwd(
+                        &blk.ln3.y,
+                        rb,
+                        p(Param::DecFfnW1),
+                        p(Param::DecFfnB1),
+                        p(Param::DecFfnW2),
+                        p(Param::DecFfnB2),
+                        &mut blk.fh,
+                        &mut blk.fo,
+                        Par::Seq,
+                    );
                     add_into(&blk.x2, &blk.fo, &mut blk.x3);
-                    layernorm::forward(&blk.x3, p(Param::DecNormW), p(Param::DecNormB), &mut qa[qr.clone()], &mut blk.lnf.xhat, &mut blk.lnf.rstd);
+                    layernorm::forward(
+                        &blk.x3,
+                        p(Param::DecNormW),
+                        p(Param::DecNormB),
+                        &mut qa[qr.clone()],
+                        &mut blk.lnf.xhat,
+                        &mut blk.lnf.rstd,
+                    );
                 }
             }
             // TD attention (the A² step) on this tick's f_TD.
             for f in f0..f1 {
                 let sc = &mut scores[f * ntd * hw..(f + 1) * ntd * hw];
-                S::gemm(sc, false, &qa[f * ntd * d..(f + 1) * ntd * d], false, &ftd[f * hw * d..(f + 1) * hw * d], true, ntd, hw, d, Par::Seq);
-                spatial_softmax::forward(&td_view, sc, td_scale, &mut atd[f * ntd * hw..(f + 1) * ntd * hw], &mut pttd[f * ntd * 2..(f + 1) * ntd * 2]);
+                S::gemm(
+                    sc,
+                    false,
+                    &qa[f * ntd * d..(f + 1) * ntd * d],
+                    false,
+                    &ftd[f * hw * d..(f + 1) * hw * d],
+                    true,
+                    ntd,
+                    hw,
+                    d,
+                    Par::Seq,
+                );
+                spatial_softmax::forward(
+                    &td_view,
+                    sc,
+                    td_scale,
+                    &mut atd[f * ntd * hw..(f + 1) * ntd * hw],
+                    &mut pttd[f * ntd * 2..(f + 1) * ntd * 2],
+                );
             }
             // H-LSTM.
             for bi in 0..b {
@@ -705,10 +941,34 @@ impl A3Model {
                 r[..nj].copy_from_slice(&j_in[f * nj..(f + 1) * nj]);
                 r[nj..].copy_from_slice(hrow);
             }
-            let cells: &[(usize, Param, Param, Param, &Vec<S>, usize, usize)] = &[
-                (0, Param::LstmTdWih, Param::LstmTdWhh, Param::LstmTdB, &xtd, xin_td, h),
-                (2, Param::LstmBuWih, Param::LstmBuWhh, Param::LstmBuB, &xbu, xin_bu, h),
-                (4, Param::LstmJWih, Param::LstmJWhh, Param::LstmJB, &xj, xin_j, h),
+            let cells: &[CellSpec<S>] = &[
+                (
+                    0,
+                    Param::LstmTdWih,
+                    Param::LstmTdWhh,
+                    Param::LstmTdB,
+                    &xtd,
+                    xin_td,
+                    h,
+                ),
+                (
+                    2,
+                    Param::LstmBuWih,
+                    Param::LstmBuWhh,
+                    Param::LstmBuB,
+                    &xbu,
+                    xin_bu,
+                    h,
+                ),
+                (
+                    4,
+                    Param::LstmJWih,
+                    Param::LstmJWhh,
+                    Param::LstmJB,
+                    &xj,
+                    xin_j,
+                    h,
+                ),
             ];
             for &(k, pw, ph, pb, x, xin, hd) in cells {
                 if k == 2 && !bu {
@@ -719,7 +979,18 @@ impl A3Model {
                     2 => &mut gbu_,
                     _ => &mut gj_,
                 };
-                lstm_step(&mut hc, k, t, b, hd, &x[f0 * xin..f1 * xin], p(pw), p(ph), p(pb), &mut gates[f0 * 4 * hd..f1 * 4 * hd]);
+                lstm_step(
+                    &mut hc,
+                    k,
+                    t,
+                    b,
+                    hd,
+                    &x[f0 * xin..f1 * xin],
+                    p(pw),
+                    p(ph),
+                    p(pb),
+                    &mut gates[f0 * 4 * hd..f1 * 4 * hd],
+                );
             }
             for bi in 0..b {
                 let f = f0 + bi;
@@ -731,19 +1002,51 @@ impl A3Model {
                 }
                 r[(nm - 1) * h..].copy_from_slice(&hc[4][s1..s1 + h]);
             }
-            lstm_step(&mut hc, 6, t, b, hs, &xs[f0 * nm * h..f1 * nm * h], p(Param::LstmSWih), p(Param::LstmSWhh), p(Param::LstmSB), &mut gs_[f0 * 4 * hs..f1 * 4 * hs]);
+            lstm_step(
+                &mut hc,
+                6,
+                t,
+                b,
+                hs,
+                &xs[f0 * nm * h..f1 * nm * h],
+                p(Param::LstmSWih),
+                p(Param::LstmSWhh),
+                p(Param::LstmSB),
+                &mut gs_[f0 * 4 * hs..f1 * 4 * hs],
+            );
         }
 
         prof.mark("heads_fwd");
         // ---------------- Heads over every tick ----------------
         let mut phtd = zeros::<S>(n * 2 * ntd);
-        linear::forward(&hc[0][b * h..], n, p(Param::HeadTdW), p(Param::HeadTdB), &mut phtd, par);
+        linear::forward(
+            &hc[0][b * h..],
+            n,
+            p(Param::HeadTdW),
+            p(Param::HeadTdB),
+            &mut phtd,
+            par,
+        );
         let mut phbu = zeros::<S>(if bu { n * 2 * nbu } else { 0 });
         if bu {
-            linear::forward(&hc[2][b * h..], n, p(Param::HeadBuW), p(Param::HeadBuB), &mut phbu, par);
+            linear::forward(
+                &hc[2][b * h..],
+                n,
+                p(Param::HeadBuW),
+                p(Param::HeadBuB),
+                &mut phbu,
+                par,
+            );
         }
         let mut jhat = zeros::<S>(n * nj);
-        linear::forward(&hc[4][b * h..], n, p(Param::HeadJW), p(Param::HeadJB), &mut jhat, par);
+        linear::forward(
+            &hc[4][b * h..],
+            n,
+            p(Param::HeadJW),
+            p(Param::HeadJB),
+            &mut jhat,
+            par,
+        );
 
         prof.mark("rec_fwd");
         // ---------------- Reconstruction (ticks 0..T-1, targets at t+1) ----------------
@@ -759,8 +1062,11 @@ impl A3Model {
         let gfov2 = ConvGeom::new(FOV_IMG, FOV_IMG, REC_CH, 3, 3, 1, 1);
         let mut ctws: ConvTWs<S> = ConvTWs::default();
         let sigma2 = S::from_f64(opts.sigma2);
-        let mut hws = heatmap::HeatWs::default();
-        let (heat_pts, heat_w) = if bu { (&phbu, 2 * nbu) } else { (&phtd, 2 * ntd) };
+        let (heat_pts, heat_w) = if bu {
+            (&phbu, 2 * nbu)
+        } else {
+            (&phtd, 2 * ntd)
+        };
         let mut terms = [0.0f64; N_TERMS];
         let train = grads.is_some();
         let mut dftd = zeros::<S>(if train { n * hw * d } else { 0 });
@@ -768,74 +1074,70 @@ impl A3Model {
         let mut dphbu = zeros::<S>(phbu.len());
         if per_on {
             // Peripheral decoder, fused forward + loss + backward per chunk of frames:
-            // its activations are the largest of the model (64×64×16 per frame) and
-            // nothing else needs them, so they live in one chunk-sized workspace.
-            let ch = PER_CHUNK.min(nr);
-            let mut heat = zeros::<S>(ch * hw);
-            let mut masked = zeros::<S>(ch * hw * d);
-            let mut pd1 = zeros::<S>(ch * img * img * REC_CH);
-            let mut pd2 = zeros::<S>(ch * img_len);
-            let (mut dpd1, mut dmask, mut dheat) = if train { (zeros::<S>(pd1.len()), zeros::<S>(masked.len()), zeros::<S>(hw)) } else { (Vec::new(), Vec::new(), Vec::new()) };
-            let scale = S::from_f64(2.0 * wt[term::REC_PER] / (nr * img_len) as f64);
-            let mut gper = grads.as_deref_mut().map(|g| take(g, ids.per));
-            let dheat_pts = if bu { &mut dphbu } else { &mut dphtd };
-            let mut sq = 0.0f64;
-            for c0 in (0..nr).step_by(ch) {
-                let m = ch.min(nr - c0);
-                for i in 0..m {
-                    let f = c0 + i;
-                    heatmap::forward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &mut heat[i * hw..(i + 1) * hw], &mut hws);
-                    for q in 0..hw {
-                        let hv = heat[i * hw + q];
-                        let (o, oi) = ((f * hw + q) * d, (i * hw + q) * d);
-                        for c in 0..d {
-                            masked[oi + c] = hv * ftd[o + c];
-                        }
+            // its activations are the largest of the model (64×64×8 per frame) and
+            // nothing else needs them, so they live in chunk-sized workspaces. The
+            // frames are split into one contiguous part per thread (partial weight
+            // gradients summed in part order: deterministic for a thread count).
+            let pc = PerCtx {
+                gper0,
+                gper2,
+                w: [
+                    &w[ids.per[0]][..],
+                    &w[ids.per[1]],
+                    &w[ids.per[2]],
+                    &w[ids.per[3]],
+                ],
+                ftd: &ftd,
+                pts: heat_pts,
+                pw: heat_w,
+                images: &data.images[b * img_len..],
+                feat,
+                d,
+                img_len,
+                sigma2,
+                scale: S::from_f64(2.0 * wt[term::REC_PER] / (nr * img_len) as f64),
+            };
+            let parts = match par {
+                Par::Rayon(k) => k.get().min(nr),
+                _ => 1,
+            };
+            let per = nr.div_ceil(parts);
+            let dpts_all = if bu { &mut dphbu } else { &mut dphtd };
+            let results: Vec<(f64, Option<[Vec<S>; 4]>)> = if train {
+                let dft = dftd[..nr * hw * d].par_chunks_mut(per * hw * d);
+                let dpt = dpts_all[..nr * heat_w].par_chunks_mut(per * heat_w);
+                dft.zip(dpt)
+                    .enumerate()
+                    .map(|(p, (a, c))| pc.run(p * per, (p * per + per).min(nr), Some((a, c))))
+                    .collect()
+            } else {
+                (0..nr.div_ceil(per))
+                    .into_par_iter()
+                    .map(|p| pc.run(p * per, (p * per + per).min(nr), None))
+                    .collect()
+            };
+            let mut sq = 0.0;
+            for (v, gp) in results {
+                sq += v;
+                if let (Some(gp), Some(g)) = (gp, grads.as_deref_mut()) {
+                    for (k, part) in gp.iter().enumerate() {
+                        add_to(&mut g[ids.per[k]], part);
                     }
                 }
-                conv_transpose::forward(&gper0, &masked, m, &w[ids.per[0]], &w[ids.per[1]], &mut pd1, &mut ctws, par);
-                leaky_relu(&mut pd1[..m * img * img * REC_CH]);
-                conv2d::forward(&gper2, &pd1, m, &w[ids.per[2]], &w[ids.per[3]], &mut pd2, &mut cws, par);
-                let out = &mut pd2[..m * img_len];
-                sigmoid(out);
-                let tgt = &data.images[(c0 + b) * img_len..(c0 + b + m) * img_len];
-                for (o, &t) in out.iter_mut().zip(tgt) {
-                    let e = *o - t;
-                    sq += (e * e).to_f64();
-                    if train {
-                        // Reuse the output buffer for ∂L/∂(pre-sigmoid).
-                        *o = scale * e * *o * (S::one() - *o);
-                    }
-                }
-                let Some(gp) = gper.as_mut() else { continue };
-                let [g0w, g0b, g2w, g2b] = gp;
-                dpd1[..m * img * img * REC_CH].iter_mut().for_each(|v| *v = S::zero());
-                conv2d::backward(&gper2, &pd1, m, &w[ids.per[2]], &pd2, Some(&mut dpd1), g2w, g2b, &mut cws, par);
-                leaky_relu_backward(&pd1[..m * img * img * REC_CH], &mut dpd1[..m * img * img * REC_CH]);
-                dmask[..m * hw * d].iter_mut().for_each(|v| *v = S::zero());
-                conv_transpose::backward(&gper0, &masked, m, &w[ids.per[0]], &dpd1, Some(&mut dmask), g0w, g0b, &mut ctws, par);
-                for i in 0..m {
-                    let f = c0 + i;
-                    for q in 0..hw {
-                        let (o, oi) = ((f * hw + q) * d, (i * hw + q) * d);
-                        let hv = heat[i * hw + q];
-                        let mut acc = S::zero();
-                        for c in 0..d {
-                            acc += dmask[oi + c] * ftd[o + c];
-                            dftd[o + c] += dmask[oi + c] * hv;
-                        }
-                        dheat[q] = acc;
-                    }
-                    heatmap::backward(&heat_pts[f * heat_w..(f + 1) * heat_w], feat, feat, sigma2, &dheat, &mut dheat_pts[f * heat_w..(f + 1) * heat_w], &mut hws);
-                }
-            }
-            if let (Some(gp), Some(g)) = (gper, grads.as_deref_mut()) {
-                put(g, ids.per, gp);
             }
             terms[term::REC_PER] = sq / (nr * img_len) as f64;
         }
-        let fmd = MapDims { h: feat, w: feat, c: d };
-        let imd = MapDims { h: img, w: img, c: 3 };
+        prof.mark("fov_fwd");
+        let fmd = MapDims {
+            h: feat,
+            w: feat,
+            c: d,
+        };
+        let imd = MapDims {
+            h: img,
+            w: img,
+            c: 3,
+        };
         let np = nr * ntd;
         let fpl = FOV_FEAT * FOV_FEAT * d;
         let fil = FOV_IMG * FOV_IMG * 3;
@@ -852,16 +1154,48 @@ impl A3Model {
                         let (x, y) = (pts[f * 2 * ntd + 2 * k], pts[f * 2 * ntd + 2 * k + 1]);
                         let fs = S::from_f64((feat - 1) as f64);
                         let i = f * ntd + k;
-                        bilinear::forward(&fmd, &ftd[f * hw * d..(f + 1) * hw * d], y * fs, x * fs, FOV_FEAT, &mut fb.patch[i * fpl..(i + 1) * fpl]);
+                        bilinear::forward(
+                            &fmd,
+                            &ftd[f * hw * d..(f + 1) * hw * d],
+                            y * fs,
+                            x * fs,
+                            FOV_FEAT,
+                            &mut fb.patch[i * fpl..(i + 1) * fpl],
+                        );
                         let tgt_img = &data.images[(f + b) * img_len..(f + b + 1) * img_len];
-                        bilinear::forward(&imd, tgt_img, feat_px(y, feat), feat_px(x, feat), FOV_IMG, &mut fb.target[i * fil..(i + 1) * fil]);
+                        bilinear::forward(
+                            &imd,
+                            tgt_img,
+                            feat_px(y, feat),
+                            feat_px(x, feat),
+                            FOV_IMG,
+                            &mut fb.target[i * fil..(i + 1) * fil],
+                        );
                     }
                 }
                 fb.h1 = zeros(np * fhl);
-                conv_transpose::forward(&gfov0, &fb.patch, np, &w[ids.fov[0]], &w[ids.fov[1]], &mut fb.h1, &mut ctws, par);
+                conv_transpose::forward(
+                    &gfov0,
+                    &fb.patch,
+                    np,
+                    &w[ids.fov[0]],
+                    &w[ids.fov[1]],
+                    &mut fb.h1,
+                    &mut ctws,
+                    par,
+                );
                 leaky_relu(&mut fb.h1);
                 fb.out = zeros(np * fil);
-                conv2d::forward(&gfov2, &fb.h1, np, &w[ids.fov[2]], &w[ids.fov[3]], &mut fb.out, &mut cws, par);
+                conv2d::forward(
+                    &gfov2,
+                    &fb.h1,
+                    np,
+                    &w[ids.fov[2]],
+                    &w[ids.fov[3]],
+                    &mut fb.out,
+                    &mut cws,
+                    par,
+                );
                 sigmoid(&mut fb.out);
             }
         }
@@ -875,34 +1209,81 @@ impl A3Model {
         let mut dtg: [Vec<S>; 2] = [zeros(fov[0].target.len()), zeros(fov[1].target.len())];
         if nr > 0 {
             if want(term::BODY) {
-                terms[term::BODY] = losses::mse(&jhat[..nr * nj], &data.joints[b * nj..], ws(term::BODY), Some(&mut djhat[..nr * nj]), None).to_f64();
+                terms[term::BODY] = losses::mse(
+                    &jhat[..nr * nj],
+                    &data.joints[b * nj..],
+                    ws(term::BODY),
+                    Some(&mut djhat[..nr * nj]),
+                    None,
+                )
+                .to_f64();
             }
             if fov_on {
                 let [d0, d1] = &mut dfo;
                 let [t0, t1] = &mut dtg;
                 if want(term::FOV_ENC) {
-                    terms[term::FOV_ENC] = losses::mse(&fov[0].out, &fov[0].target, ws(term::FOV_ENC), Some(d0), Some(t0)).to_f64();
+                    terms[term::FOV_ENC] = losses::mse(
+                        &fov[0].out,
+                        &fov[0].target,
+                        ws(term::FOV_ENC),
+                        Some(d0),
+                        Some(t0),
+                    )
+                    .to_f64();
                 }
                 if want(term::FOV_DEC) {
-                    terms[term::FOV_DEC] = losses::mse(&fov[1].out, &fov[1].target, ws(term::FOV_DEC), Some(d1), Some(t1)).to_f64();
+                    terms[term::FOV_DEC] = losses::mse(
+                        &fov[1].out,
+                        &fov[1].target,
+                        ws(term::FOV_DEC),
+                        Some(d1),
+                        Some(t1),
+                    )
+                    .to_f64();
                 }
                 if want(term::REG_FOV) {
-                    terms[term::REG_FOV] = losses::mse(&fov[0].out, &fov[1].out, ws(term::REG_FOV), Some(d0), Some(d1)).to_f64();
+                    terms[term::REG_FOV] = losses::mse(
+                        &fov[0].out,
+                        &fov[1].out,
+                        ws(term::REG_FOV),
+                        Some(d0),
+                        Some(d1),
+                    )
+                    .to_f64();
                 }
             }
             if want(term::REG_COORD) {
                 let (pred, tgt, dpred, dtgt) = if bu {
-                    (&phbu[..nr * 2 * nbu], &ptbu[b * 2 * nbu..], &mut dphbu[..nr * 2 * nbu], &mut dptbu[b * 2 * nbu..])
+                    (
+                        &phbu[..nr * 2 * nbu],
+                        &ptbu[b * 2 * nbu..],
+                        &mut dphbu[..nr * 2 * nbu],
+                        &mut dptbu[b * 2 * nbu..],
+                    )
                 } else {
-                    (&phtd[..nr * 2 * ntd], &pttd[b * 2 * ntd..], &mut dphtd[..nr * 2 * ntd], &mut dpttd[b * 2 * ntd..])
+                    (
+                        &phtd[..nr * 2 * ntd],
+                        &pttd[b * 2 * ntd..],
+                        &mut dphtd[..nr * 2 * ntd],
+                        &mut dpttd[b * 2 * ntd..],
+                    )
                 };
-                terms[term::REG_COORD] = losses::mse(pred, tgt, ws(term::REG_COORD), Some(dpred), Some(dtgt)).to_f64();
+                terms[term::REG_COORD] =
+                    losses::mse(pred, tgt, ws(term::REG_COORD), Some(dpred), Some(dtgt)).to_f64();
             }
             if want(term::REG_MOVE) {
                 // a = pt_TD_t (ticks 0..T-1), b = pt_TD_{t+1}; the shifted views overlap.
                 let mut dprev = zeros::<S>(nr * 2 * ntd);
                 let mut dnext = zeros::<S>(nr * 2 * ntd);
-                terms[term::REG_MOVE] = losses::hinge_move(&pttd[..nr * 2 * ntd], &pttd[b * 2 * ntd..], S::from_f64(MOVE_MARGIN), ws(term::REG_MOVE), &mut dprev, &mut dnext).to_f64();
+                terms[term::REG_MOVE] = losses::hinge_move(
+                    &pttd[..nr * 2 * ntd],
+                    &pttd[b * 2 * ntd..],
+                    S::from_f64(MOVE_MARGIN),
+                    ws(term::REG_MOVE),
+                    &mut dprev,
+                    &mut dnext,
+                )
+                .to_f64();
                 for (g, v) in dpttd[..nr * 2 * ntd].iter_mut().zip(&dprev) {
                     *g += *v;
                 }
@@ -911,7 +1292,12 @@ impl A3Model {
                 }
             }
             if want(term::REG_BOUNDS) {
-                terms[term::REG_BOUNDS] = losses::bounds(&phtd[..nr * 2 * ntd], ws(term::REG_BOUNDS), &mut dphtd[..nr * 2 * ntd]).to_f64();
+                terms[term::REG_BOUNDS] = losses::bounds(
+                    &phtd[..nr * 2 * ntd],
+                    ws(term::REG_BOUNDS),
+                    &mut dphtd[..nr * 2 * ntd],
+                )
+                .to_f64();
             }
         }
         let total: f64 = terms.iter().zip(wt).map(|(a, b)| a * b).sum();
@@ -922,15 +1308,47 @@ impl A3Model {
         // ---------------- Views of the last tick (closed loop) ----------------
         let fl = (tt - 1) * b;
         let last = TickView {
-            joints_next: jhat[fl * nj..(fl + 1) * nj].iter().map(|v| v.to_f64() as f32).collect(),
-            td_points: (0..ntd).map(|k| [pttd[fl * 2 * ntd + 2 * k].to_f64() as f32, pttd[fl * 2 * ntd + 2 * k + 1].to_f64() as f32]).collect(),
+            joints_next: jhat[fl * nj..(fl + 1) * nj]
+                .iter()
+                .map(|v| v.to_f64() as f32)
+                .collect(),
+            td_points: (0..ntd)
+                .map(|k| {
+                    [
+                        pttd[fl * 2 * ntd + 2 * k].to_f64() as f32,
+                        pttd[fl * 2 * ntd + 2 * k + 1].to_f64() as f32,
+                    ]
+                })
+                .collect(),
             bu_points: if bu {
-                (0..nbu).map(|k| [ptbu[fl * 2 * nbu + 2 * k].to_f64() as f32, ptbu[fl * 2 * nbu + 2 * k + 1].to_f64() as f32]).collect()
+                (0..nbu)
+                    .map(|k| {
+                        [
+                            ptbu[fl * 2 * nbu + 2 * k].to_f64() as f32,
+                            ptbu[fl * 2 * nbu + 2 * k + 1].to_f64() as f32,
+                        ]
+                    })
+                    .collect()
             } else {
                 Vec::new()
             },
-            bu_maps: if bu { mbu[fl * nbu * hw..(fl + 1) * nbu * hw].iter().map(|v| v.to_f64() as f32).collect() } else { Vec::new() },
-            query_bu_cos: if bu { query_bu_cos(&qa[fl * ntd * d..(fl + 1) * ntd * d], &qbu[fl * nbu * d..(fl + 1) * nbu * d], d) } else { Vec::new() },
+            bu_maps: if bu {
+                mbu[fl * nbu * hw..(fl + 1) * nbu * hw]
+                    .iter()
+                    .map(|v| v.to_f64() as f32)
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            query_bu_cos: if bu {
+                query_bu_cos(
+                    &qa[fl * ntd * d..(fl + 1) * ntd * d],
+                    &qbu[fl * nbu * d..(fl + 1) * nbu * d],
+                    d,
+                )
+            } else {
+                Vec::new()
+            },
         };
         if let Some(st) = state {
             for (k, src) in hc.iter().enumerate() {
@@ -944,7 +1362,7 @@ impl A3Model {
             metrics,
             last,
         };
-        let Some(g) = grads.as_deref_mut() else {
+        let Some(g) = grads else {
             return out;
         };
 
@@ -960,17 +1378,43 @@ impl A3Model {
                 let mut dh1 = zeros::<S>(fb.h1.len());
                 {
                     let [mut gw, mut gb] = take(g, [ids.fov[2], ids.fov[3]]);
-                    conv2d::backward(&gfov2, &fb.h1, np, &w[ids.fov[2]], &dout, Some(&mut dh1), &mut gw, &mut gb, &mut cws, par);
+                    conv2d::backward(
+                        &gfov2,
+                        &fb.h1,
+                        np,
+                        &w[ids.fov[2]],
+                        &dout,
+                        Some(&mut dh1),
+                        &mut gw,
+                        &mut gb,
+                        &mut cws,
+                        par,
+                    );
                     put(g, [ids.fov[2], ids.fov[3]], [gw, gb]);
                 }
                 leaky_relu_backward(&fb.h1, &mut dh1);
                 let mut dpatch = zeros::<S>(fb.patch.len());
                 {
                     let [mut gw, mut gb] = take(g, [ids.fov[0], ids.fov[1]]);
-                    conv_transpose::backward(&gfov0, &fb.patch, np, &w[ids.fov[0]], &dh1, Some(&mut dpatch), &mut gw, &mut gb, &mut ctws, par);
+                    conv_transpose::backward(
+                        &gfov0,
+                        &fb.patch,
+                        np,
+                        &w[ids.fov[0]],
+                        &dh1,
+                        Some(&mut dpatch),
+                        &mut gw,
+                        &mut gb,
+                        &mut ctws,
+                        par,
+                    );
                     put(g, [ids.fov[0], ids.fov[1]], [gw, gb]);
                 }
-                let (pts, dpts) = if side == 0 { (&pttd, &mut dpttd) } else { (&phtd, &mut dphtd) };
+                let (pts, dpts) = if side == 0 {
+                    (&pttd, &mut dpttd)
+                } else {
+                    (&phtd, &mut dphtd)
+                };
                 let fs = S::from_f64((feat - 1) as f64);
                 for f in 0..nr {
                     for k in 0..ntd {
@@ -989,7 +1433,15 @@ impl A3Model {
                         dpts[f * 2 * ntd + 2 * k + 1] += gy * fs;
                         // Through the target cut (centre 2·(feat−1)·x + 0.5 in image px).
                         let tgt_img = &data.images[(f + b) * img_len..(f + b + 1) * img_len];
-                        let (ty, tx) = bilinear::backward(&imd, tgt_img, feat_px(y, feat), feat_px(x, feat), FOV_IMG, &dtg[side][i * fil..(i + 1) * fil], None);
+                        let (ty, tx) = bilinear::backward(
+                            &imd,
+                            tgt_img,
+                            feat_px(y, feat),
+                            feat_px(x, feat),
+                            FOV_IMG,
+                            &dtg[side][i * fil..(i + 1) * fil],
+                            None,
+                        );
                         let ps = S::from_f64(2.0 * (feat as f64 - 1.0));
                         dpts[f * 2 * ntd + 2 * k] += tx * ps;
                         dpts[f * 2 * ntd + 2 * k + 1] += ty * ps;
@@ -1000,13 +1452,26 @@ impl A3Model {
         prof.mark("heads_bwd");
         // Heads → gradients on the cells' outputs (slots 1..=T).
         let mut dhc: Vec<Vec<S>> = hc.iter().map(|v| zeros::<S>(v.len())).collect();
-        for (k, pw, pb, dy) in [(0, Param::HeadTdW, Param::HeadTdB, &dphtd), (2, Param::HeadBuW, Param::HeadBuB, &dphbu), (4, Param::HeadJW, Param::HeadJB, &djhat)] {
+        for (k, pw, pb, dy) in [
+            (0, Param::HeadTdW, Param::HeadTdB, &dphtd),
+            (2, Param::HeadBuW, Param::HeadBuB, &dphbu),
+            (4, Param::HeadJW, Param::HeadJB, &djhat),
+        ] {
             if k == 2 && !bu {
                 continue;
             }
             let (iw, ib) = (ids.at(pw), ids.at(pb));
             let [mut gw, mut gb] = take(g, [iw, ib]);
-            linear::backward(&hc[k][b * h..], n, &w[iw], dy, Some(&mut dhc[k][b * h..]), &mut gw, &mut gb, par);
+            linear::backward(
+                &hc[k][b * h..],
+                n,
+                &w[iw],
+                dy,
+                Some(&mut dhc[k][b * h..]),
+                &mut gw,
+                &mut gb,
+                par,
+            );
             put(g, [iw, ib], [gw, gb]);
         }
         prof.mark("loop_bwd");
@@ -1027,7 +1492,11 @@ impl A3Model {
         let mut dkc = zeros::<S>(kc.len());
         let mut dvc = zeros::<S>(vc.len());
         let mut dtd_scale = S::zero();
-        let mut dblk = if fusion == Fusion::Transformer { Some(DecGrad::new(rb, d, ffn, &dec_m, &cross_m)) } else { None };
+        let mut dblk = if fusion == Fusion::Transformer {
+            Some(DecGrad::new(rb, d, ffn, &dec_m, &cross_m))
+        } else {
+            None
+        };
         let mut dfmh = zeros::<S>(b * ffn);
         let mut dfcat = zeros::<S>(b * fin);
         for t in (0..tt).rev() {
@@ -1064,9 +1533,33 @@ impl A3Model {
             }
             // Modality cells.
             for (k, pw, ph, x_in, gates, dgates, lead) in [
-                (0usize, Param::LstmTdWih, Param::LstmTdWhh, xin_td, &gtd_, &mut dgtd, 2 * ntd),
-                (2, Param::LstmBuWih, Param::LstmBuWhh, xin_bu, &gbu_, &mut dgbu, 2 * nbu),
-                (4, Param::LstmJWih, Param::LstmJWhh, xin_j, &gj_, &mut dgj, nj),
+                (
+                    0usize,
+                    Param::LstmTdWih,
+                    Param::LstmTdWhh,
+                    xin_td,
+                    &gtd_,
+                    &mut dgtd,
+                    2 * ntd,
+                ),
+                (
+                    2,
+                    Param::LstmBuWih,
+                    Param::LstmBuWhh,
+                    xin_bu,
+                    &gbu_,
+                    &mut dgbu,
+                    2 * nbu,
+                ),
+                (
+                    4,
+                    Param::LstmJWih,
+                    Param::LstmJWhh,
+                    xin_j,
+                    &gj_,
+                    &mut dgj,
+                    nj,
+                ),
             ] {
                 if k == 2 && !bu {
                     continue;
@@ -1116,8 +1609,30 @@ impl A3Model {
                     &mut dscore,
                     &mut tmp,
                 );
-                S::gemm(&mut dqa[bi * ntd * d..(bi + 1) * ntd * d], false, &dscore, false, &ftd[f * hw * d..(f + 1) * hw * d], false, ntd, d, hw, Par::Seq);
-                S::gemm(&mut dftd[f * hw * d..(f + 1) * hw * d], true, &dscore, true, &qa[f * ntd * d..(f + 1) * ntd * d], false, hw, d, ntd, Par::Seq);
+                S::gemm(
+                    &mut dqa[bi * ntd * d..(bi + 1) * ntd * d],
+                    false,
+                    &dscore,
+                    false,
+                    &ftd[f * hw * d..(f + 1) * hw * d],
+                    false,
+                    ntd,
+                    d,
+                    hw,
+                    Par::Seq,
+                );
+                S::gemm(
+                    &mut dftd[f * hw * d..(f + 1) * hw * d],
+                    true,
+                    &dscore,
+                    true,
+                    &qa[f * ntd * d..(f + 1) * ntd * d],
+                    false,
+                    hw,
+                    d,
+                    ntd,
+                    Par::Seq,
+                );
             }
             // Fusion.
             dqtd.iter_mut().for_each(|v| *v = S::zero());
@@ -1126,9 +1641,29 @@ impl A3Model {
                 Fusion::Mlp => {
                     dfmh.iter_mut().for_each(|v| *v = S::zero());
                     dfcat.iter_mut().for_each(|v| *v = S::zero());
-                    lin_bwd(g, &ids, Param::FuseMlpW2, Param::FuseMlpB2, w, &fmh[f0 * ffn..f1 * ffn], b, &dqa, Some(&mut dfmh));
+                    lin_bwd(
+                        g,
+                        &ids,
+                        Param::FuseMlpW2,
+                        Param::FuseMlpB2,
+                        w,
+                        &fmh[f0 * ffn..f1 * ffn],
+                        b,
+                        &dqa,
+                        Some(&mut dfmh),
+                    );
                     leaky_relu_backward(&fmh[f0 * ffn..f1 * ffn], &mut dfmh);
-                    lin_bwd(g, &ids, Param::FuseMlpW1, Param::FuseMlpB1, w, &fcat[f0 * fin..f1 * fin], b, &dfmh, Some(&mut dfcat));
+                    lin_bwd(
+                        g,
+                        &ids,
+                        Param::FuseMlpW1,
+                        Param::FuseMlpB1,
+                        w,
+                        &fcat[f0 * fin..f1 * fin],
+                        b,
+                        &dfmh,
+                        Some(&mut dfcat),
+                    );
                     for bi in 0..b {
                         let f = f0 + bi;
                         let r = &dfcat[bi * fin..(bi + 1) * fin];
@@ -1141,34 +1676,133 @@ impl A3Model {
                     let dg = dblk.as_mut().expect("decoder grads");
                     dg.zero();
                     // Final LN.
-                    ln_bwd(g, &ids, Param::DecNormW, Param::DecNormB, w, &blk.lnf, &dqa, &mut dg.dx3);
+                    ln_bwd(
+                        g,
+                        &ids,
+                        Param::DecNormW,
+                        Param::DecNormB,
+                        w,
+                        &blk.lnf,
+                        &dqa,
+                        &mut dg.dx3,
+                    );
                     // x3 = x2 + FFN(LN3(x2)).
                     dg.dx2.copy_from_slice(&dg.dx3);
-                    ffn_bwd(g, &ids, [Param::DecFfnW1, Param::DecFfnB1, Param::DecFfnW2, Param::DecFfnB2], w, &blk.ln3.y, rb, &blk.fh, &dg.dx3, &mut dg.dln, &mut dg.dfh);
-                    ln_bwd(g, &ids, Param::DecLn3W, Param::DecLn3B, w, &blk.ln3, &dg.dln, &mut dg.dx2);
+                    ffn_bwd(
+                        g,
+                        &ids,
+                        [
+                            Param::DecFfnW1,
+                            Param::DecFfnB1,
+                            Param::DecFfnW2,
+                            Param::DecFfnB2,
+                        ],
+                        w,
+                        &blk.ln3.y,
+                        rb,
+                        &blk.fh,
+                        &dg.dx3,
+                        &mut dg.dln,
+                        &mut dg.dfh,
+                    );
+                    ln_bwd(
+                        g,
+                        &ids,
+                        Param::DecLn3W,
+                        Param::DecLn3B,
+                        w,
+                        &blk.ln3,
+                        &dg.dln,
+                        &mut dg.dx2,
+                    );
                     // x2 = x1 + CA(LN2(x1), enc).
                     dg.dx1.copy_from_slice(&dg.dx2);
                     dg.do_.iter_mut().for_each(|v| *v = S::zero());
-                    lin_bwd(g, &ids, Param::DecCaOutW, Param::DecCaOutB, w, &blk.ca.o, rb, &dg.dx2, Some(&mut dg.do_));
+                    lin_bwd(
+                        g,
+                        &ids,
+                        Param::DecCaOutW,
+                        Param::DecCaOutB,
+                        w,
+                        &blk.ca.o,
+                        rb,
+                        &dg.dx2,
+                        Some(&mut dg.do_),
+                    );
                     dg.dq.iter_mut().for_each(|v| *v = S::zero());
                     let kr = f0 * nbu * d..f1 * nbu * d;
                     {
                         let (dkr, dvr) = (&mut dkc[kr.clone()], &mut dvc[kr.clone()]);
-                        mha::backward(&cross_m, &blk.ca.q, &kc[kr.clone()], &vc[kr.clone()], &blk.ca.att, &dg.do_, &mut dg.dq, dkr, dvr, &mut tmp);
+                        mha::backward(
+                            &cross_m,
+                            &blk.ca.q,
+                            &kc[kr.clone()],
+                            &vc[kr.clone()],
+                            &blk.ca.att,
+                            &dg.do_,
+                            &mut dg.dq,
+                            dkr,
+                            dvr,
+                            &mut tmp,
+                        );
                     }
                     dg.dln.iter_mut().for_each(|v| *v = S::zero());
                     {
                         let (iw, ib) = (ids.at(Param::DecCaInW), ids.at(Param::DecCaInB));
                         let [mut gw, mut gb] = take(g, [iw, ib]);
-                        linear::backward(&blk.ln2.y, rb, &w[iw][..d * d], &dg.dq, Some(&mut dg.dln), &mut gw[..d * d], &mut gb[..d], Par::Seq);
+                        linear::backward(
+                            &blk.ln2.y,
+                            rb,
+                            &w[iw][..d * d],
+                            &dg.dq,
+                            Some(&mut dg.dln),
+                            &mut gw[..d * d],
+                            &mut gb[..d],
+                            Par::Seq,
+                        );
                         put(g, [iw, ib], [gw, gb]);
                     }
-                    ln_bwd(g, &ids, Param::DecLn2W, Param::DecLn2B, w, &blk.ln2, &dg.dln, &mut dg.dx1);
+                    ln_bwd(
+                        g,
+                        &ids,
+                        Param::DecLn2W,
+                        Param::DecLn2B,
+                        w,
+                        &blk.ln2,
+                        &dg.dln,
+                        &mut dg.dx1,
+                    );
                     // x1 = x0 + SA(LN1(x0)).
                     dg.dx0.copy_from_slice(&dg.dx1);
                     dg.dln.iter_mut().for_each(|v| *v = S::zero());
-                    self_attn_bwd(g, &ids, [Param::DecSaInW, Param::DecSaInB, Param::DecSaOutW, Param::DecSaOutB], w, &dec_m, &blk.ln1.y, &blk.sa, &dg.dx1, &mut dg.dln, &mut dg.sa, &mut tmp);
-                    ln_bwd(g, &ids, Param::DecLn1W, Param::DecLn1B, w, &blk.ln1, &dg.dln, &mut dg.dx0);
+                    self_attn_bwd(
+                        g,
+                        &ids,
+                        [
+                            Param::DecSaInW,
+                            Param::DecSaInB,
+                            Param::DecSaOutW,
+                            Param::DecSaOutB,
+                        ],
+                        w,
+                        &dec_m,
+                        &blk.ln1.y,
+                        &blk.sa,
+                        &dg.dx1,
+                        &mut dg.dln,
+                        &mut dg.sa,
+                        &mut tmp,
+                    );
+                    ln_bwd(
+                        g,
+                        &ids,
+                        Param::DecLn1W,
+                        Param::DecLn1B,
+                        w,
+                        &blk.ln1,
+                        &dg.dln,
+                        &mut dg.dx0,
+                    );
                     // x0 = q_TD + td_embed.
                     let ie = ids.at(Param::TdEmbed);
                     for row in dg.dx0.chunks_exact(ntd * d) {
@@ -1179,18 +1813,70 @@ impl A3Model {
             }
             // Query MLP.
             dq1.iter_mut().for_each(|v| *v = S::zero());
-            lin_bwd(g, &ids, Param::QueryW2, Param::QueryB2, w, &q1[f0 * qh..f1 * qh], b, &dqtd, Some(&mut dq1));
+            lin_bwd(
+                g,
+                &ids,
+                Param::QueryW2,
+                Param::QueryB2,
+                w,
+                &q1[f0 * qh..f1 * qh],
+                b,
+                &dqtd,
+                Some(&mut dq1),
+            );
             leaky_relu_backward(&q1[f0 * qh..f1 * qh], &mut dq1);
             let o = t * b * hs;
-            lin_bwd(g, &ids, Param::QueryW1, Param::QueryB1, w, &hc[6][o..o + b * hs], b, &dq1, Some(&mut dhc[6][o..o + b * hs]));
+            lin_bwd(
+                g,
+                &ids,
+                Param::QueryW1,
+                Param::QueryB1,
+                w,
+                &hc[6][o..o + b * hs],
+                b,
+                &dq1,
+                Some(&mut dhc[6][o..o + b * hs]),
+            );
         }
         prof.mark("lstm_w");
         // LSTM weights over all ticks at once (h_prev = slots 0..T).
         for (k, pw, ph, pb, x, dgts, hd) in [
-            (0usize, Param::LstmTdWih, Param::LstmTdWhh, Param::LstmTdB, &xtd, &dgtd, h),
-            (2, Param::LstmBuWih, Param::LstmBuWhh, Param::LstmBuB, &xbu, &dgbu, h),
-            (4, Param::LstmJWih, Param::LstmJWhh, Param::LstmJB, &xj, &dgj, h),
-            (6, Param::LstmSWih, Param::LstmSWhh, Param::LstmSB, &xs, &dgs, hs),
+            (
+                0usize,
+                Param::LstmTdWih,
+                Param::LstmTdWhh,
+                Param::LstmTdB,
+                &xtd,
+                &dgtd,
+                h,
+            ),
+            (
+                2,
+                Param::LstmBuWih,
+                Param::LstmBuWhh,
+                Param::LstmBuB,
+                &xbu,
+                &dgbu,
+                h,
+            ),
+            (
+                4,
+                Param::LstmJWih,
+                Param::LstmJWhh,
+                Param::LstmJB,
+                &xj,
+                &dgj,
+                h,
+            ),
+            (
+                6,
+                Param::LstmSWih,
+                Param::LstmSWhh,
+                Param::LstmSB,
+                &xs,
+                &dgs,
+                hs,
+            ),
         ] {
             if k == 2 && !bu {
                 continue;
@@ -1212,22 +1898,100 @@ impl A3Model {
             {
                 let (iw, ib) = (ids.at(Param::DecCaInW), ids.at(Param::DecCaInB));
                 let [mut gw, mut gb] = take(g, [iw, ib]);
-                linear::backward(&enc.lnf.y, r, &w[iw][d * d..2 * d * d], &dkc, Some(&mut denc), &mut gw[d * d..2 * d * d], &mut gb[d..2 * d], par);
-                linear::backward(&enc.lnf.y, r, &w[iw][2 * d * d..], &dvc, Some(&mut denc), &mut gw[2 * d * d..], &mut gb[2 * d..], par);
+                linear::backward(
+                    &enc.lnf.y,
+                    r,
+                    &w[iw][d * d..2 * d * d],
+                    &dkc,
+                    Some(&mut denc),
+                    &mut gw[d * d..2 * d * d],
+                    &mut gb[d..2 * d],
+                    par,
+                );
+                linear::backward(
+                    &enc.lnf.y,
+                    r,
+                    &w[iw][2 * d * d..],
+                    &dvc,
+                    Some(&mut denc),
+                    &mut gw[2 * d * d..],
+                    &mut gb[2 * d..],
+                    par,
+                );
                 put(g, [iw, ib], [gw, gb]);
             }
             let mut dx2 = zeros::<S>(r * d);
-            ln_bwd(g, &ids, Param::EncNormW, Param::EncNormB, w, &enc.lnf, &denc, &mut dx2);
+            ln_bwd(
+                g,
+                &ids,
+                Param::EncNormW,
+                Param::EncNormB,
+                w,
+                &enc.lnf,
+                &denc,
+                &mut dx2,
+            );
             let mut dx1 = dx2.clone();
             let mut dln = zeros::<S>(r * d);
             let mut dfh = zeros::<S>(r * ffn);
-            ffn_bwd(g, &ids, [Param::EncFfnW1, Param::EncFfnB1, Param::EncFfnW2, Param::EncFfnB2], w, &enc.ln2.y, r, &enc.fh, &dx2, &mut dln, &mut dfh);
-            ln_bwd(g, &ids, Param::EncLn2W, Param::EncLn2B, w, &enc.ln2, &dln, &mut dx1);
+            ffn_bwd(
+                g,
+                &ids,
+                [
+                    Param::EncFfnW1,
+                    Param::EncFfnB1,
+                    Param::EncFfnW2,
+                    Param::EncFfnB2,
+                ],
+                w,
+                &enc.ln2.y,
+                r,
+                &enc.fh,
+                &dx2,
+                &mut dln,
+                &mut dfh,
+            );
+            ln_bwd(
+                g,
+                &ids,
+                Param::EncLn2W,
+                Param::EncLn2B,
+                w,
+                &enc.ln2,
+                &dln,
+                &mut dx1,
+            );
             let mut dx0 = dx1.clone();
             dln.iter_mut().for_each(|v| *v = S::zero());
             let mut dsa = Att::new(&enc_m, true);
-            self_attn_bwd(g, &ids, [Param::EncSaInW, Param::EncSaInB, Param::EncSaOutW, Param::EncSaOutB], w, &enc_m, &enc.ln1.y, &enc.sa, &dx1, &mut dln, &mut dsa, &mut tmp);
-            ln_bwd(g, &ids, Param::EncLn1W, Param::EncLn1B, w, &enc.ln1, &dln, &mut dx0);
+            self_attn_bwd(
+                g,
+                &ids,
+                [
+                    Param::EncSaInW,
+                    Param::EncSaInB,
+                    Param::EncSaOutW,
+                    Param::EncSaOutB,
+                ],
+                w,
+                &enc_m,
+                &enc.ln1.y,
+                &enc.sa,
+                &dx1,
+                &mut dln,
+                &mut dsa,
+                &mut tmp,
+            );
+            ln_bwd(
+                g,
+                &ids,
+                Param::EncLn1W,
+                Param::EncLn1B,
+                w,
+                &enc.ln1,
+                &dln,
+                &mut dx0,
+            );
             let ie = ids.at(Param::BuEmbed);
             for row in dx0.chunks_exact(nbu * d) {
                 add_to(&mut g[ie], row);
@@ -1238,27 +2002,34 @@ impl A3Model {
         // BU pool and spatial softmax → f_BU, f_TD.
         let mut dfbu = zeros::<S>(fbu.len());
         if bu {
+            // Sequential on purpose: split over threads it measured slower
+            // (memory-bound; first touches of fresh pages contend in the kernel).
             let mut dmbu = zeros::<S>(nbu * hw);
-            for f in 0..n {
+            for (f, (dft, dfb)) in dftd
+                .chunks_mut(hw * d)
+                .zip(dfbu.chunks_mut(hw * nbu))
+                .enumerate()
+            {
                 dmbu.iter_mut().for_each(|v| *v = S::zero());
+                let m = &mbu[f * nbu * hw..(f + 1) * nbu * hw];
                 attention_pool::backward(
-                    &mbu[f * nbu * hw..(f + 1) * nbu * hw],
+                    m,
                     &ftd[f * hw * d..(f + 1) * hw * d],
                     &dqbu[f * nbu * d..(f + 1) * nbu * d],
                     nbu,
                     hw,
                     d,
                     &mut dmbu,
-                    &mut dftd[f * hw * d..(f + 1) * hw * d],
+                    dft,
                 );
                 spatial_softmax::backward(
                     &bu_view,
                     &fbu[f * hw * nbu..(f + 1) * hw * nbu],
                     bu_scale,
-                    &mbu[f * nbu * hw..(f + 1) * nbu * hw],
+                    m,
                     Some(&dmbu),
                     &dptbu[f * 2 * nbu..(f + 1) * 2 * nbu],
-                    &mut dfbu[f * hw * nbu..(f + 1) * hw * nbu],
+                    dfb,
                     &mut tmp,
                 );
             }
@@ -1267,15 +2038,67 @@ impl A3Model {
         // CNN.
         leaky_relu_backward(&ftd, &mut dftd);
         let mut da2 = zeros::<S>(a2.len());
-        conv_bwd(g, &ids, Param::TdHeadW, Param::TdHeadB, w, &gtd, &a2, n, &dftd, Some(&mut da2), &mut cws, par);
+        conv_bwd(
+            g,
+            &ids,
+            Param::TdHeadW,
+            Param::TdHeadB,
+            w,
+            &gtd,
+            &a2,
+            n,
+            &dftd,
+            Some(&mut da2),
+            &mut cws,
+            par,
+        );
         if bu {
-            conv_bwd(g, &ids, Param::BuHeadW, Param::BuHeadB, w, &gbu, &a2, n, &dfbu, Some(&mut da2), &mut cws, par);
+            conv_bwd(
+                g,
+                &ids,
+                Param::BuHeadW,
+                Param::BuHeadB,
+                w,
+                &gbu,
+                &a2,
+                n,
+                &dfbu,
+                Some(&mut da2),
+                &mut cws,
+                par,
+            );
         }
         leaky_relu_backward(&a2, &mut da2);
         let mut da1 = zeros::<S>(a1.len());
-        conv_bwd(g, &ids, Param::Trunk2W, Param::Trunk2B, w, &g2, &a1, n, &da2, Some(&mut da1), &mut cws, par);
+        conv_bwd(
+            g,
+            &ids,
+            Param::Trunk2W,
+            Param::Trunk2B,
+            w,
+            &g2,
+            &a1,
+            n,
+            &da2,
+            Some(&mut da1),
+            &mut cws,
+            par,
+        );
         leaky_relu_backward(&a1, &mut da1);
-        conv_bwd(g, &ids, Param::Trunk1W, Param::Trunk1B, w, &g1, &x_in, n, &da1, None, &mut cws, par);
+        conv_bwd(
+            g,
+            &ids,
+            Param::Trunk1W,
+            Param::Trunk1B,
+            w,
+            &g1,
+            &x_in,
+            n,
+            &da1,
+            None,
+            &mut cws,
+            par,
+        );
         prof.mark("end");
         prof.report();
         out
@@ -1302,18 +2125,200 @@ impl Prof {
     fn mark(&mut self, name: &'static str) {
         if self.on {
             let now = std::time::Instant::now();
-            self.phases.push((self.cur, (now - self.last).as_secs_f64()));
+            self.phases
+                .push((self.cur, (now - self.last).as_secs_f64()));
             self.last = now;
             self.cur = name;
         }
     }
     fn report(&self) {
         if self.on {
-            let s: Vec<String> = self.phases.iter().map(|(n, t)| format!("{n} {:.0}ms", t * 1e3)).collect();
+            let s: Vec<String> = self
+                .phases
+                .iter()
+                .map(|(n, t)| format!("{n} {:.0}ms", t * 1e3))
+                .collect();
             eprintln!("[a3 profile] {}", s.join(", "));
         }
     }
 }
+
+/// What one part of the fused peripheral decoder reads.
+struct PerCtx<'a, S> {
+    gper0: ConvTGeom,
+    gper2: ConvGeom,
+    /// `rec.per.{0,2}.{weight,bias}`.
+    w: [&'a [S]; 4],
+    ftd: &'a [S],
+    /// Heatmap points per frame (`pw` values each).
+    pts: &'a [S],
+    pw: usize,
+    /// Target images (frames shifted by one tick).
+    images: &'a [S],
+    feat: usize,
+    d: usize,
+    img_len: usize,
+    sigma2: S,
+    /// `2·weight / element count` of the MSE.
+    scale: S,
+}
+
+impl<S: Scalar> PerCtx<'_, S> {
+    /// Frames `f_lo..f_hi`: returns the squared-error sum and, if `grads` (this
+    /// part's rows of `dftd` and of the points' gradient) is given, the part's
+    /// weight gradients.
+    fn run(
+        &self,
+        f_lo: usize,
+        f_hi: usize,
+        mut grads: Option<(&mut [S], &mut [S])>,
+    ) -> (f64, Option<[Vec<S>; 4]>) {
+        let (feat, d, img_len) = (self.feat, self.d, self.img_len);
+        let hw = feat * feat;
+        let h1 = self.gper0.out_len();
+        let ch = PER_CHUNK.min(f_hi - f_lo).max(1);
+        let mut heat = zeros::<S>(ch * hw);
+        let mut masked = zeros::<S>(ch * hw * d);
+        let mut pd1 = zeros::<S>(ch * h1);
+        let mut pd2 = zeros::<S>(ch * img_len);
+        let train = grads.is_some();
+        let (mut dpd1, mut dmask, mut dheat) = if train {
+            (
+                zeros::<S>(pd1.len()),
+                zeros::<S>(masked.len()),
+                zeros::<S>(hw),
+            )
+        } else {
+            (Vec::new(), Vec::new(), Vec::new())
+        };
+        let mut gp: [Vec<S>; 4] = self.w.map(|v| {
+            if train {
+                zeros::<S>(v.len())
+            } else {
+                Vec::new()
+            }
+        });
+        let (mut hws, mut cws, mut ctws) = (
+            heatmap::HeatWs::default(),
+            ConvWs::default(),
+            ConvTWs::default(),
+        );
+        let seq = Par::Seq;
+        let mut sq = 0.0f64;
+        for c0 in (f_lo..f_hi).step_by(ch) {
+            let m = ch.min(f_hi - c0);
+            for i in 0..m {
+                let f = c0 + i;
+                heatmap::forward(
+                    &self.pts[f * self.pw..(f + 1) * self.pw],
+                    feat,
+                    feat,
+                    self.sigma2,
+                    &mut heat[i * hw..(i + 1) * hw],
+                    &mut hws,
+                );
+                for q in 0..hw {
+                    let hv = heat[i * hw + q];
+                    let (o, oi) = ((f * hw + q) * d, (i * hw + q) * d);
+                    for c in 0..d {
+                        masked[oi + c] = hv * self.ftd[o + c];
+                    }
+                }
+            }
+            conv_transpose::forward(
+                &self.gper0,
+                &masked,
+                m,
+                self.w[0],
+                self.w[1],
+                &mut pd1,
+                &mut ctws,
+                seq,
+            );
+            leaky_relu(&mut pd1[..m * h1]);
+            conv2d::forward(
+                &self.gper2,
+                &pd1,
+                m,
+                self.w[2],
+                self.w[3],
+                &mut pd2,
+                &mut cws,
+                seq,
+            );
+            let out = &mut pd2[..m * img_len];
+            sigmoid(out);
+            let tgt = &self.images[c0 * img_len..(c0 + m) * img_len];
+            for (o, &t) in out.iter_mut().zip(tgt) {
+                let e = *o - t;
+                sq += (e * e).to_f64();
+                if train {
+                    // Reuse the output buffer for ∂L/∂(pre-sigmoid).
+                    *o = self.scale * e * *o * (S::one() - *o);
+                }
+            }
+            let Some((dftd, dpts)) = grads.as_mut() else {
+                continue;
+            };
+            let [g0w, g0b, g2w, g2b] = &mut gp;
+            dpd1[..m * h1].iter_mut().for_each(|v| *v = S::zero());
+            conv2d::backward(
+                &self.gper2,
+                &pd1,
+                m,
+                self.w[2],
+                &pd2,
+                Some(&mut dpd1),
+                g2w,
+                g2b,
+                &mut cws,
+                seq,
+            );
+            leaky_relu_backward(&pd1[..m * h1], &mut dpd1[..m * h1]);
+            dmask[..m * hw * d].iter_mut().for_each(|v| *v = S::zero());
+            conv_transpose::backward(
+                &self.gper0,
+                &masked,
+                m,
+                self.w[0],
+                &dpd1,
+                Some(&mut dmask),
+                g0w,
+                g0b,
+                &mut ctws,
+                seq,
+            );
+            for i in 0..m {
+                let f = c0 + i;
+                // Rows of this part's gradient buffers start at frame f_lo.
+                let fl = f - f_lo;
+                for q in 0..hw {
+                    let (o, ol, oi) = ((f * hw + q) * d, (fl * hw + q) * d, (i * hw + q) * d);
+                    let hv = heat[i * hw + q];
+                    let mut acc = S::zero();
+                    for c in 0..d {
+                        acc += dmask[oi + c] * self.ftd[o + c];
+                        dftd[ol + c] += dmask[oi + c] * hv;
+                    }
+                    dheat[q] = acc;
+                }
+                heatmap::backward(
+                    &self.pts[f * self.pw..(f + 1) * self.pw],
+                    feat,
+                    feat,
+                    self.sigma2,
+                    &dheat,
+                    &mut dpts[fl * self.pw..(fl + 1) * self.pw],
+                    &mut hws,
+                );
+            }
+        }
+        (sq, if train { Some(gp) } else { None })
+    }
+}
+
+/// One modality cell of the forward loop: (slot, W_ih, W_hh, b, inputs, input width, hidden).
+type CellSpec<'a, S> = (usize, Param, Param, Param, &'a Vec<S>, usize, usize);
 
 /// Foveal buffers of one side.
 #[derive(Clone, Debug, Default)]
@@ -1351,7 +2356,16 @@ impl<S: Scalar> DecGrad<S> {
         }
     }
     fn zero(&mut self) {
-        for v in [&mut self.dx0, &mut self.dx1, &mut self.dx2, &mut self.dx3, &mut self.dln, &mut self.dfh, &mut self.do_, &mut self.dq] {
+        for v in [
+            &mut self.dx0,
+            &mut self.dx1,
+            &mut self.dx2,
+            &mut self.dx3,
+            &mut self.dln,
+            &mut self.dfh,
+            &mut self.do_,
+            &mut self.dq,
+        ] {
             v.iter_mut().for_each(|x| *x = S::zero());
         }
     }
@@ -1373,17 +2387,48 @@ fn add_to<S: Scalar>(dst: &mut [S], src: &[S]) {
 
 /// One LSTM step for cell slot `k` (h in `hc[k]`, c in `hc[k+1]`) at tick `t`.
 #[allow(clippy::too_many_arguments)]
-fn lstm_step<S: Scalar>(hc: &mut [Vec<S>], k: usize, t: usize, b: usize, hd: usize, x: &[S], wih: &[S], whh: &[S], bias: &[S], gates: &mut [S]) {
+fn lstm_step<S: Scalar>(
+    hc: &mut [Vec<S>],
+    k: usize,
+    t: usize,
+    b: usize,
+    hd: usize,
+    x: &[S],
+    wih: &[S],
+    whh: &[S],
+    bias: &[S],
+    gates: &mut [S],
+) {
     let (s0, s1) = (t * b * hd, (t + 1) * b * hd);
     let (hpart, cpart) = hc.split_at_mut(k + 1);
     let (hl, hr) = hpart[k].split_at_mut(s1);
     let (cl, cr) = cpart[0].split_at_mut(s1);
-    lstm::forward(x, &hl[s0..], &cl[s0..], wih, whh, bias, b, gates, &mut cr[..b * hd], &mut hr[..b * hd]);
+    lstm::forward(
+        x,
+        &hl[s0..],
+        &cl[s0..],
+        wih,
+        whh,
+        bias,
+        b,
+        gates,
+        &mut cr[..b * hd],
+        &mut hr[..b * hd],
+    );
 }
 
 /// Pre-LN self-attention sublayer output (`att.out`) of `x` (already normalised).
 #[allow(clippy::too_many_arguments)]
-fn self_attn_fwd<S: Scalar>(m: &MhaDims, x: &[S], wi: &[S], bi: &[S], wo: &[S], bo: &[S], a: &mut Att<S>, par: Par) {
+fn self_attn_fwd<S: Scalar>(
+    m: &MhaDims,
+    x: &[S],
+    wi: &[S],
+    bi: &[S],
+    wo: &[S],
+    bo: &[S],
+    a: &mut Att<S>,
+    par: Par,
+) {
     let (d, r) = (m.d, m.nb * m.lq);
     linear::forward(x, r, &wi[..d * d], &bi[..d], &mut a.q, par);
     linear::forward(x, r, &wi[d * d..2 * d * d], &bi[d..2 * d], &mut a.k, par);
@@ -1413,19 +2458,40 @@ fn self_attn_bwd<S: Scalar>(
     }
     lin_bwd(g, ids, ps[2], ps[3], w, &a.o, r, dout, Some(&mut ws.o));
     let tmp2 = &mut tmp[..m.lk];
-    mha::backward(m, &a.q, &a.k, &a.v, &a.att, &ws.o, &mut ws.q, &mut ws.k, &mut ws.v, tmp2);
+    mha::backward(
+        m, &a.q, &a.k, &a.v, &a.att, &ws.o, &mut ws.q, &mut ws.k, &mut ws.v, tmp2,
+    );
     let (iw, ib) = (ids.at(ps[0]), ids.at(ps[1]));
     let [mut gw, mut gb] = take(g, [iw, ib]);
     for (j, dq) in [&ws.q, &ws.k, &ws.v].into_iter().enumerate() {
         let (wr, br) = (j * d * d..(j + 1) * d * d, j * d..(j + 1) * d);
-        linear::backward(x, r, &w[iw][wr.clone()], dq, Some(&mut *dx), &mut gw[wr], &mut gb[br], Par::Seq);
+        linear::backward(
+            x,
+            r,
+            &w[iw][wr.clone()],
+            dq,
+            Some(&mut *dx),
+            &mut gw[wr],
+            &mut gb[br],
+            Par::Seq,
+        );
     }
     put(g, [iw, ib], [gw, gb]);
 }
 
 /// Feed-forward `W2·ReLU(W1·x + b1) + b2`.
 #[allow(clippy::too_many_arguments)]
-fn ffn_fwd<S: Scalar>(x: &[S], r: usize, w1: &[S], b1: &[S], w2: &[S], b2: &[S], hbuf: &mut [S], out: &mut [S], par: Par) {
+fn ffn_fwd<S: Scalar>(
+    x: &[S],
+    r: usize,
+    w1: &[S],
+    b1: &[S],
+    w2: &[S],
+    b2: &[S],
+    hbuf: &mut [S],
+    out: &mut [S],
+    par: Par,
+) {
     linear::forward(x, r, w1, b1, hbuf, par);
     relu(hbuf);
     linear::forward(hbuf, r, w2, b2, out, par);
@@ -1433,7 +2499,18 @@ fn ffn_fwd<S: Scalar>(x: &[S], r: usize, w1: &[S], b1: &[S], w2: &[S], b2: &[S],
 
 /// Backward of [`ffn_fwd`]: writes `dx` (overwrites), uses `dh` as scratch.
 #[allow(clippy::too_many_arguments)]
-fn ffn_bwd<S: Scalar>(g: &mut [Vec<S>], ids: &Ids, ps: [Param; 4], w: &[Vec<S>], x: &[S], r: usize, hbuf: &[S], dout: &[S], dx: &mut [S], dh: &mut [S]) {
+fn ffn_bwd<S: Scalar>(
+    g: &mut [Vec<S>],
+    ids: &Ids,
+    ps: [Param; 4],
+    w: &[Vec<S>],
+    x: &[S],
+    r: usize,
+    hbuf: &[S],
+    dout: &[S],
+    dx: &mut [S],
+    dh: &mut [S],
+) {
     dh.iter_mut().for_each(|v| *v = S::zero());
     dx.iter_mut().for_each(|v| *v = S::zero());
     lin_bwd(g, ids, ps[2], ps[3], w, hbuf, r, dout, Some(dh));
@@ -1443,7 +2520,16 @@ fn ffn_bwd<S: Scalar>(g: &mut [Vec<S>], ids: &Ids, ps: [Param; 4], w: &[Vec<S>],
 
 /// LayerNorm backward into `dx` (adds).
 #[allow(clippy::too_many_arguments)]
-fn ln_bwd<S: Scalar>(g: &mut [Vec<S>], ids: &Ids, pg: Param, pb: Param, w: &[Vec<S>], ln: &Ln<S>, dy: &[S], dx: &mut [S]) {
+fn ln_bwd<S: Scalar>(
+    g: &mut [Vec<S>],
+    ids: &Ids,
+    pg: Param,
+    pb: Param,
+    w: &[Vec<S>],
+    ln: &Ln<S>,
+    dy: &[S],
+    dx: &mut [S],
+) {
     let (ig, ib) = (ids.at(pg), ids.at(pb));
     let [mut gg, mut gb] = take(g, [ig, ib]);
     layernorm::backward(&ln.xhat, &ln.rstd, &w[ig], dy, dx, &mut gg, &mut gb);
@@ -1452,7 +2538,17 @@ fn ln_bwd<S: Scalar>(g: &mut [Vec<S>], ids: &Ids, pg: Param, pb: Param, w: &[Vec
 
 /// Linear backward by parameter names.
 #[allow(clippy::too_many_arguments)]
-fn lin_bwd<S: Scalar>(g: &mut [Vec<S>], ids: &Ids, pw: Param, pb: Param, w: &[Vec<S>], x: &[S], rows: usize, dy: &[S], dx: Option<&mut [S]>) {
+fn lin_bwd<S: Scalar>(
+    g: &mut [Vec<S>],
+    ids: &Ids,
+    pw: Param,
+    pb: Param,
+    w: &[Vec<S>],
+    x: &[S],
+    rows: usize,
+    dy: &[S],
+    dx: Option<&mut [S]>,
+) {
     let (iw, ib) = (ids.at(pw), ids.at(pb));
     let [mut gw, mut gb] = take(g, [iw, ib]);
     linear::backward(x, rows, &w[iw], dy, dx, &mut gw, &mut gb, Par::Seq);
@@ -1483,13 +2579,25 @@ fn conv_bwd<S: Scalar>(
 
 /// Mean cosine similarity of each amalgamated query with the BU pseudo-queries (Fig. 3).
 fn query_bu_cos<S: Scalar>(qa: &[S], qbu: &[S], d: usize) -> Vec<f32> {
-    let norm = |v: &[S]| v.iter().map(|x| x.to_f64() * x.to_f64()).sum::<f64>().sqrt().max(1e-12);
+    let norm = |v: &[S]| {
+        v.iter()
+            .map(|x| x.to_f64() * x.to_f64())
+            .sum::<f64>()
+            .sqrt()
+            .max(1e-12)
+    };
     qa.chunks_exact(d)
         .map(|q| {
             let nq = norm(q);
             let s: f64 = qbu
                 .chunks_exact(d)
-                .map(|u| q.iter().zip(u).map(|(a, b)| a.to_f64() * b.to_f64()).sum::<f64>() / (nq * norm(u)))
+                .map(|u| {
+                    q.iter()
+                        .zip(u)
+                        .map(|(a, b)| a.to_f64() * b.to_f64())
+                        .sum::<f64>()
+                        / (nq * norm(u))
+                })
                 .sum();
             (s / (qbu.len() / d).max(1) as f64) as f32
         })
@@ -1497,15 +2605,25 @@ fn query_bu_cos<S: Scalar>(qa: &[S], qbu: &[S], d: usize) -> Vec<f32> {
 }
 
 /// TD/BU attention metrics against the cube pixel (frames with a NaN cube pixel skipped).
-fn metrics<S: Scalar>(dm: &Dims, pttd: &[S], ptbu: &[S], atd: &[S], cube: &[[f32; 2]]) -> AttnMetrics {
+fn metrics<S: Scalar>(
+    dm: &Dims,
+    pttd: &[S],
+    ptbu: &[S],
+    atd: &[S],
+    cube: &[[f32; 2]],
+) -> AttnMetrics {
     let px = |v: S| feat_to_image_px(v.to_f64() as f32);
-    let (mut dist, mut within, mut cnt, mut bu_d, mut bu_cnt) = (0.0f64, 0.0f64, 0usize, 0.0f64, 0usize);
+    let (mut dist, mut within, mut cnt, mut bu_d, mut bu_cnt) =
+        (0.0f64, 0.0f64, 0usize, 0.0f64, 0usize);
     for (f, c) in cube.iter().enumerate().take(dm.n) {
         if !c[0].is_finite() {
             continue;
         }
         for k in 0..dm.ntd {
-            let (x, y) = (px(pttd[f * 2 * dm.ntd + 2 * k]), px(pttd[f * 2 * dm.ntd + 2 * k + 1]));
+            let (x, y) = (
+                px(pttd[f * 2 * dm.ntd + 2 * k]),
+                px(pttd[f * 2 * dm.ntd + 2 * k + 1]),
+            );
             let e = (((x - c[0]).powi(2) + (y - c[1]).powi(2)) as f64).sqrt();
             dist += e;
             within += (e <= 3.0) as u8 as f64;
@@ -1514,7 +2632,10 @@ fn metrics<S: Scalar>(dm: &Dims, pttd: &[S], ptbu: &[S], atd: &[S], cube: &[[f32
         if dm.bu {
             let m = (0..dm.nbu)
                 .map(|k| {
-                    let (x, y) = (px(ptbu[f * 2 * dm.nbu + 2 * k]), px(ptbu[f * 2 * dm.nbu + 2 * k + 1]));
+                    let (x, y) = (
+                        px(ptbu[f * 2 * dm.nbu + 2 * k]),
+                        px(ptbu[f * 2 * dm.nbu + 2 * k + 1]),
+                    );
                     (((x - c[0]).powi(2) + (y - c[1]).powi(2)) as f64).sqrt()
                 })
                 .fold(f64::INFINITY, f64::min);
@@ -1539,7 +2660,8 @@ impl Trainable for A3Model {
         let mut ps = ParamStore::default();
         for (name, shape) in self.layout() {
             let is_bias = name.ends_with("bias") || name.ends_with(".bias");
-            let is_ln_gain = (name.contains(".ln") || name.ends_with("norm.weight")) && name.ends_with(".weight");
+            let is_ln_gain = (name.contains(".ln") || name.ends_with("norm.weight"))
+                && name.ends_with(".weight");
             let v = if name == LOG_TAU_TD {
                 vec![self.cfg.tau_td.ln()]
             } else if is_ln_gain {
@@ -1556,7 +2678,13 @@ impl Trainable for A3Model {
         ps
     }
 
-    fn forward_backward(&self, params: &mut ParamStore, batch: &Batch, cfg: &TrainConfig, noise_seed: u64) -> (LossTerms, AttnMetrics) {
+    fn forward_backward(
+        &self,
+        params: &mut ParamStore,
+        batch: &Batch,
+        cfg: &TrainConfig,
+        noise_seed: u64,
+    ) -> (LossTerms, AttnMetrics) {
         let data = BatchData::<f32>::from_batch(&self.cfg, batch);
         let opts = RunOpts {
             weights: term_weights(&self.cfg, &cfg.losses, cfg.alpha as f64, cfg.beta as f64),
@@ -1567,7 +2695,15 @@ impl Trainable for A3Model {
             noise_seed,
         };
         let par = self.par();
-        let out = self.run(&params.names, &params.values, Some(&mut params.grads), &data, &opts, None, par);
+        let out = self.run(
+            &params.names,
+            &params.values,
+            Some(&mut params.grads),
+            &data,
+            &opts,
+            None,
+            par,
+        );
         let t = out.terms.map(|v| v as f32);
         (
             LossTerms {
@@ -1586,19 +2722,31 @@ impl Trainable for A3Model {
     }
 
     fn zero_state(&self) -> StepState {
-        let (h, hs) = (self.cfg.lstm_hidden as usize, self.cfg.shared_hidden as usize);
+        let (h, hs) = (
+            self.cfg.lstm_hidden as usize,
+            self.cfg.shared_hidden as usize,
+        );
         StepState {
             hc: [h, h, h, h, h, h, hs, hs].map(|k| vec![0.0; k]),
         }
     }
 
-    fn step(&self, params: &ParamStore, state: &mut StepState, image: &[u8], joints: &[f32]) -> TickView {
+    fn step(
+        &self,
+        params: &ParamStore,
+        state: &mut StepState,
+        image: &[u8],
+        joints: &[f32],
+    ) -> TickView {
         let img = self.cfg.img as usize;
         let nj = self.cfg.joints as usize;
         let data = BatchData::<f32> {
             b: 1,
             t: 1,
-            images: image[..img * img * 3].iter().map(|&v| v as f32 / 255.0).collect(),
+            images: image[..img * img * 3]
+                .iter()
+                .map(|&v| v as f32 / 255.0)
+                .collect(),
             joints: joints[..nj].to_vec(),
             cube_px: vec![[f32::NAN; 2]],
         };
@@ -1610,14 +2758,28 @@ impl Trainable for A3Model {
             image_noise: 0.0,
             noise_seed: 0,
         };
-        self.run(&params.names, &params.values, None, &data, &opts, Some(state), Par::Seq).last
+        self.run(
+            &params.names,
+            &params.values,
+            None,
+            &data,
+            &opts,
+            Some(state),
+            Par::Seq,
+        )
+        .last
     }
 }
 
 /// A tiny synthetic demonstration set for tests and benchmarks: a red square
 /// moving across a grey `img×img` table, joints that follow it, and its true
 /// pixel as `cube_px`. Deterministic in `seed`.
-pub fn synthetic_episodes(img: usize, ticks: usize, count: usize, seed: u64) -> Vec<crate::dataset::Episode> {
+pub fn synthetic_episodes(
+    img: usize,
+    ticks: usize,
+    count: usize,
+    seed: u64,
+) -> Vec<crate::dataset::Episode> {
     use rand::Rng;
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     (0..count)
@@ -1629,10 +2791,14 @@ pub fn synthetic_episodes(img: usize, ticks: usize, count: usize, seed: u64) -> 
             let mut cube_px = Vec::with_capacity(ticks);
             for t in 0..ticks {
                 let s = t as f32 / ticks.max(1) as f32;
-                let (cx, cy) = ((x0 + vx * s) * (img - 1) as f32, (y0 + vy * s) * (img - 1) as f32);
+                let (cx, cy) = (
+                    (x0 + vx * s) * (img - 1) as f32,
+                    (y0 + vy * s) * (img - 1) as f32,
+                );
                 for r in 0..img {
                     for c in 0..img {
-                        let inside = (c as f32 - cx).abs() <= img as f32 / 10.0 && (r as f32 - cy).abs() <= img as f32 / 10.0;
+                        let inside = (c as f32 - cx).abs() <= img as f32 / 10.0
+                            && (r as f32 - cy).abs() <= img as f32 / 10.0;
                         let noise: u8 = rng.gen_range(0..8);
                         if inside {
                             images.extend_from_slice(&[200 + noise, 40, 30]);
@@ -1643,7 +2809,9 @@ pub fn synthetic_episodes(img: usize, ticks: usize, count: usize, seed: u64) -> 
                 }
                 let mut j = [0.0f32; cap::JOINTS];
                 for (i, v) in j.iter_mut().enumerate() {
-                    *v = (cx / img as f32) * (i as f32 * 0.3 - 1.0) + (cy / img as f32) * 0.5 + s * 0.1 * i as f32;
+                    *v = (cx / img as f32) * (i as f32 * 0.3 - 1.0)
+                        + (cy / img as f32) * 0.5
+                        + s * 0.1 * i as f32;
                 }
                 j[cap::JOINTS - 1] = if s > 0.5 { 1.0 } else { 0.0 };
                 joints.push(j);

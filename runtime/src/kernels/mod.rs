@@ -1,14 +1,14 @@
 //! Fixed-point kernels, one per file, named by operation and data type
 //! (CMSIS-NN style). Each is a plain reference kernel tested against an f64
 //! reference; error bounds are stated in each file's docs and test names.
+pub mod attention_pool_s16;
 pub mod conv2d_s8;
 pub mod dense_s16;
 pub mod dense_s8;
+pub mod exp_s16;
 pub mod layernorm_s16;
 pub mod lstm_s16;
+pub mod mha_s16;
 pub mod sigmoid_tanh_s16;
-pub mod exp_s16;
 pub mod softmax_s16;
 pub mod spatial_softmax_s16;
-pub mod attention_pool_s16;
-pub mod mha_s16;

@@ -10,7 +10,16 @@ pub fn forward<S: Scalar>(m: &[S], f: &[S], rows: usize, hw: usize, d: usize, q:
 
 /// Adds `dm += dq · fᵀ` and `df += mᵀ · dq`.
 #[allow(clippy::too_many_arguments)]
-pub fn backward<S: Scalar>(m: &[S], f: &[S], dq: &[S], rows: usize, hw: usize, d: usize, dm: &mut [S], df: &mut [S]) {
+pub fn backward<S: Scalar>(
+    m: &[S],
+    f: &[S],
+    dq: &[S],
+    rows: usize,
+    hw: usize,
+    d: usize,
+    dm: &mut [S],
+    df: &mut [S],
+) {
     S::gemm(dm, true, dq, false, f, true, rows, hw, d, Par::Seq);
     S::gemm(df, true, m, true, dq, false, hw, d, rows, Par::Seq);
 }

@@ -6,6 +6,7 @@
 use super::conv2d::{col2im, im2col, ConvGeom};
 use super::{add_row_sums, Scalar};
 use faer::Par;
+use rayon::prelude::*;
 
 /// Shape of a transposed convolution `hi×wi×cin → ho×wo×cout`,
 /// `ho = (hi − 1)·s − 2p + k`.
@@ -17,7 +18,15 @@ pub struct ConvTGeom {
 
 impl ConvTGeom {
     /// Geometry from the input side.
-    pub fn new(hi: usize, wi: usize, cin: usize, cout: usize, k: usize, s: usize, p: usize) -> Self {
+    pub fn new(
+        hi: usize,
+        wi: usize,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        s: usize,
+        p: usize,
+    ) -> Self {
         let ho = (hi - 1) * s + k - 2 * p;
         let wo = (wi - 1) * s + k - 2 * p;
         let conv = ConvGeom::new(ho, wo, cout, cin, k, s, p);
@@ -25,11 +34,11 @@ impl ConvTGeom {
         ConvTGeom { conv }
     }
     /// Input channels.
-    pub fn cin(&self) -> usize {
+    pub fn in_ch(&self) -> usize {
         self.conv.cout
     }
     /// Output channels.
-    pub fn cout(&self) -> usize {
+    pub fn out_ch(&self) -> usize {
         self.conv.cin
     }
     /// Elements of one input frame.
@@ -55,7 +64,7 @@ pub struct ConvTWs<S> {
 
 impl<S: Scalar> ConvTWs<S> {
     fn fit(&mut self, g: &ConvTGeom, nf: usize) {
-        let n = g.cin() * g.kkco();
+        let n = g.in_ch() * g.kkco();
         self.wt.resize(n, S::zero());
         self.dwt.resize(n, S::zero());
         let c = g.conv.chunk().min(nf) * g.conv.ho * g.conv.wo * g.kkco();
@@ -67,12 +76,13 @@ impl<S: Scalar> ConvTWs<S> {
 
 /// `[cin, cout, k, k]` → `[cin, (ky, kx, co)]`.
 fn pack<S: Scalar>(g: &ConvTGeom, w: &[S], wt: &mut [S]) {
-    let (k, ci_n, co_n) = (g.conv.k, g.cin(), g.cout());
+    let (k, ci_n, co_n) = (g.conv.k, g.in_ch(), g.out_ch());
     for ci in 0..ci_n {
         for co in 0..co_n {
             for ky in 0..k {
                 for kx in 0..k {
-                    wt[ci * k * k * co_n + (ky * k + kx) * co_n + co] = w[((ci * co_n + co) * k + ky) * k + kx];
+                    wt[ci * k * k * co_n + (ky * k + kx) * co_n + co] =
+                        w[((ci * co_n + co) * k + ky) * k + kx];
                 }
             }
         }
@@ -80,12 +90,13 @@ fn pack<S: Scalar>(g: &ConvTGeom, w: &[S], wt: &mut [S]) {
 }
 
 fn unpack_add<S: Scalar>(g: &ConvTGeom, dwt: &[S], dw: &mut [S]) {
-    let (k, ci_n, co_n) = (g.conv.k, g.cin(), g.cout());
+    let (k, ci_n, co_n) = (g.conv.k, g.in_ch(), g.out_ch());
     for ci in 0..ci_n {
         for co in 0..co_n {
             for ky in 0..k {
                 for kx in 0..k {
-                    dw[((ci * co_n + co) * k + ky) * k + kx] += dwt[ci * k * k * co_n + (ky * k + kx) * co_n + co];
+                    dw[((ci * co_n + co) * k + ky) * k + kx] +=
+                        dwt[ci * k * k * co_n + (ky * k + kx) * co_n + co];
                 }
             }
         }
@@ -107,21 +118,42 @@ pub fn forward<S: Scalar>(
     ws.fit(g, nf);
     pack(g, w, &mut ws.wt);
     let rows_f = g.conv.ho * g.conv.wo;
-    y[..nf * g.out_len()].iter_mut().for_each(|v| *v = S::zero());
+    y[..nf * g.out_len()]
+        .iter_mut()
+        .for_each(|v| *v = S::zero());
     let mut f0 = 0;
     while f0 < nf {
         let n = g.conv.chunk().min(nf - f0);
         let r = n * rows_f;
         let cols = &mut ws.cols[..r * g.kkco()];
         let xc = &x[f0 * g.in_len()..(f0 + n) * g.in_len()];
-        S::gemm(cols, false, xc, false, &ws.wt, false, r, g.kkco(), g.cin(), par);
-        col2im(&g.conv, cols, n, &mut y[f0 * g.out_len()..(f0 + n) * g.out_len()]);
+        S::gemm(
+            cols,
+            false,
+            xc,
+            false,
+            &ws.wt,
+            false,
+            r,
+            g.kkco(),
+            g.in_ch(),
+            par,
+        );
+        col2im(
+            &g.conv,
+            cols,
+            n,
+            &mut y[f0 * g.out_len()..(f0 + n) * g.out_len()],
+            par,
+        );
         f0 += n;
     }
     super::add_bias(&mut y[..nf * g.out_len()], b);
 }
 
 /// Gradients of [`forward`]: adds into `dw`, `db` and (if given) `dx`.
+/// Split over threads by frames as [`super::conv2d::backward`] is (partials summed
+/// in part order: deterministic for a given thread count).
 #[allow(clippy::too_many_arguments)]
 pub fn backward<S: Scalar>(
     g: &ConvTGeom,
@@ -129,7 +161,7 @@ pub fn backward<S: Scalar>(
     nf: usize,
     w: &[S],
     dy: &[S],
-    mut dx: Option<&mut [S]>,
+    dx: Option<&mut [S]>,
     dw: &mut [S],
     db: &mut [S],
     ws: &mut ConvTWs<S>,
@@ -138,21 +170,108 @@ pub fn backward<S: Scalar>(
     ws.fit(g, nf);
     pack(g, w, &mut ws.wt);
     ws.dwt.iter_mut().for_each(|v| *v = S::zero());
+    let parts = match par {
+        Par::Rayon(k) => k.get().min(nf),
+        _ => 1,
+    };
+    if parts <= 1 {
+        backward_part(g, x, nf, &ws.wt, dy, dx, &mut ws.dwt, &mut ws.cols, par);
+    } else {
+        let per = nf.div_ceil(parts);
+        let wt = &ws.wt;
+        let run = |p: usize, dxp: Option<&mut [S]>| {
+            let f0 = p * per;
+            let n = per.min(nf - f0);
+            let mut dwt = vec![S::zero(); wt.len()];
+            let mut cols =
+                vec![S::zero(); g.conv.chunk().min(n) * g.conv.ho * g.conv.wo * g.kkco()];
+            backward_part(
+                g,
+                &x[f0 * g.in_len()..],
+                n,
+                wt,
+                &dy[f0 * g.out_len()..],
+                dxp,
+                &mut dwt,
+                &mut cols,
+                Par::Seq,
+            );
+            dwt
+        };
+        let partials: Vec<Vec<S>> = match dx {
+            Some(dx) => dx[..nf * g.in_len()]
+                .par_chunks_mut(per * g.in_len())
+                .enumerate()
+                .map(|(p, d)| run(p, Some(d)))
+                .collect(),
+            None => (0..nf.div_ceil(per))
+                .into_par_iter()
+                .map(|p| run(p, None))
+                .collect(),
+        };
+        for part in &partials {
+            for (a, &b) in ws.dwt.iter_mut().zip(part) {
+                *a += b;
+            }
+        }
+    }
+    add_row_sums(&dy[..nf * g.out_len()], g.out_ch(), db);
+    unpack_add(g, &ws.dwt, dw);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_part<S: Scalar>(
+    g: &ConvTGeom,
+    x: &[S],
+    nf: usize,
+    wt: &[S],
+    dy: &[S],
+    mut dx: Option<&mut [S]>,
+    dwt: &mut [S],
+    cols_buf: &mut [S],
+    par: Par,
+) {
     let rows_f = g.conv.ho * g.conv.wo;
     let mut f0 = 0;
     while f0 < nf {
         let n = g.conv.chunk().min(nf - f0);
         let r = n * rows_f;
-        let cols = &mut ws.cols[..r * g.kkco()];
-        im2col(&g.conv, &dy[f0 * g.out_len()..(f0 + n) * g.out_len()], n, cols);
+        let cols = &mut cols_buf[..r * g.kkco()];
+        im2col(
+            &g.conv,
+            &dy[f0 * g.out_len()..(f0 + n) * g.out_len()],
+            n,
+            cols,
+            par,
+        );
         let xc = &x[f0 * g.in_len()..(f0 + n) * g.in_len()];
-        S::gemm(&mut ws.dwt, true, xc, true, cols, false, g.cin(), g.kkco(), r, par);
+        S::gemm(
+            dwt,
+            true,
+            xc,
+            true,
+            cols,
+            false,
+            g.in_ch(),
+            g.kkco(),
+            r,
+            par,
+        );
         if let Some(dx) = dx.as_deref_mut() {
             let dxc = &mut dx[f0 * g.in_len()..(f0 + n) * g.in_len()];
-            S::gemm(dxc, true, cols, false, &ws.wt, true, r, g.cin(), g.kkco(), par);
+            S::gemm(
+                dxc,
+                true,
+                cols,
+                false,
+                wt,
+                true,
+                r,
+                g.in_ch(),
+                g.kkco(),
+                par,
+            );
         }
         f0 += n;
     }
-    add_row_sums(&dy[..nf * g.out_len()], g.cout(), db);
-    unpack_add(g, &ws.dwt, dw);
 }

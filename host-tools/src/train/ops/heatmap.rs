@@ -33,7 +33,14 @@ pub struct HeatWs<S> {
 }
 
 /// `out[p] = Σ_n exp(−‖pos_p − pts[n]‖² / σ²)` (overwrites `out`, `h·w` long).
-pub fn forward<S: Scalar>(pts: &[S], h: usize, w: usize, sigma2: S, out: &mut [S], ws: &mut HeatWs<S>) {
+pub fn forward<S: Scalar>(
+    pts: &[S],
+    h: usize,
+    w: usize,
+    sigma2: S,
+    out: &mut [S],
+    ws: &mut HeatWs<S>,
+) {
     factors(pts, h, w, sigma2, &mut ws.ey, &mut ws.ex);
     let n = pts.len() / 2;
     out[..h * w].iter_mut().for_each(|v| *v = S::zero());
@@ -49,7 +56,15 @@ pub fn forward<S: Scalar>(pts: &[S], h: usize, w: usize, sigma2: S, out: &mut [S
 }
 
 /// Adds `∂L/∂pts` from `dout` (`h·w` long).
-pub fn backward<S: Scalar>(pts: &[S], h: usize, w: usize, sigma2: S, dout: &[S], dpts: &mut [S], ws: &mut HeatWs<S>) {
+pub fn backward<S: Scalar>(
+    pts: &[S],
+    h: usize,
+    w: usize,
+    sigma2: S,
+    dout: &[S],
+    dpts: &mut [S],
+    ws: &mut HeatWs<S>,
+) {
     factors(pts, h, w, sigma2, &mut ws.ey, &mut ws.ex);
     let two_inv = S::from_f64(2.0) / sigma2;
     for (k, q) in pts.chunks_exact(2).enumerate() {

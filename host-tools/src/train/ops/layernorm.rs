@@ -23,7 +23,15 @@ pub fn forward<S: Scalar>(x: &[S], g: &[S], b: &[S], y: &mut [S], xhat: &mut [S]
 }
 
 /// Gradients of [`forward`]: adds into `dx`, `dg`, `db`.
-pub fn backward<S: Scalar>(xhat: &[S], rstd: &[S], g: &[S], dy: &[S], dx: &mut [S], dg: &mut [S], db: &mut [S]) {
+pub fn backward<S: Scalar>(
+    xhat: &[S],
+    rstd: &[S],
+    g: &[S],
+    dy: &[S],
+    dx: &mut [S],
+    dg: &mut [S],
+    db: &mut [S],
+) {
     let d = g.len();
     let inv_d = S::from_f64(1.0 / d as f64);
     for (r, dyr) in dy.chunks_exact(d).enumerate() {

@@ -5,7 +5,13 @@ use super::Scalar;
 
 /// Mean squared error over `pred.len()` elements; adds `weight·∂/∂pred` into
 /// `dpred` and, if given, `weight·∂/∂target` into `dtarget`.
-pub fn mse<S: Scalar>(pred: &[S], target: &[S], weight: S, dpred: Option<&mut [S]>, dtarget: Option<&mut [S]>) -> S {
+pub fn mse<S: Scalar>(
+    pred: &[S],
+    target: &[S],
+    weight: S,
+    dpred: Option<&mut [S]>,
+    dtarget: Option<&mut [S]>,
+) -> S {
     let n = pred.len().max(1);
     let scale = S::from_f64(2.0 / n as f64) * weight;
     let mut s = S::zero();
@@ -27,7 +33,14 @@ pub fn mse<S: Scalar>(pred: &[S], target: &[S], weight: S, dpred: Option<&mut [S
 
 /// Movement hinge `mean_k max(0, ‖b_k − a_k‖ − margin)` over points `(x, y)`;
 /// adds gradients into `da`, `db`.
-pub fn hinge_move<S: Scalar>(a: &[S], b: &[S], margin: S, weight: S, da: &mut [S], db: &mut [S]) -> S {
+pub fn hinge_move<S: Scalar>(
+    a: &[S],
+    b: &[S],
+    margin: S,
+    weight: S,
+    da: &mut [S],
+    db: &mut [S],
+) -> S {
     let n = a.len() / 2;
     let mut s = S::zero();
     let scale = weight / S::from_f64(n.max(1) as f64);
@@ -62,7 +75,10 @@ pub fn bounds<S: Scalar>(p: &[S], weight: S, dp: &mut [S]) -> S {
     };
     let mut s = S::zero();
     for k in 0..n {
-        let (ox, oy) = (p[2 * k] - clamp(p[2 * k]), p[2 * k + 1] - clamp(p[2 * k + 1]));
+        let (ox, oy) = (
+            p[2 * k] - clamp(p[2 * k]),
+            p[2 * k + 1] - clamp(p[2 * k + 1]),
+        );
         let d = (ox * ox + oy * oy).sqrt();
         if d > S::zero() {
             s += d;

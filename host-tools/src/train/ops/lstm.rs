@@ -25,7 +25,18 @@ pub fn forward<S: Scalar>(
     let hd = g4 / 4;
     let inp = wih.len() / g4;
     S::gemm(gates, false, x, false, wih, true, rows, g4, inp, Par::Seq);
-    S::gemm(gates, true, h_prev, false, whh, true, rows, g4, hd, Par::Seq);
+    S::gemm(
+        gates,
+        true,
+        h_prev,
+        false,
+        whh,
+        true,
+        rows,
+        g4,
+        hd,
+        Par::Seq,
+    );
     for r in 0..rows {
         let gr = &mut gates[r * g4..(r + 1) * g4];
         for j in 0..g4 {
@@ -83,7 +94,18 @@ pub fn backward<S: Scalar>(
         }
     }
     S::gemm(dx, true, dgates, false, wih, false, rows, inp, g4, Par::Seq);
-    S::gemm(dh_prev, true, dgates, false, whh, false, rows, hd, g4, Par::Seq);
+    S::gemm(
+        dh_prev,
+        true,
+        dgates,
+        false,
+        whh,
+        false,
+        rows,
+        hd,
+        g4,
+        Par::Seq,
+    );
 }
 
 /// Weight gradients over all ticks at once: `dWih += dGᵀ X`, `dWhh += dGᵀ H_prev`,

@@ -24,6 +24,20 @@ pub struct Scores {
     pub ps: usize,
 }
 
+/// Grid coordinates `pos_f32(i, n)` of one axis, on the stack (this runs every
+/// tick inside the recurrent loop, which must not allocate).
+fn positions<S: Scalar>(n: usize) -> [S; MAX_SIDE] {
+    assert!(n <= MAX_SIDE, "map side {n} exceeds {MAX_SIDE}");
+    let mut p = [S::zero(); MAX_SIDE];
+    for (i, v) in p.iter_mut().enumerate().take(n) {
+        *v = S::from_f64(pos_f32(i, n) as f64);
+    }
+    p
+}
+
+/// Largest map side (the image side bounds every map).
+const MAX_SIDE: usize = a3rnn_runtime::config::cap::IMG;
+
 /// Logit gap below the map's maximum at which a weight is set to exactly 0:
 /// `e^−30 ≈ 1e−13` is irrelevant next to the maximum's 1, while keeping such
 /// weights would breed f32 subnormals in every product downstream (the pooling
@@ -34,8 +48,7 @@ const EXP_FLOOR: f64 = -30.0;
 pub fn forward<S: Scalar>(v: &Scores, x: &[S], scale: S, a: &mut [S], pt: &mut [S]) {
     let hw = v.h * v.w;
     let floor = S::from_f64(EXP_FLOOR);
-    let xs: Vec<S> = (0..v.w).map(|c| S::from_f64(pos_f32(c, v.w) as f64)).collect();
-    let ys: Vec<S> = (0..v.h).map(|r| S::from_f64(pos_f32(r, v.h) as f64)).collect();
+    let (xs, ys) = (positions::<S>(v.w), positions::<S>(v.h));
     for r in 0..v.rows {
         let ar = &mut a[r * hw..(r + 1) * hw];
         let mut m = S::from_f64(f64::NEG_INFINITY);
@@ -60,7 +73,7 @@ pub fn forward<S: Scalar>(v: &Scores, x: &[S], scale: S, a: &mut [S], pt: &mut [
         let (mut px, mut py) = (S::zero(), S::zero());
         for (yr, row) in ar.chunks_exact_mut(v.w).enumerate() {
             let mut rs = S::zero();
-            for (e, &xc) in row.iter_mut().zip(&xs) {
+            for (e, &xc) in row.iter_mut().zip(&xs[..v.w]) {
                 *e *= inv;
                 px += *e * xc;
                 rs += *e;
@@ -87,8 +100,7 @@ pub fn backward<S: Scalar>(
     tmp: &mut [S],
 ) -> S {
     let hw = v.h * v.w;
-    let xs: Vec<S> = (0..v.w).map(|c| S::from_f64(pos_f32(c, v.w) as f64)).collect();
-    let ys: Vec<S> = (0..v.h).map(|r| S::from_f64(pos_f32(r, v.h) as f64)).collect();
+    let (xs, ys) = (positions::<S>(v.w), positions::<S>(v.h));
     let mut dscale = S::zero();
     for r in 0..v.rows {
         let ar = &a[r * hw..(r + 1) * hw];
