@@ -37,6 +37,7 @@ fn main() {
         image_noise: 0.02,
         heatmap_sigma2: 0.1,
         learn_tau_td: false,
+        blind_ticks: 0,
     };
     let mut ps = model.init(0);
     // Warm-up (page faults, rayon pool).

@@ -85,7 +85,20 @@ fn eval_loop_feeds_the_recorded_inputs_and_an_oracle_lifts_the_cube() {
     .unwrap();
     p.close().unwrap();
 
-    let t = lifted.expect("the oracle's commands lift the cube in closed loop");
+    assert!(
+        lifted.approach.closest_m < 0.02,
+        "the grip site came within {} m of the cube",
+        lifted.approach.closest_m
+    );
+    let closed = lifted.approach.closed_at.expect("the gripper closed");
+    assert!(
+        closed >= spec.plan.close_at && closed <= spec.plan.close_at + 1,
+        "closed at tick {closed}, the demonstration at {}",
+        spec.plan.close_at
+    );
+    let t = lifted
+        .lifted_at
+        .expect("the oracle's commands lift the cube in closed loop");
     assert!(
         t > spec.plan.close_at,
         "lifted at tick {t}, before the gripper even closed (tick {})",

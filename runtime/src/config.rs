@@ -211,6 +211,25 @@ impl Default for ModelConfig {
     }
 }
 
+/// How many dimension fields a [`ModelConfig`] has.
+pub const N_DIMS: usize = 12;
+
+/// The names of the dimension fields, in the order of [`ModelConfig::dims`].
+pub const DIM_NAMES: [&str; N_DIMS] = [
+    "img",
+    "trunk1",
+    "trunk2",
+    "n_bu",
+    "d_td",
+    "n_td",
+    "heads",
+    "ffn",
+    "query_hidden",
+    "lstm_hidden",
+    "shared_hidden",
+    "joints",
+];
+
 /// Why a config cannot run on this runtime build.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConfigError {
@@ -240,23 +259,67 @@ impl ModelConfig {
         (self.d_td / self.heads.max(1)) as usize
     }
 
+    /// The dimension fields in their one order ([`DIM_NAMES`]): the blob header
+    /// stores them in this order and `a3 inspect` prints them in it.
+    pub fn dims(&self) -> [u16; N_DIMS] {
+        [
+            self.img,
+            self.trunk1,
+            self.trunk2,
+            self.n_bu,
+            self.d_td,
+            self.n_td,
+            self.heads,
+            self.ffn,
+            self.query_hidden,
+            self.lstm_hidden,
+            self.shared_hidden,
+            self.joints,
+        ]
+    }
+
+    /// The inverse of [`ModelConfig::dims`]: a config from its dimension fields.
+    /// Unchecked: call [`ModelConfig::validate`] on the result.
+    pub fn from_dims(variant: Variant, dims: [u16; N_DIMS], tau_bu: f32, tau_td: f32) -> Self {
+        let [img, trunk1, trunk2, n_bu, d_td, n_td, heads, ffn, query_hidden, lstm_hidden, shared_hidden, joints] =
+            dims;
+        ModelConfig {
+            variant,
+            img,
+            trunk1,
+            trunk2,
+            n_bu,
+            d_td,
+            n_td,
+            heads,
+            ffn,
+            query_hidden,
+            lstm_hidden,
+            shared_hidden,
+            joints,
+            tau_bu,
+            tau_td,
+        }
+    }
+
     /// Check every dimension against the runtime's compiled capacities.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let checks: [(&'static str, u16, usize); 12] = [
-            ("img", self.img, cap::IMG),
-            ("trunk1", self.trunk1, cap::MAX_CH),
-            ("trunk2", self.trunk2, cap::MAX_CH),
-            ("n_bu", self.n_bu, cap::MAX_N_BU),
-            ("d_td", self.d_td, cap::MAX_D),
-            ("n_td", self.n_td, cap::MAX_N_TD),
-            ("heads", self.heads, cap::MAX_D),
-            ("ffn", self.ffn, cap::MAX_FFN),
-            ("query_hidden", self.query_hidden, cap::MAX_FFN),
-            ("lstm_hidden", self.lstm_hidden, cap::MAX_HIDDEN),
-            ("shared_hidden", self.shared_hidden, cap::MAX_HIDDEN),
-            ("joints", self.joints, cap::JOINTS),
+        let caps = [
+            cap::IMG,
+            cap::MAX_CH,
+            cap::MAX_CH,
+            cap::MAX_N_BU,
+            cap::MAX_D,
+            cap::MAX_N_TD,
+            cap::MAX_D,
+            cap::MAX_FFN,
+            cap::MAX_FFN,
+            cap::MAX_HIDDEN,
+            cap::MAX_HIDDEN,
+            cap::JOINTS,
         ];
-        for (field, value, max) in checks {
+        let checks = DIM_NAMES.into_iter().zip(self.dims()).zip(caps);
+        for ((field, value), max) in checks {
             if value == 0 || value as usize > max {
                 return Err(ConfigError::Dimension {
                     field,

@@ -7,7 +7,8 @@
 //! gripper commands smoothed exactly as the dataset records them
 //! (`s ← s + GRIPPER_SMOOTH·(g − s)`, 0 at the first tick) → step →
 //! de-normalise the predicted joints into absolute targets; the gripper command
-//! closes above 0.7 and opens below 0.3 (EIPL's thresholds, model.md) → the
+//! closes above 0.7 and opens below 0.3 (EIPL's thresholds, model.md), applied
+//! to the command implied by the predicted smoothed value ([`Gripper`]) → the
 //! plant holds the command for `STEPS_PER_TICK` control steps. An episode
 //! succeeds if the task's success flag (cube lifted) is up at any tick.
 use crate::demo::{GRIPPER_SMOOTH, STEPS_PER_TICK, TICKS};
@@ -77,24 +78,37 @@ impl ClosedLoopPlant for Plant {
 }
 
 /// Gripper command with hysteresis: closes above 0.7, opens below 0.3.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+///
+/// The model predicts the next *recorded* gripper value, which is the issued
+/// command smoothed (`s ← s + k·(g − s)`, k = [`GRIPPER_SMOOTH`]). Its first
+/// step after a close is only k = 0.5, under the 0.7 threshold, so thresholding
+/// the prediction itself never closes in closed loop (the smoothed input stays
+/// 0 and the model keeps predicting 0.5). The thresholds therefore apply to the
+/// command that would produce the prediction: `g = s + (p − s)/k`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Gripper {
     closed: bool,
+    smoothed: f32,
 }
 
 impl Gripper {
-    /// Update from the predicted (de-normalised) gripper value; 1.0 closed, 0.0 open.
+    /// The smoothed gripper value the model is fed (as the dataset records it).
+    pub fn input(&self) -> f32 {
+        self.smoothed
+    }
+
+    /// Update from the predicted (de-normalised) gripper value; returns the
+    /// command, 1.0 closed, 0.0 open, and advances the smoothed input.
     pub fn command(&mut self, predicted: f32) -> f32 {
-        if predicted > 0.7 {
+        let implied = self.smoothed + (predicted - self.smoothed) / GRIPPER_SMOOTH;
+        if implied > 0.7 {
             self.closed = true;
-        } else if predicted < 0.3 {
+        } else if implied < 0.3 {
             self.closed = false;
         }
-        if self.closed {
-            1.0
-        } else {
-            0.0
-        }
+        let g = if self.closed { 1.0 } else { 0.0 };
+        self.smoothed += GRIPPER_SMOOTH * (g - self.smoothed);
+        g
     }
 }
 
@@ -128,6 +142,41 @@ pub struct EpisodeResult {
     pub seed: u64,
     /// First tick at which the success flag was up.
     pub lifted_at: Option<usize>,
+    /// Why it failed, or how close it came: see [`Approach`].
+    #[serde(flatten)]
+    pub approach: Approach,
+}
+
+/// How close an episode came to the cube: what tells a wrong place (the arm
+/// never got there) from a wrong grasp (it got there, closed, and missed).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Approach {
+    /// Smallest distance from the grip site to the cube's centre, metres.
+    pub closest_m: f32,
+    /// First tick the gripper command was "closed".
+    pub closed_at: Option<usize>,
+    /// Highest rise of the cube above its start height, metres.
+    pub cube_rise_m: f32,
+}
+
+/// What one closed-loop episode did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Outcome {
+    /// First tick at which the success flag was up.
+    pub lifted_at: Option<usize>,
+    /// How close it came.
+    pub approach: Approach,
+}
+
+impl Approach {
+    fn observe(&mut self, obs: &Observation, start_z: f32) {
+        let d = (0..3)
+            .map(|i| (obs.ee_pos[i] - obs.cube_pos[i]).powi(2))
+            .sum::<f32>()
+            .sqrt();
+        self.closest_m = self.closest_m.min(d);
+        self.cube_rise_m = self.cube_rise_m.max(obs.cube_pos[2] - start_z);
+    }
 }
 
 /// Run one episode: reset at `cube_xy`, then `ticks` model steps.
@@ -141,14 +190,22 @@ pub fn run_episode<M: Trainable, P: ClosedLoopPlant>(
     seed: u64,
     ticks: usize,
     repeat: u16,
-) -> Result<Option<usize>> {
+) -> Result<Outcome> {
     let mut obs = plant.reset_at(cube_xy, seed)?;
+    let start_z = obs.cube_pos[2];
+    let mut approach = Approach {
+        closest_m: f32::INFINITY,
+        ..Approach::default()
+    };
     let mut state = model.zero_state();
-    let mut gripper_in = 0.0f32;
     let mut gripper = Gripper::default();
     for t in 0..ticks {
+        approach.observe(&obs, start_z);
         if obs.success {
-            return Ok(Some(t));
+            return Ok(Outcome {
+                lifted_at: Some(t),
+                approach,
+            });
         }
         let img = obs
             .image
@@ -164,7 +221,7 @@ pub fn run_episode<M: Trainable, P: ClosedLoopPlant>(
         );
         let mut raw = [0.0f32; cap::JOINTS];
         raw[..ARM_JOINTS].copy_from_slice(&obs.joints);
-        raw[ARM_JOINTS] = gripper_in;
+        raw[ARM_JOINTS] = gripper.input();
         let view = model.step(params, &mut state, &img.data, &bounds.normalize(&raw));
         ensure!(
             view.joints_next.len() == cap::JOINTS,
@@ -182,10 +239,16 @@ pub fn run_episode<M: Trainable, P: ClosedLoopPlant>(
         let mut targets = [0.0f32; ARM_JOINTS];
         targets.copy_from_slice(&next[..ARM_JOINTS]);
         let g = gripper.command(next[ARM_JOINTS]);
-        gripper_in += GRIPPER_SMOOTH * (g - gripper_in);
+        if g > 0.5 && approach.closed_at.is_none() {
+            approach.closed_at = Some(t);
+        }
         obs = plant.command(targets, g, repeat)?;
     }
-    Ok(obs.success.then_some(ticks))
+    approach.observe(&obs, start_z);
+    Ok(Outcome {
+        lifted_at: obs.success.then_some(ticks),
+        approach,
+    })
 }
 
 /// The report of `a3 eval`.
@@ -240,7 +303,7 @@ pub fn evaluate<M: Trainable, P: ClosedLoopPlant>(
     let mut per_episode = Vec::new();
     for (k, (cube_xy, held_out)) in plan.enumerate() {
         let seed = args.seed + k as u64;
-        let lifted_at = run_episode(
+        let outcome = run_episode(
             model,
             params,
             &ckpt.bounds,
@@ -255,7 +318,8 @@ pub fn evaluate<M: Trainable, P: ClosedLoopPlant>(
             cube_xy,
             held_out,
             seed,
-            lifted_at,
+            lifted_at: outcome.lifted_at,
+            approach: outcome.approach,
         };
         on_episode(&r);
         per_episode.push(r);
@@ -300,6 +364,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let ckpt = Checkpoint::load(&args.checkpoint)?;
     let mut model = A3Model::new(ckpt.train.model, ckpt.train.learn_tau_td);
     model.threads = 1;
+    model.blind_ticks = ckpt.train.blind_ticks;
     let mut params = model.init(0);
     ckpt.load_values_into(&mut params)
         .context("the checkpoint does not fit the model its config describes")?;
@@ -314,7 +379,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 r.seed,
                 match r.lifted_at {
                     Some(t) => format!("lifted at tick {t}"),
-                    None => "not lifted".to_string(),
+                    None => format!(
+                        "not lifted (closest {:.1} cm, gripper closed at {}, cube rose {:.1} cm)",
+                        100.0 * r.approach.closest_m,
+                        r.approach
+                            .closed_at
+                            .map_or("never".to_string(), |t| format!("tick {t}")),
+                        100.0 * r.approach.cube_rise_m
+                    ),
                 }
             );
         }
@@ -332,13 +404,20 @@ mod tests {
     use crate::train::api::TickView;
 
     #[test]
-    fn gripper_closes_above_07_and_opens_below_03() {
+    fn gripper_thresholds_the_command_implied_by_the_smoothed_prediction() {
         let mut g = Gripper::default();
-        assert_eq!(g.command(0.5), 0.0);
-        assert_eq!(g.command(0.71), 1.0);
+        // From s = 0, a predicted 0.3 implies a command of 0.6: dead band, stays open.
+        assert_eq!(g.command(0.3), 0.0);
+        assert_eq!(g.input(), 0.0);
+        // The data's first step after a close is 0.5: implies 1.0, closes.
+        assert_eq!(g.command(0.5), 1.0);
+        assert_eq!(g.input(), 0.5);
+        // From s = 0.5, predicting 0.5 implies 0.5: dead band, holds closed.
         assert_eq!(g.command(0.5), 1.0, "holds closed in the dead band");
-        assert_eq!(g.command(0.29), 0.0);
-        assert_eq!(g.command(0.69), 0.0, "holds open in the dead band");
+        assert_eq!(g.input(), 0.75);
+        // From s = 0.75, predicting 0.55 implies 0.35: still holds; 0.45 implies 0.15: opens.
+        assert_eq!(g.command(0.55), 1.0);
+        assert_eq!(g.command(0.45), 0.0);
     }
 
     #[test]
@@ -449,6 +528,8 @@ mod tests {
             5,
         )
         .unwrap();
+        assert_eq!(lifted.approach.closed_at, Some(0));
+        let lifted = lifted.lifted_at;
         // Joint 0 (range 2): normalised 0.5 → 0.75 is 0.5 rad, then 1.0 rad; the
         // gripper closes at once and its smoothed input goes 0 → 0.5 (normalised 0.5 → 0.75).
         assert_eq!(

@@ -4,6 +4,7 @@
 //! accepts, and a bad one is refused with the parser's reason.
 use crate::blob_writer::AlignedBlob;
 use a3rnn_runtime::blob::{layout, Blob, Data};
+use a3rnn_runtime::config::DIM_NAMES;
 use anyhow::Context;
 use serde_json::{json, Value};
 use std::fmt::Write as _;
@@ -115,25 +116,11 @@ pub fn to_text(blob: &Blob<'_>) -> String {
         blob.total_len(),
         blob.crc()
     );
-    let _ = writeln!(
-        s,
-        "config: variant {}  img {}  trunk {}/{}  n_bu {}  d_td {}  n_td {}  heads {}  ffn {}  query_hidden {}  lstm_hidden {}  shared_hidden {}  joints {}  tau_bu {}  tau_td {}",
-        c.variant.name(),
-        c.img,
-        c.trunk1,
-        c.trunk2,
-        c.n_bu,
-        c.d_td,
-        c.n_td,
-        c.heads,
-        c.ffn,
-        c.query_hidden,
-        c.lstm_hidden,
-        c.shared_hidden,
-        c.joints,
-        c.tau_bu,
-        c.tau_td
-    );
+    let _ = write!(s, "config: variant {}", c.variant.name());
+    for (name, v) in DIM_NAMES.into_iter().zip(c.dims()) {
+        let _ = write!(s, "  {name} {v}");
+    }
+    let _ = writeln!(s, "  tau_bu {}  tau_td {}", c.tau_bu, c.tau_td);
     let b = blob.bounds();
     let _ = writeln!(s, "joint bounds:");
     for j in 0..b.min.len() {

@@ -49,6 +49,12 @@ pub struct TrainArgs {
     /// Learn log τ_TD, starting at --tau-td (a named option; off = the paper).
     #[arg(long)]
     pub learn_tau_td: bool,
+    /// Ticks 1..N of each episode feed the model its own previous joint
+    /// prediction instead of the measured joints, so the early joint loss can
+    /// only fall by looking at the cube (a named option; 0 = the paper's teacher
+    /// forcing). `a3 eval` follows the checkpoint's value.
+    #[arg(long, default_value_t = 0)]
+    pub blind_ticks: usize,
     /// Joint input noise std, as a fraction of the normalised range.
     #[arg(long, default_value_t = 0.1)]
     pub joint_noise: f32,
@@ -111,6 +117,7 @@ impl TrainArgs {
             image_noise: self.image_noise,
             heatmap_sigma2: self.heatmap_sigma2,
             learn_tau_td: self.learn_tau_td,
+            blind_ticks: self.blind_ticks,
         })
     }
 
@@ -191,6 +198,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let cfg = args.train_config()?;
     let mut model = A3Model::new(cfg.model, cfg.learn_tau_td);
     model.threads = args.options(&data).threads;
+    model.blind_ticks = cfg.blind_ticks;
     run_with(&model, args, &data).map(|_| ())
 }
 

@@ -68,6 +68,10 @@ pub struct TrainConfig {
     pub heatmap_sigma2: f32,
     /// Learn log τ_TD (named option; off = the paper's fixed temperature).
     pub learn_tau_td: bool,
+    /// Ticks `1..blind_ticks` feed back the model's own joint prediction
+    /// instead of the measured joints (named option; 0 = the paper's teacher
+    /// forcing). See `model::RunOpts::blind_ticks`.
+    pub blind_ticks: usize,
 }
 
 /// One mini-batch: whole sequences, already normalised.

@@ -80,6 +80,9 @@ struct RecipeRepr {
     image_noise: f32,
     heatmap_sigma2: f32,
     learn_tau_td: bool,
+    /// Absent in checkpoints written before the option existed: 0 (off).
+    #[serde(default)]
+    blind_ticks: usize,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -104,6 +107,7 @@ fn recipe_of(t: &TrainConfig) -> RecipeRepr {
         image_noise: t.image_noise,
         heatmap_sigma2: t.heatmap_sigma2,
         learn_tau_td: t.learn_tau_td,
+        blind_ticks: t.blind_ticks,
     }
 }
 
@@ -123,6 +127,7 @@ fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
         image_noise: r.image_noise,
         heatmap_sigma2: r.heatmap_sigma2,
         learn_tau_td: r.learn_tau_td,
+        blind_ticks: r.blind_ticks,
     }
 }
 
@@ -339,6 +344,7 @@ mod tests {
                 image_noise: 0.02,
                 heatmap_sigma2: 0.01,
                 learn_tau_td: true,
+                blind_ticks: 7,
             },
             bounds: JointBounds {
                 min: [-1.0; cap::JOINTS],

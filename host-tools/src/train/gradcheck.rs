@@ -509,6 +509,19 @@ fn tiny(variant: Variant) -> ModelConfig {
 /// read every term's value from one pair of runs; the analytic gradient of each
 /// term comes from its own backward with only that term on.
 fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, spread: f64) {
+    model_check_fed_back(variant, terms, learn_tau, tau_td, spread, 0);
+}
+
+/// [`model_check`] with the first `blind_ticks` ticks feeding back the joint
+/// prediction (`RunOpts::blind_ticks`).
+fn model_check_fed_back(
+    variant: Variant,
+    terms: &[usize],
+    learn_tau: bool,
+    tau_td: f32,
+    spread: f64,
+    blind_ticks: usize,
+) {
     let cfg = ModelConfig {
         tau_td,
         ..tiny(variant)
@@ -517,6 +530,7 @@ fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, 
         cfg,
         learn_tau_td: learn_tau,
         threads: 1,
+        blind_ticks,
     };
     let ps = model.init(3);
     let mut rng = StdRng::seed_from_u64(17);
@@ -543,6 +557,7 @@ fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, 
         joint_noise: 0.05,
         image_noise: 0.02,
         noise_seed: 9,
+        blind_ticks,
     };
     let grads: Vec<Vec<Vec<f64>>> = terms
         .iter()
@@ -633,6 +648,20 @@ fn a3rnn_model_gradient_matches_finite_differences_for_every_loss_term() {
 }
 
 #[test]
+fn fed_back_joint_inputs_are_differentiated_through() {
+    // 4 ticks, ticks 1 and 2 fed back: the body term's gradient runs through the
+    // joint head twice per tick (its output and the next tick's input).
+    model_check_fed_back(
+        Variant::A3rnn,
+        &[term::BODY, term::REC_PER],
+        false,
+        0.3,
+        0.3,
+        3,
+    );
+}
+
+#[test]
 fn a3rnn_learned_td_temperature_gradient_matches_finite_differences() {
     model_check(Variant::A3rnn, &[term::BODY, term::FOV_ENC], true, 0.3, 0.3);
 }
@@ -673,6 +702,7 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
             cfg,
             learn_tau_td: false,
             threads: 1,
+            blind_ticks: 0,
         };
         let mut ps = model.init(1);
         let eps = model::synthetic_episodes(8, 5, 2, 2);
@@ -689,6 +719,7 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
             image_noise: 0.0,
             heatmap_sigma2: 0.1,
             learn_tau_td: false,
+            blind_ticks: 0,
         };
         let (l, m) = model.forward_backward(&mut ps, &batch, &tc, 0);
         assert!(l.total.is_finite() && l.total > 0.0, "{v:?}: {l:?}");
@@ -700,11 +731,21 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
 
 #[test]
 fn closed_loop_step_reproduces_the_training_forward_tick_by_tick() {
+    step_matches_training_forward(0);
+}
+
+#[test]
+fn closed_loop_step_feeds_back_its_prediction_like_training() {
+    step_matches_training_forward(3);
+}
+
+fn step_matches_training_forward(blind_ticks: usize) {
     let cfg = tiny(Variant::A3rnn);
     let model = A3Model {
         cfg,
         learn_tau_td: false,
         threads: 1,
+        blind_ticks,
     };
     let ps = model.init(4);
     let eps = model::synthetic_episodes(8, 4, 1, 3);
@@ -720,6 +761,7 @@ fn closed_loop_step_reproduces_the_training_forward_tick_by_tick() {
         joint_noise: 0.0,
         image_noise: 0.0,
         noise_seed: 0,
+        blind_ticks,
     };
     let mut st = model.zero_state();
     let fl = 8 * 8 * 3;
@@ -776,12 +818,14 @@ fn thread_split_gives_the_same_gradients_and_repeats_bit_exactly() {
         image_noise: 0.05,
         heatmap_sigma2: 0.1,
         learn_tau_td: false,
+        blind_ticks: 0,
     };
     let grads = |threads: usize| {
         let model = A3Model {
             cfg,
             learn_tau_td: false,
             threads,
+            blind_ticks: 0,
         };
         let mut ps = model.init(2);
         let (l, _) = model.forward_backward(&mut ps, &batch, &tc, 5);
@@ -811,6 +855,7 @@ fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
         cfg,
         learn_tau_td: true,
         threads: 1,
+        blind_ticks: 0,
     };
     let eps = model::synthetic_episodes(8, 8, 2, 4);
     let batch = Batch {
@@ -826,6 +871,7 @@ fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
         image_noise: 0.0,
         heatmap_sigma2: 0.1,
         learn_tau_td: true,
+        blind_ticks: 0,
     };
     let mut ps = model.init(6);
     let mut first = None;

@@ -127,6 +127,11 @@ pub struct A3Model {
     /// Threads for the large matrix products (1 = sequential). Results are
     /// deterministic for a given thread count.
     pub threads: usize,
+    /// Ticks `1..blind_ticks` of an episode take the model's own previous joint
+    /// prediction as their joint input instead of the measured joints (a named
+    /// option, 0 = the paper; see [`RunOpts::blind_ticks`]). Set from the
+    /// training recipe; `step` follows it so closed loop matches training.
+    pub blind_ticks: usize,
 }
 
 /// Closed-loop recurrent state (all cells), f32.
@@ -134,6 +139,10 @@ pub struct A3Model {
 pub struct StepState {
     /// `[h_td, c_td, h_bu, c_bu, h_j, c_j, h_s, c_s]`.
     pub hc: [Vec<f32>; 8],
+    /// Ticks stepped since the episode began.
+    pub tick: usize,
+    /// The last joint prediction (normalised), fed back while `tick < blind_ticks`.
+    pub jhat: Vec<f32>,
 }
 
 /// Knobs of one run of the network.
@@ -151,6 +160,13 @@ pub struct RunOpts {
     pub image_noise: f64,
     /// Noise seed.
     pub noise_seed: u64,
+    /// Episode ticks `1..blind_ticks` feed the model's own joint prediction of
+    /// the previous tick (`W_J h_j + b_J`, plus that tick's input noise) to LSTM_J
+    /// instead of the measured joints; tick 0 always takes the measurement. The
+    /// joint history then cannot tell the cube place in the first ticks, so the
+    /// joint loss there can only fall by looking. The feedback is differentiated
+    /// (BPTT runs through it). 0 = off (the paper's teacher forcing).
+    pub blind_ticks: usize,
 }
 
 /// One batch in the network's own float type, tick-major.
@@ -364,6 +380,7 @@ impl A3Model {
             cfg,
             learn_tau_td,
             threads: 2,
+            blind_ticks: 0,
         }
     }
 
@@ -696,6 +713,17 @@ impl A3Model {
             .iter()
             .map(|&k| zeros::<S>((tt + 1) * b * k))
             .collect();
+        let tick0 = state.as_deref().map_or(0, |st| st.tick);
+        let fed_back = |t: usize| {
+            let tau = tick0 + t;
+            tau > 0 && tau < opts.blind_ticks
+        };
+        let prev_jhat: Vec<S> = match state.as_deref() {
+            Some(st) if st.jhat.len() == nj => {
+                st.jhat.iter().map(|&v| S::from_f64(v as f64)).collect()
+            }
+            _ => zeros::<S>(nj),
+        };
         if let Some(st) = state.as_deref() {
             for (dst, src) in hc.iter_mut().zip(&st.hc) {
                 if src.len() == dst.len() / (tt + 1) {
@@ -938,7 +966,21 @@ impl A3Model {
                     r[2 * nbu..].copy_from_slice(hrow);
                 }
                 let r = &mut xj[f * xin_j..(f + 1) * xin_j];
-                r[..nj].copy_from_slice(&j_in[f * nj..(f + 1) * nj]);
+                if fed_back(t) {
+                    // The previous tick's prediction, with this tick's noise.
+                    let pred = &mut r[..nj];
+                    if t == 0 {
+                        pred.copy_from_slice(&prev_jhat);
+                    } else {
+                        let hj = &hc[4][t * b * h + bi * h..t * b * h + (bi + 1) * h];
+                        head_j_row(p(Param::HeadJW), p(Param::HeadJB), hj, pred);
+                    }
+                    for (i, v) in pred.iter_mut().enumerate() {
+                        *v += j_in[f * nj + i] - data.joints[f * nj + i];
+                    }
+                } else {
+                    r[..nj].copy_from_slice(&j_in[f * nj..(f + 1) * nj]);
+                }
                 r[nj..].copy_from_slice(hrow);
             }
             let cells: &[CellSpec<S>] = &[
@@ -1355,6 +1397,14 @@ impl A3Model {
                 let wdt = src.len() / (tt + 1);
                 st.hc[k] = src[tt * wdt..].iter().map(|v| v.to_f64() as f32).collect();
             }
+            st.tick += tt;
+            // The prediction the next tick feeds back, by the same formula as in
+            // training (so closed loop and training agree to the bit).
+            let mut jp = zeros::<S>(nj);
+            let last_b = b - 1;
+            let hj = &hc[4][tt * b * h + last_b * h..tt * b * h + (last_b + 1) * h];
+            head_j_row(p(Param::HeadJW), p(Param::HeadJB), hj, &mut jp);
+            st.jhat = jp.iter().map(|v| v.to_f64() as f32).collect();
         }
         let out = RunOut {
             terms,
@@ -1589,6 +1639,22 @@ impl A3Model {
                     match k {
                         0 => add_to(&mut dpttd[f * lead..(f + 1) * lead], &r[..lead]),
                         2 => add_to(&mut dptbu[f * lead..(f + 1) * lead], &r[..lead]),
+                        // A fed-back joint input is W_J h_j(t−1) + b_J: its
+                        // gradient goes to the joint head and to h_j of tick t−1
+                        // (slot t), which is back-propagated next iteration.
+                        _ if t > 0 && fed_back(t) => {
+                            let dj = &r[..lead];
+                            let (iw, ib) = (ids.at(Param::HeadJW), ids.at(Param::HeadJB));
+                            let o = t * b * h + bi * h;
+                            let wj = p(Param::HeadJW);
+                            for (i, &dv) in dj.iter().enumerate() {
+                                g[ib][i] += dv;
+                                for kk in 0..h {
+                                    g[iw][i * h + kk] += dv * hc[4][o + kk];
+                                    dhc[4][o + kk] += dv * wj[i * h + kk];
+                                }
+                            }
+                        }
                         _ => {}
                     }
                     let o = t * b * hs + bi * hs;
@@ -2379,6 +2445,19 @@ fn add_into<S: Scalar>(a: &[S], b: &[S], out: &mut [S]) {
         *o = x + y;
     }
 }
+/// `out = W_J h_j + b_J` for one sequence: the joint head, written as a plain
+/// loop so training and `step` compute the fed-back prediction identically.
+fn head_j_row<S: Scalar>(w: &[S], bias: &[S], hj: &[S], out: &mut [S]) {
+    let h = hj.len();
+    for (i, o) in out.iter_mut().enumerate() {
+        let mut acc = bias[i];
+        for (k, &x) in hj.iter().enumerate() {
+            acc += w[i * h + k] * x;
+        }
+        *o = acc;
+    }
+}
+
 fn add_to<S: Scalar>(dst: &mut [S], src: &[S]) {
     for (d, &s) in dst.iter_mut().zip(src) {
         *d += s;
@@ -2693,6 +2772,7 @@ impl Trainable for A3Model {
             joint_noise: cfg.joint_noise as f64,
             image_noise: cfg.image_noise as f64,
             noise_seed,
+            blind_ticks: cfg.blind_ticks,
         };
         let par = self.par();
         let out = self.run(
@@ -2728,6 +2808,8 @@ impl Trainable for A3Model {
         );
         StepState {
             hc: [h, h, h, h, h, h, hs, hs].map(|k| vec![0.0; k]),
+            tick: 0,
+            jhat: Vec::new(),
         }
     }
 
@@ -2757,6 +2839,7 @@ impl Trainable for A3Model {
             joint_noise: 0.0,
             image_noise: 0.0,
             noise_seed: 0,
+            blind_ticks: self.blind_ticks,
         };
         self.run(
             &params.names,

@@ -577,6 +577,7 @@ pub(crate) mod tests {
             image_noise: 0.0,
             heatmap_sigma2: 0.1,
             learn_tau_td: false,
+            blind_ticks: 0,
         }
     }
 

@@ -43,11 +43,11 @@ pub mod hdr {
     pub const VARIANT: usize = 20;
     /// `u8` reserved, 0.
     pub const RESERVED0: usize = 21;
-    /// 12 × `u16`: img, trunk1, trunk2, n_bu, d_td, n_td, heads, ffn,
-    /// query_hidden, lstm_hidden, shared_hidden, joints.
+    /// 12 × `u16`: the dimension fields in the order of
+    /// [`ModelConfig::dims`](crate::config::ModelConfig::dims).
     pub const DIMS: usize = 22;
     /// Number of `u16` dims at [`DIMS`].
-    pub const N_DIMS: usize = 12;
+    pub const N_DIMS: usize = crate::config::N_DIMS;
     /// `f32` τ_BU (informational: the quantizer folded it into multipliers).
     pub const TAU_BU: usize = 46;
     /// `f32` τ_TD (informational).

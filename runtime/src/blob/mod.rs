@@ -1108,25 +1108,7 @@ impl<'a> Blob<'a> {
         for (k, v) in d.iter_mut().enumerate() {
             *v = r.u16(hdr::DIMS + 2 * k)?;
         }
-        let [img, trunk1, trunk2, n_bu, d_td, n_td, heads, ffn, query_hidden, lstm_hidden, shared_hidden, joints] =
-            d;
-        let config = ModelConfig {
-            variant,
-            img,
-            trunk1,
-            trunk2,
-            n_bu,
-            d_td,
-            n_td,
-            heads,
-            ffn,
-            query_hidden,
-            lstm_hidden,
-            shared_hidden,
-            joints,
-            tau_bu: r.f32(hdr::TAU_BU)?,
-            tau_td: r.f32(hdr::TAU_TD)?,
-        };
+        let config = ModelConfig::from_dims(variant, d, r.f32(hdr::TAU_BU)?, r.f32(hdr::TAU_TD)?);
         config.validate()?;
         Ok(config)
     }

@@ -176,20 +176,7 @@ pub fn write_into(repr: &BlobRepr<'_>, out: &mut [u8]) -> Result<usize, WriteErr
     w.put(hdr::ACT_COUNT, &(na as u16).to_le_bytes())?;
     let c = &repr.config;
     w.put(hdr::VARIANT, &[c.variant as u8])?;
-    let dims = [
-        c.img,
-        c.trunk1,
-        c.trunk2,
-        c.n_bu,
-        c.d_td,
-        c.n_td,
-        c.heads,
-        c.ffn,
-        c.query_hidden,
-        c.lstm_hidden,
-        c.shared_hidden,
-        c.joints,
-    ];
+    let dims = c.dims();
     for (k, d) in dims.iter().enumerate() {
         w.put(hdr::DIMS + 2 * k, &d.to_le_bytes())?;
     }

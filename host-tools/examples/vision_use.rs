@@ -1,0 +1,58 @@
+//! Does a trained model use what it sees? Teacher-forced over each episode of
+//! the dataset, once with its own frames and once with the frames of an
+//! episode at another cube place; prints the joint MSE of both (normalised)
+//! over the first `K` ticks and over all ticks. Equal errors mean the joint
+//! prediction ignores the image.
+//!
+//! `cargo run --release -p a3rnn-host-tools --example vision_use -- CKPT DEMOS [K]`
+use a3rnn_host_tools::dataset::{Dataset, FRAME_BYTES};
+use a3rnn_host_tools::train::api::Trainable;
+use a3rnn_host_tools::train::checkpoint::Checkpoint;
+use a3rnn_host_tools::train::model::A3Model;
+use anyhow::Context;
+
+fn main() -> anyhow::Result<()> {
+    let a: Vec<String> = std::env::args().collect();
+    let ckpt = Checkpoint::load(a.get(1).context("CKPT")?.as_ref())?;
+    let ds = Dataset::load_mcap(a.get(2).context("DEMOS")?)?;
+    let k: usize = a.get(3).map_or(Ok(20), |s| s.parse())?;
+    let model = A3Model::new(ckpt.train.model, ckpt.train.learn_tau_td);
+    let mut params = model.init(0);
+    ckpt.load_values_into(&mut params)?;
+    let bounds = &ckpt.bounds;
+    let mut sums = [[0.0f64; 2]; 2];
+    let mut counts = [0usize; 2];
+    for e in &ds.episodes {
+        let other = ds
+            .episodes
+            .iter()
+            .find(|o| o.place != e.place)
+            .context("one place only")?;
+        for (v, frames) in [&e.images, &other.images].into_iter().enumerate() {
+            let mut state = model.zero_state();
+            for t in 0..e.joints.len() - 1 {
+                let img = &frames[t * FRAME_BYTES..(t + 1) * FRAME_BYTES];
+                let view = model.step(&params, &mut state, img, &bounds.normalize(&e.joints[t]));
+                let y = bounds.normalize(&e.joints[t + 1]);
+                let se: f64 = (0..8)
+                    .map(|i| ((view.joints_next[i] - y[i]) as f64).powi(2))
+                    .sum::<f64>()
+                    / 8.0;
+                sums[v][1] += se;
+                if t < k {
+                    sums[v][0] += se;
+                }
+            }
+        }
+        counts[0] += k;
+        counts[1] += e.joints.len() - 1;
+    }
+    for (v, name) in ["own frames", "other place's frames"].iter().enumerate() {
+        println!(
+            "{name:>22}: joint MSE first {k} ticks {:.3e}, all ticks {:.3e}",
+            sums[v][0] / counts[0] as f64,
+            sums[v][1] / counts[1] as f64
+        );
+    }
+    Ok(())
+}
