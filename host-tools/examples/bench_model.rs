@@ -3,15 +3,29 @@
 //!
 //! `cargo run --release -p a3rnn-host-tools --example bench_model -- [variant] [batch] [ticks] [reps] [threads]`
 //! (defaults: a3rnn 15 120 3 2 — one epoch of the paper's data per repetition).
+//!
+//! `… --example bench_model -- convs [frames] [reps] [threads] [shape]` instead times
+//! each convolution shape of the model alone (forward, and backward with `dx`).
 use a3rnn_host_tools::dataset::compute_bounds;
 use a3rnn_host_tools::train::api::{Batch, TrainConfig, Trainable};
-use a3rnn_host_tools::train::model::{synthetic_episodes, A3Model};
+use a3rnn_host_tools::train::model::{synthetic_episodes, A3Model, FOV_FEAT, FOV_IMG, REC_CH};
+use a3rnn_host_tools::train::ops::conv2d::{self, ConvGeom, ConvWs};
+use a3rnn_host_tools::train::ops::conv_transpose::{self, ConvTGeom, ConvTWs};
 use a3rnn_runtime::config::{ModelConfig, Variant};
+use faer::Par;
 use std::time::Instant;
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
     let arg = |i: usize, d: usize| a.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
+    if a.first().map(String::as_str) == Some("convs") {
+        return bench_convs(
+            arg(1, 1800),
+            arg(2, 3),
+            arg(3, 1),
+            a.get(4).map(String::as_str),
+        );
+    }
     let variant = a
         .first()
         .and_then(|s| Variant::from_name(s))
@@ -38,6 +52,7 @@ fn main() {
         heatmap_sigma2: 0.1,
         learn_tau_td: false,
         blind_ticks: 0,
+        blind_frames: false,
     };
     let mut ps = model.init(0);
     // Warm-up (page faults, rayon pool).
@@ -55,4 +70,153 @@ fn main() {
         s,
         (b * t) as f64 / s
     );
+}
+
+/// Per-shape conv timings on `nf` frames (the peripheral decoder's shapes in
+/// the model's 32-frame chunks, like `PerCtx::run`).
+fn bench_convs(nf: usize, reps: usize, threads: usize, only: Option<&str>) {
+    let cfg = ModelConfig::default();
+    let (img, feat) = (cfg.img as usize, cfg.img as usize / 2);
+    let (t1, t2, nbu, d) = (
+        cfg.trunk1 as usize,
+        cfg.trunk2 as usize,
+        cfg.n_bu as usize,
+        cfg.d_td as usize,
+    );
+    let par = match threads {
+        0 | 1 => Par::Seq,
+        k => Par::rayon(k),
+    };
+    let convs = [
+        ("trunk1", ConvGeom::new(img, img, 3, t1, 3, 2, 1), par, nf),
+        (
+            "trunk2",
+            ConvGeom::new(feat, feat, t1, t2, 3, 1, 1),
+            par,
+            nf,
+        ),
+        (
+            "bu_head",
+            ConvGeom::new(feat, feat, t2, nbu, 3, 1, 1),
+            par,
+            nf,
+        ),
+        (
+            "td_head",
+            ConvGeom::new(feat, feat, t2, d, 3, 1, 1),
+            par,
+            nf,
+        ),
+        (
+            "per2",
+            ConvGeom::new(img, img, REC_CH, 3, 3, 1, 1),
+            Par::Seq,
+            32,
+        ),
+        (
+            "fov2",
+            ConvGeom::new(FOV_IMG, FOV_IMG, REC_CH, 3, 3, 1, 1),
+            par,
+            nf,
+        ),
+    ];
+    let fill = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5)
+            .collect()
+    };
+    let mut ws = ConvWs::default();
+    for (name, g, par, chunk) in convs {
+        if only.is_some_and(|o| o != name) {
+            continue;
+        }
+        let w = fill(g.cout * g.kkc());
+        let b = fill(g.cout);
+        let x = fill(chunk * g.in_len());
+        let mut y = vec![0.0f32; chunk * g.out_len()];
+        let (mut dx, mut dw, mut db) = (
+            vec![0.0f32; x.len()],
+            vec![0.0f32; w.len()],
+            vec![0.0f32; b.len()],
+        );
+        let calls = nf.div_ceil(chunk);
+        let time = |f: &mut dyn FnMut()| {
+            f();
+            let t0 = Instant::now();
+            for _ in 0..reps * calls {
+                f();
+            }
+            t0.elapsed().as_secs_f64() * 1e3 / reps as f64
+        };
+        let tf = time(&mut || conv2d::forward(&g, &x, chunk, &w, &b, &mut y, &mut ws, par));
+        let tb = time(&mut || {
+            conv2d::backward(
+                &g,
+                &x,
+                chunk,
+                &w,
+                &y,
+                Some(&mut dx),
+                &mut dw,
+                &mut db,
+                &mut ws,
+                par,
+            )
+        });
+        println!("{name:8} fwd {tf:7.1} ms  bwd {tb:7.1} ms  ({nf} frames)");
+    }
+    let convts = [
+        (
+            "per0",
+            ConvTGeom::new(feat, feat, d, REC_CH, 4, 2, 1),
+            Par::Seq,
+            32,
+        ),
+        (
+            "fov0",
+            ConvTGeom::new(FOV_FEAT, FOV_FEAT, d, REC_CH, 4, 2, 1),
+            par,
+            nf,
+        ),
+    ];
+    let mut ws = ConvTWs::default();
+    for (name, g, par, chunk) in convts {
+        if only.is_some_and(|o| o != name) {
+            continue;
+        }
+        let w = fill(g.in_ch() * g.out_ch() * g.conv.k * g.conv.k);
+        let b = fill(g.out_ch());
+        let x = fill(chunk * g.in_len());
+        let mut y = vec![0.0f32; chunk * g.out_len()];
+        let (mut dx, mut dw, mut db) = (
+            vec![0.0f32; x.len()],
+            vec![0.0f32; w.len()],
+            vec![0.0f32; b.len()],
+        );
+        let calls = nf.div_ceil(chunk);
+        let time = |f: &mut dyn FnMut()| {
+            f();
+            let t0 = Instant::now();
+            for _ in 0..reps * calls {
+                f();
+            }
+            t0.elapsed().as_secs_f64() * 1e3 / reps as f64
+        };
+        let tf = time(&mut || conv_transpose::forward(&g, &x, chunk, &w, &b, &mut y, &mut ws, par));
+        let tb = time(&mut || {
+            conv_transpose::backward(
+                &g,
+                &x,
+                chunk,
+                &w,
+                &y,
+                Some(&mut dx),
+                &mut dw,
+                &mut db,
+                &mut ws,
+                par,
+            )
+        });
+        println!("{name:8} fwd {tf:7.1} ms  bwd {tb:7.1} ms  ({nf} frames)");
+    }
 }

@@ -16,9 +16,7 @@ fn main() -> anyhow::Result<()> {
     let ckpt = Checkpoint::load(a.get(1).context("CKPT")?.as_ref())?;
     let ds = Dataset::load_mcap(a.get(2).context("DEMOS")?)?;
     let k: usize = a.get(3).map_or(Ok(20), |s| s.parse())?;
-    let model = A3Model::new(ckpt.train.model, ckpt.train.learn_tau_td);
-    let mut params = model.init(0);
-    ckpt.load_values_into(&mut params)?;
+    let (model, params) = A3Model::from_checkpoint(&ckpt)?;
     let bounds = &ckpt.bounds;
     let mut sums = [[0.0f64; 2]; 2];
     let mut counts = [0usize; 2];
@@ -47,6 +45,54 @@ fn main() -> anyhow::Result<()> {
         counts[0] += k;
         counts[1] += e.joints.len() - 1;
     }
+    // Do the attention points at tick 0 tell the place? Per point coordinate,
+    // the spread of the place means against the spread within a place.
+    let mut pts: Vec<(u32, Vec<f32>)> = Vec::new();
+    for e in &ds.episodes {
+        let mut state = model.zero_state();
+        let v = model.step(
+            &params,
+            &mut state,
+            &e.images[..FRAME_BYTES],
+            &bounds.normalize(&e.joints[0]),
+        );
+        let flat = v
+            .td_points
+            .iter()
+            .chain(&v.bu_points)
+            .flat_map(|p| [p[0], p[1]])
+            .collect();
+        pts.push((e.place, flat));
+    }
+    let dims = pts[0].1.len();
+    let mut places: Vec<u32> = pts.iter().map(|p| p.0).collect();
+    places.sort_unstable();
+    places.dedup();
+    let mut best = (0.0f32, 0usize);
+    for k in 0..dims {
+        let mean = |pl: u32| {
+            let v: Vec<f32> = pts.iter().filter(|p| p.0 == pl).map(|p| p.1[k]).collect();
+            v.iter().sum::<f32>() / v.len() as f32
+        };
+        let means: Vec<f32> = places.iter().map(|&pl| mean(pl)).collect();
+        let between = means.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b))
+            - means.iter().fold(f32::INFINITY, |a, &b| a.min(b));
+        let within = pts
+            .iter()
+            .map(|p| (p.1[k] - means[places.iter().position(|&q| q == p.0).unwrap()]).abs())
+            .fold(0.0f32, f32::max);
+        let score = between / (within + 1e-3);
+        if score > best.0 {
+            best = (score, k);
+        }
+    }
+    let ntd = 2 * pts[0].1.len().min(8) / 2;
+    println!(
+        "tick-0 point coordinate that best tells the place: #{} ({}), between-place range / within-place range = {:.2}",
+        best.1,
+        if best.1 < ntd { "TD" } else { "BU" },
+        best.0
+    );
     for (v, name) in ["own frames", "other place's frames"].iter().enumerate() {
         println!(
             "{name:>22}: joint MSE first {k} ticks {:.3e}, all ticks {:.3e}",

@@ -362,12 +362,7 @@ pub fn print_report(r: &EvalReport, json: bool) -> Result<()> {
 /// `a3 eval`: load the checkpoint, start the plant, run the episodes.
 pub fn run(args: &EvalArgs) -> Result<()> {
     let ckpt = Checkpoint::load(&args.checkpoint)?;
-    let mut model = A3Model::new(ckpt.train.model, ckpt.train.learn_tau_td);
-    model.threads = 1;
-    model.blind_ticks = ckpt.train.blind_ticks;
-    let mut params = model.init(0);
-    ckpt.load_values_into(&mut params)
-        .context("the checkpoint does not fit the model its config describes")?;
+    let (model, params) = A3Model::from_checkpoint(&ckpt)?;
     let mut plant = crate::plant::start()?;
     let report = evaluate(&model, &params, &ckpt, &mut plant, args, |r| {
         if !args.json {

@@ -55,6 +55,11 @@ pub struct TrainArgs {
     /// forcing). `a3 eval` follows the checkpoint's value.
     #[arg(long, default_value_t = 0)]
     pub blind_ticks: usize,
+    /// During the blind ticks, also show the model the episode's first frame
+    /// instead of the live one (a named option): the demonstration's moving arm
+    /// then cannot tell the place either, only the cube can.
+    #[arg(long, requires = "blind_ticks")]
+    pub blind_frames: bool,
     /// Joint input noise std, as a fraction of the normalised range.
     #[arg(long, default_value_t = 0.1)]
     pub joint_noise: f32,
@@ -118,6 +123,7 @@ impl TrainArgs {
             heatmap_sigma2: self.heatmap_sigma2,
             learn_tau_td: self.learn_tau_td,
             blind_ticks: self.blind_ticks,
+            blind_frames: self.blind_frames,
         })
     }
 
@@ -199,6 +205,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut model = A3Model::new(cfg.model, cfg.learn_tau_td);
     model.threads = args.options(&data).threads;
     model.blind_ticks = cfg.blind_ticks;
+    model.blind_frames = cfg.blind_frames;
     run_with(&model, args, &data).map(|_| ())
 }
 

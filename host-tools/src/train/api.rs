@@ -72,6 +72,8 @@ pub struct TrainConfig {
     /// instead of the measured joints (named option; 0 = the paper's teacher
     /// forcing). See `model::RunOpts::blind_ticks`.
     pub blind_ticks: usize,
+    /// During the blind ticks, also hold the image at the first frame.
+    pub blind_frames: bool,
 }
 
 /// One mini-batch: whole sequences, already normalised.

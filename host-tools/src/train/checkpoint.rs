@@ -83,6 +83,8 @@ struct RecipeRepr {
     /// Absent in checkpoints written before the option existed: 0 (off).
     #[serde(default)]
     blind_ticks: usize,
+    #[serde(default)]
+    blind_frames: bool,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -108,6 +110,7 @@ fn recipe_of(t: &TrainConfig) -> RecipeRepr {
         heatmap_sigma2: t.heatmap_sigma2,
         learn_tau_td: t.learn_tau_td,
         blind_ticks: t.blind_ticks,
+        blind_frames: t.blind_frames,
     }
 }
 
@@ -128,6 +131,7 @@ fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
         heatmap_sigma2: r.heatmap_sigma2,
         learn_tau_td: r.learn_tau_td,
         blind_ticks: r.blind_ticks,
+        blind_frames: r.blind_frames,
     }
 }
 
@@ -345,6 +349,7 @@ mod tests {
                 heatmap_sigma2: 0.01,
                 learn_tau_td: true,
                 blind_ticks: 7,
+                blind_frames: true,
             },
             bounds: JointBounds {
                 min: [-1.0; cap::JOINTS],

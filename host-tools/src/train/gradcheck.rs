@@ -531,6 +531,7 @@ fn model_check_fed_back(
         learn_tau_td: learn_tau,
         threads: 1,
         blind_ticks,
+        blind_frames: false,
     };
     let ps = model.init(3);
     let mut rng = StdRng::seed_from_u64(17);
@@ -558,6 +559,7 @@ fn model_check_fed_back(
         image_noise: 0.02,
         noise_seed: 9,
         blind_ticks,
+        blind_frames: false,
     };
     let grads: Vec<Vec<Vec<f64>>> = terms
         .iter()
@@ -703,6 +705,7 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
             learn_tau_td: false,
             threads: 1,
             blind_ticks: 0,
+            blind_frames: false,
         };
         let mut ps = model.init(1);
         let eps = model::synthetic_episodes(8, 5, 2, 2);
@@ -720,6 +723,7 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
             heatmap_sigma2: 0.1,
             learn_tau_td: false,
             blind_ticks: 0,
+            blind_frames: false,
         };
         let (l, m) = model.forward_backward(&mut ps, &batch, &tc, 0);
         assert!(l.total.is_finite() && l.total > 0.0, "{v:?}: {l:?}");
@@ -731,21 +735,27 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
 
 #[test]
 fn closed_loop_step_reproduces_the_training_forward_tick_by_tick() {
-    step_matches_training_forward(0);
+    step_matches_training_forward(0, false);
 }
 
 #[test]
 fn closed_loop_step_feeds_back_its_prediction_like_training() {
-    step_matches_training_forward(3);
+    step_matches_training_forward(3, false);
 }
 
-fn step_matches_training_forward(blind_ticks: usize) {
+#[test]
+fn closed_loop_step_holds_the_first_frame_like_training() {
+    step_matches_training_forward(3, true);
+}
+
+fn step_matches_training_forward(blind_ticks: usize, blind_frames: bool) {
     let cfg = tiny(Variant::A3rnn);
     let model = A3Model {
         cfg,
         learn_tau_td: false,
         threads: 1,
         blind_ticks,
+        blind_frames,
     };
     let ps = model.init(4);
     let eps = model::synthetic_episodes(8, 4, 1, 3);
@@ -762,6 +772,7 @@ fn step_matches_training_forward(blind_ticks: usize) {
         image_noise: 0.0,
         noise_seed: 0,
         blind_ticks,
+        blind_frames,
     };
     let mut st = model.zero_state();
     let fl = 8 * 8 * 3;
@@ -819,6 +830,7 @@ fn thread_split_gives_the_same_gradients_and_repeats_bit_exactly() {
         heatmap_sigma2: 0.1,
         learn_tau_td: false,
         blind_ticks: 0,
+        blind_frames: false,
     };
     let grads = |threads: usize| {
         let model = A3Model {
@@ -826,6 +838,7 @@ fn thread_split_gives_the_same_gradients_and_repeats_bit_exactly() {
             learn_tau_td: false,
             threads,
             blind_ticks: 0,
+            blind_frames: false,
         };
         let mut ps = model.init(2);
         let (l, _) = model.forward_backward(&mut ps, &batch, &tc, 5);
@@ -856,6 +869,7 @@ fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
         learn_tau_td: true,
         threads: 1,
         blind_ticks: 0,
+        blind_frames: false,
     };
     let eps = model::synthetic_episodes(8, 8, 2, 4);
     let batch = Batch {
@@ -872,6 +886,7 @@ fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
         heatmap_sigma2: 0.1,
         learn_tau_td: true,
         blind_ticks: 0,
+        blind_frames: false,
     };
     let mut ps = model.init(6);
     let mut first = None;

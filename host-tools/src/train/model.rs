@@ -132,6 +132,9 @@ pub struct A3Model {
     /// option, 0 = the paper; see [`RunOpts::blind_ticks`]). Set from the
     /// training recipe; `step` follows it so closed loop matches training.
     pub blind_ticks: usize,
+    /// During the blind ticks the image input is held at the episode's first
+    /// frame too (see [`RunOpts::blind_frames`]).
+    pub blind_frames: bool,
 }
 
 /// Closed-loop recurrent state (all cells), f32.
@@ -143,6 +146,9 @@ pub struct StepState {
     pub tick: usize,
     /// The last joint prediction (normalised), fed back while `tick < blind_ticks`.
     pub jhat: Vec<f32>,
+    /// The episode's first frame, shown again while `tick < blind_ticks` with
+    /// `blind_frames`.
+    pub first_frame: Vec<u8>,
 }
 
 /// Knobs of one run of the network.
@@ -167,6 +173,13 @@ pub struct RunOpts {
     /// joint loss there can only fall by looking. The feedback is differentiated
     /// (BPTT runs through it). 0 = off (the paper's teacher forcing).
     pub blind_ticks: usize,
+    /// Also hold the image at the episode's first frame during ticks
+    /// `1..blind_ticks` (inputs, reconstruction targets and metrics alike): the
+    /// demonstration's arm, moving toward the cube, would otherwise tell the
+    /// place through the image just as the measured joints would, and the only
+    /// cue left is the cube in the first frame. Training only: `step` holds the
+    /// frame itself (its `StepState` keeps it).
+    pub blind_frames: bool,
 }
 
 /// One batch in the network's own float type, tick-major.
@@ -185,6 +198,20 @@ pub struct BatchData<S> {
 }
 
 impl<S: Scalar> BatchData<S> {
+    /// The batch with ticks `1..ticks` showing tick 0's image (per sequence).
+    pub fn hold_first_frame(&self, ticks: usize) -> Self {
+        let mut held = self.clone();
+        let fl = self.images.len() / (self.t * self.b).max(1);
+        for t in 1..ticks.min(self.t) {
+            for bi in 0..self.b {
+                let (src, dst) = (bi * fl, (t * self.b + bi) * fl);
+                held.images.copy_within(src..src + fl, dst);
+                held.cube_px[t * self.b + bi] = self.cube_px[bi];
+            }
+        }
+        held
+    }
+
     /// Gather a [`Batch`] into tick-major order (all episodes must have the same length).
     pub fn from_batch(cfg: &ModelConfig, batch: &Batch) -> Self {
         let b = batch.episodes.len();
@@ -381,7 +408,25 @@ impl A3Model {
             learn_tau_td,
             threads: 2,
             blind_ticks: 0,
+            blind_frames: false,
         }
+    }
+
+    /// The model a checkpoint was trained as (its config, learned temperature and
+    /// `blind_ticks`, one thread), with the checkpoint's parameter values.
+    pub fn from_checkpoint(
+        ckpt: &super::checkpoint::Checkpoint,
+    ) -> anyhow::Result<(A3Model, ParamStore)> {
+        let mut model = A3Model::new(ckpt.train.model, ckpt.train.learn_tau_td);
+        model.threads = 1;
+        model.blind_ticks = ckpt.train.blind_ticks;
+        model.blind_frames = ckpt.train.blind_frames;
+        let mut params = model.init(0);
+        anyhow::Context::context(
+            ckpt.load_values_into(&mut params),
+            "the checkpoint does not fit the model its config describes",
+        )?;
+        Ok((model, params))
     }
 
     fn par(&self) -> Par {
@@ -502,6 +547,13 @@ impl A3Model {
             bu,
             fusion,
         } = dm;
+        let held;
+        let data = if opts.blind_frames && opts.blind_ticks > 1 && state.is_none() {
+            held = data.hold_first_frame(opts.blind_ticks);
+            &held
+        } else {
+            data
+        };
         let ids = Ids::new(names);
         let mut prof = Prof::new();
         let p = |q: Param| &w[ids.at(q)][..];
@@ -2773,6 +2825,7 @@ impl Trainable for A3Model {
             image_noise: cfg.image_noise as f64,
             noise_seed,
             blind_ticks: cfg.blind_ticks,
+            blind_frames: cfg.blind_frames,
         };
         let par = self.par();
         let out = self.run(
@@ -2810,6 +2863,7 @@ impl Trainable for A3Model {
             hc: [h, h, h, h, h, h, hs, hs].map(|k| vec![0.0; k]),
             tick: 0,
             jhat: Vec::new(),
+            first_frame: Vec::new(),
         }
     }
 
@@ -2822,13 +2876,19 @@ impl Trainable for A3Model {
     ) -> TickView {
         let img = self.cfg.img as usize;
         let nj = self.cfg.joints as usize;
+        let fl = img * img * 3;
+        if self.blind_frames && state.tick == 0 {
+            state.first_frame = image[..fl].to_vec();
+        }
+        let shown = if self.blind_frames && state.tick < self.blind_ticks {
+            &state.first_frame[..fl]
+        } else {
+            &image[..fl]
+        };
         let data = BatchData::<f32> {
             b: 1,
             t: 1,
-            images: image[..img * img * 3]
-                .iter()
-                .map(|&v| v as f32 / 255.0)
-                .collect(),
+            images: shown.iter().map(|&v| v as f32 / 255.0).collect(),
             joints: joints[..nj].to_vec(),
             cube_px: vec![[f32::NAN; 2]],
         };
@@ -2840,6 +2900,7 @@ impl Trainable for A3Model {
             image_noise: 0.0,
             noise_seed: 0,
             blind_ticks: self.blind_ticks,
+            blind_frames: false,
         };
         self.run(
             &params.names,

@@ -578,6 +578,7 @@ pub(crate) mod tests {
             heatmap_sigma2: 0.1,
             learn_tau_td: false,
             blind_ticks: 0,
+            blind_frames: false,
         }
     }
 

@@ -71,6 +71,27 @@ pub trait Scalar:
         n: usize,
         k: usize,
         par: Par,
+    ) {
+        let (lda, ldb) = (if ta { m } else { k }, if tb { k } else { n });
+        Self::gemm_strided(c, accumulate, a, lda, ta, b, ldb, tb, m, n, k, par);
+    }
+    /// [`Scalar::gemm`] with A's and B's stored rows `lda`, `ldb` elements apart
+    /// (may be less than the row length: overlapping rows are how a convolution
+    /// reads an implicit im2col view of a padded image).
+    #[allow(clippy::too_many_arguments)]
+    fn gemm_strided(
+        c: &mut [Self],
+        accumulate: bool,
+        a: &[Self],
+        lda: usize,
+        ta: bool,
+        b: &[Self],
+        ldb: usize,
+        tb: bool,
+        m: usize,
+        n: usize,
+        k: usize,
+        par: Par,
     );
     /// Zero.
     fn zero() -> Self {
@@ -114,12 +135,14 @@ macro_rules! impl_scalar {
             fn floor(self) -> Self {
                 <$t>::floor(self)
             }
-            fn gemm(
+            fn gemm_strided(
                 c: &mut [Self],
                 accumulate: bool,
                 a: &[Self],
+                lda: usize,
                 ta: bool,
                 b: &[Self],
+                ldb: usize,
                 tb: bool,
                 m: usize,
                 n: usize,
@@ -136,16 +159,14 @@ macro_rules! impl_scalar {
                     }
                     return;
                 }
-                let am = if ta {
-                    MatRef::from_row_major_slice(&a[..m * k], k, m).transpose()
-                } else {
-                    MatRef::from_row_major_slice(&a[..m * k], m, k)
-                };
-                let bm = if tb {
-                    MatRef::from_row_major_slice(&b[..n * k], n, k).transpose()
-                } else {
-                    MatRef::from_row_major_slice(&b[..n * k], k, n)
-                };
+                let (ar, ac) = if ta { (k, m) } else { (m, k) };
+                let a = &a[..(ar - 1) * lda + ac];
+                let am = MatRef::from_row_major_slice_with_stride(a, ar, ac, lda);
+                let am = if ta { am.transpose() } else { am };
+                let (br, bc) = if tb { (n, k) } else { (k, n) };
+                let b = &b[..(br - 1) * ldb + bc];
+                let bm = MatRef::from_row_major_slice_with_stride(b, br, bc, ldb);
+                let bm = if tb { bm.transpose() } else { bm };
                 let cm = MatMut::from_row_major_slice_mut(c, m, n);
                 let acc = if accumulate {
                     Accum::Add
@@ -193,6 +214,95 @@ pub fn add_bias<S: Scalar>(x: &mut [S], b: &[S]) {
     for row in x.chunks_exact_mut(b.len()) {
         for (o, &v) in row.iter_mut().zip(b) {
             *o += v;
+        }
+    }
+}
+
+/// Run `run(part_ws, f0, n, out_part, par)` over the frames `0..nf`, split into
+/// contiguous parts when `par` is `Par::Rayon(k)`: `k` parts (at most one per
+/// frame), each sequential on its own thread with its own workspace
+/// `parts[p]` (grown on first use and then reused, so repeated calls do not
+/// allocate). `out` (`nf × frame_len`) is split along with the frames. With one
+/// part `run` gets the caller's `par`. Returns the number of parts used; the
+/// split depends only on `nf` and the thread count.
+pub fn split_frames<S: Scalar, P: Default + Send>(
+    nf: usize,
+    par: Par,
+    out: Option<(&mut [S], usize)>,
+    parts: &mut Vec<P>,
+    run: impl Fn(&mut P, usize, usize, Option<&mut [S]>, Par) + Sync,
+) -> usize {
+    use rayon::prelude::*;
+    let k = match par {
+        Par::Rayon(k) => k.get().min(nf),
+        _ => 1,
+    };
+    let per = nf.div_ceil(k.max(1)).max(1);
+    let np = nf.div_ceil(per).max(1);
+    if parts.len() < np {
+        parts.resize_with(np, P::default);
+    }
+    if np == 1 {
+        run(
+            &mut parts[0],
+            0,
+            nf,
+            out.map(|(o, len)| &mut o[..nf * len]),
+            par,
+        );
+        return 1;
+    }
+    let part = |(p, (ws, o)): (usize, (&mut P, Option<&mut [S]>))| {
+        let f0 = p * per;
+        run(ws, f0, per.min(nf - f0), o, Par::Seq);
+    };
+    match out {
+        Some((o, len)) => parts[..np]
+            .par_iter_mut()
+            .zip(o[..nf * len].par_chunks_mut(per * len))
+            .map(|(w, o)| (w, Some(o)))
+            .enumerate()
+            .for_each(part),
+        None => parts[..np]
+            .par_iter_mut()
+            .map(|w| (w, None))
+            .enumerate()
+            .for_each(part),
+    }
+    np
+}
+
+/// A per-part workspace of [`backward_split`]: holds the part's weight-gradient partial.
+pub trait GradPart<S>: Default + Send {
+    /// The part's weight-gradient partial (resized and zeroed by [`backward_split`]).
+    fn partial(&mut self) -> &mut Vec<S>;
+}
+
+/// Frame-split backward of a weighted op: [`split_frames`] with `run` adding
+/// the part's weight-gradient partial into `part_ws.partial()` (zeroed here
+/// first, `sum.len()` long), then `sum = Σ partials` in part order — so the
+/// result is a function of the thread count only, never of scheduling.
+pub fn backward_split<S: Scalar, P: GradPart<S>>(
+    nf: usize,
+    par: Par,
+    dx: Option<(&mut [S], usize)>,
+    parts: &mut Vec<P>,
+    run: impl Fn(&mut P, usize, usize, Option<&mut [S]>, Par) + Sync,
+    sum: &mut [S],
+) {
+    let n = sum.len();
+    let np = split_frames(nf, par, dx, parts, |ws, f0, nfp, o, par| {
+        let d = ws.partial();
+        if d.len() < n {
+            d.resize(n, S::zero());
+        }
+        d[..n].iter_mut().for_each(|v| *v = S::zero());
+        run(ws, f0, nfp, o, par)
+    });
+    sum.copy_from_slice(&parts[0].partial()[..n]);
+    for ws in &mut parts[1..np] {
+        for (a, &b) in sum.iter_mut().zip(&ws.partial()[..n]) {
+            *a += b;
         }
     }
 }
