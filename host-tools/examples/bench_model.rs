@@ -133,21 +133,9 @@ fn bench_convs(nf: usize, reps: usize, threads: usize, only: Option<&str>) {
         let w = fill(g.cout * g.kkc());
         let b = fill(g.cout);
         let x = fill(chunk * g.in_len());
-        let mut y = vec![0.0f32; chunk * g.out_len()];
-        let (mut dx, mut dw, mut db) = (
-            vec![0.0f32; x.len()],
-            vec![0.0f32; w.len()],
-            vec![0.0f32; b.len()],
-        );
-        let calls = nf.div_ceil(chunk);
-        let time = |f: &mut dyn FnMut()| {
-            f();
-            let t0 = Instant::now();
-            for _ in 0..reps * calls {
-                f();
-            }
-            t0.elapsed().as_secs_f64() * 1e3 / reps as f64
-        };
+        let [mut y, mut dx, mut dw, mut db] =
+            [chunk * g.out_len(), x.len(), w.len(), b.len()].map(|n| vec![0.0f32; n]);
+        let time = |f: &mut dyn FnMut()| time_ms(reps * nf.div_ceil(chunk), reps, f);
         let tf = time(&mut || conv2d::forward(&g, &x, chunk, &w, &b, &mut y, &mut ws, par));
         let tb = time(&mut || {
             conv2d::backward(
@@ -187,21 +175,9 @@ fn bench_convs(nf: usize, reps: usize, threads: usize, only: Option<&str>) {
         let w = fill(g.in_ch() * g.out_ch() * g.conv.k * g.conv.k);
         let b = fill(g.out_ch());
         let x = fill(chunk * g.in_len());
-        let mut y = vec![0.0f32; chunk * g.out_len()];
-        let (mut dx, mut dw, mut db) = (
-            vec![0.0f32; x.len()],
-            vec![0.0f32; w.len()],
-            vec![0.0f32; b.len()],
-        );
-        let calls = nf.div_ceil(chunk);
-        let time = |f: &mut dyn FnMut()| {
-            f();
-            let t0 = Instant::now();
-            for _ in 0..reps * calls {
-                f();
-            }
-            t0.elapsed().as_secs_f64() * 1e3 / reps as f64
-        };
+        let [mut y, mut dx, mut dw, mut db] =
+            [chunk * g.out_len(), x.len(), w.len(), b.len()].map(|n| vec![0.0f32; n]);
+        let time = |f: &mut dyn FnMut()| time_ms(reps * nf.div_ceil(chunk), reps, f);
         let tf = time(&mut || conv_transpose::forward(&g, &x, chunk, &w, &b, &mut y, &mut ws, par));
         let tb = time(&mut || {
             conv_transpose::backward(
@@ -219,4 +195,14 @@ fn bench_convs(nf: usize, reps: usize, threads: usize, only: Option<&str>) {
         });
         println!("{name:8} fwd {tf:7.1} ms  bwd {tb:7.1} ms  ({nf} frames)");
     }
+}
+
+/// Milliseconds per repetition of `calls` calls of `f` (after one warm-up call).
+fn time_ms(calls: usize, reps: usize, f: &mut dyn FnMut()) -> f64 {
+    f();
+    let t0 = Instant::now();
+    for _ in 0..calls {
+        f();
+    }
+    t0.elapsed().as_secs_f64() * 1e3 / reps as f64
 }

@@ -605,6 +605,7 @@ fn backward_part<S: Scalar>(
 
 #[cfg(test)]
 mod tests {
+    use super::super::test_values as rnd;
     use super::*;
 
     /// Direct-loop convolution and its gradients (the definition, in f64).
@@ -648,12 +649,6 @@ mod tests {
             }
         }
         [y, dx, dw, db]
-    }
-
-    fn rnd(n: usize, seed: usize) -> Vec<f64> {
-        (0..n)
-            .map(|i| ((i * 7919 + seed * 104_729) % 1009) as f64 / 1009.0 - 0.5)
-            .collect()
     }
 
     fn run(g: &ConvGeom, nf: usize, par: Par, ws: &mut ConvWs<f64>) -> [Vec<f64>; 4] {

@@ -509,6 +509,7 @@ fn backward_part<S: Scalar>(
 
 #[cfg(test)]
 mod tests {
+    use super::super::test_values as rnd;
     use super::*;
 
     /// Direct-loop transposed convolution and its gradients (f64).
@@ -556,12 +557,6 @@ mod tests {
             }
         }
         [y, dx, dw, db]
-    }
-
-    fn rnd(n: usize, seed: usize) -> Vec<f64> {
-        (0..n)
-            .map(|i| ((i * 7919 + seed * 104_729) % 1009) as f64 / 1009.0 - 0.5)
-            .collect()
     }
 
     #[test]

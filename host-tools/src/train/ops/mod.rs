@@ -306,3 +306,12 @@ pub fn backward_split<S: Scalar, P: GradPart<S>>(
         }
     }
 }
+
+/// Deterministic test inputs in `[-0.5, 0.5)`, different per `seed`, for the
+/// direct-loop comparisons of the convolution tests.
+#[cfg(test)]
+fn test_values(n: usize, seed: usize) -> Vec<f64> {
+    (0..n)
+        .map(|i| ((i * 7919 + seed * 104_729) % 1009) as f64 / 1009.0 - 0.5)
+        .collect()
+}
