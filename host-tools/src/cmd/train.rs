@@ -73,8 +73,13 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 50)]
     pub ckpt_every: u64,
     /// Continue from this checkpoint (same --seed, --batch, variant and recipe).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init_from")]
     pub resume: Option<PathBuf>,
+    /// Start from this checkpoint's parameter values with this run's recipe
+    /// (fresh Adam, epoch 0): fine-tune a model with other flags. Same variant
+    /// and dimensions.
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
     /// Epochs after which to write Fig. 3/4 snapshots, e.g. 0,10,100,500.
     #[arg(long, value_delimiter = ',')]
     pub snapshot_epochs: Vec<u64>,
@@ -157,6 +162,7 @@ impl TrainArgs {
                 ..Default::default()
             },
             resume: self.resume.clone(),
+            init_from: self.init_from.clone(),
             progress: !self.json,
         }
     }

@@ -44,6 +44,9 @@ pub struct TrainOptions {
     pub adam: AdamConfig,
     /// Checkpoint to continue from.
     pub resume: Option<PathBuf>,
+    /// Checkpoint whose parameter values start a new run (fresh optimizer,
+    /// epoch 0, this run's recipe): fine-tuning with another recipe.
+    pub init_from: Option<PathBuf>,
     /// Draw the progress bar on stderr.
     pub progress: bool,
 }
@@ -235,6 +238,24 @@ fn train_in_pool<M: Trainable>(
     let places = cube_places(data);
 
     let mut params = model.init(opts.seed);
+    if let Some(path) = &opts.init_from {
+        ensure!(
+            opts.resume.is_none(),
+            "--init-from starts a new run; --resume continues one: pass one of them"
+        );
+        let c = Checkpoint::load(path)?;
+        ensure!(
+            c.train.model.dims() == cfg.model.dims() && c.train.model.variant == cfg.model.variant,
+            "{} holds a {:?} model with dimensions {:?}, this run builds {:?} with {:?}",
+            path.display(),
+            c.train.model.variant,
+            c.train.model.dims(),
+            cfg.model.variant,
+            cfg.model.dims()
+        );
+        c.load_values_into(&mut params)
+            .with_context(|| format!("{} does not fit this model", path.display()))?;
+    }
     let (mut adam, done) = match &opts.resume {
         None => (Adam::new(opts.adam, &params), 0),
         Some(path) => {
@@ -596,6 +617,7 @@ pub(crate) mod tests {
                 ..Default::default()
             },
             resume: None,
+            init_from: None,
             progress: false,
         }
     }
@@ -673,6 +695,24 @@ pub(crate) mod tests {
         assert_ne!(run(1), run(2));
         assert_ne!(noise_seed(1, 2, 3), noise_seed(1, 3, 2));
         assert_ne!(epoch_order(1, 1, 15), epoch_order(1, 2, 15));
+    }
+
+    #[test]
+    fn init_from_starts_at_the_checkpoints_values_with_a_fresh_optimizer() {
+        let data = tiny_dataset();
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let first = train(&LinearJoints, &data, &tiny_cfg(), &opts(a.path(), 3)).unwrap();
+        let mut o = opts(b.path(), 0);
+        o.seed = 99;
+        o.init_from = Some(a.path().join(CKPT_NAME));
+        let started = train(&LinearJoints, &data, &tiny_cfg(), &o).unwrap();
+        assert_eq!(bits(&started.params), bits(&first.params));
+        assert_eq!(started.adam.step, 0, "the optimizer starts afresh");
+        assert_ne!(
+            bits(&LinearJoints.init(99)),
+            bits(&first.params),
+            "a fresh init would differ"
+        );
     }
 
     #[test]
