@@ -69,6 +69,7 @@ fn main() -> anyhow::Result<()> {
     places.sort_unstable();
     places.dedup();
     let mut best = (0.0f32, 0usize);
+    let mut best_means = Vec::new();
     for k in 0..dims {
         let mean = |pl: u32| {
             let v: Vec<f32> = pts.iter().filter(|p| p.0 == pl).map(|p| p.1[k]).collect();
@@ -84,6 +85,7 @@ fn main() -> anyhow::Result<()> {
         let score = between / (within + 1e-3);
         if score > best.0 {
             best = (score, k);
+            best_means = means;
         }
     }
     let ntd = 2 * pts[0].1.len().min(8) / 2;
@@ -93,6 +95,17 @@ fn main() -> anyhow::Result<()> {
         if best.1 < ntd { "TD" } else { "BU" },
         best.0
     );
+    println!("  its mean per place: {best_means:.3?}");
+    let cube: Vec<[f32; 2]> = places
+        .iter()
+        .map(|&pl| {
+            ds.episodes
+                .iter()
+                .find(|e| e.place == pl)
+                .map_or([0.0; 2], |e| e.cube_px[0])
+        })
+        .collect();
+    println!("  the cube's pixel (x, y) at tick 0 per place: {cube:.1?}");
     for (v, name) in ["own frames", "other place's frames"].iter().enumerate() {
         println!(
             "{name:>22}: joint MSE first {k} ticks {:.3e}, all ticks {:.3e}",
