@@ -91,10 +91,14 @@ fn eval_loop_feeds_the_recorded_inputs_and_an_oracle_lifts_the_cube() {
         lifted.approach.closest_m
     );
     let closed = lifted.approach.closed_at.expect("the gripper closed");
-    assert!(
-        closed >= spec.plan.close_at && closed <= spec.plan.close_at + 1,
-        "closed at tick {closed}, the demonstration at {}",
-        spec.plan.close_at
+    let shown_closed = ep
+        .targets
+        .iter()
+        .position(|c| c[cap::JOINTS - 1] > 0.5)
+        .expect("the demonstration closes the gripper");
+    assert_eq!(
+        closed, shown_closed,
+        "the loop closed at another tick than the demonstration's command"
     );
     let t = lifted
         .lifted_at
