@@ -11,7 +11,7 @@
 //! to the command implied by the predicted smoothed value ([`Gripper`]) → the
 //! plant holds the command for `STEPS_PER_TICK` control steps. An episode
 //! succeeds if the task's success flag (cube lifted) is up at any tick.
-use crate::demo::{GRIPPER_SMOOTH, STEPS_PER_TICK, TICKS};
+use crate::demo::{smooth_gripper, GRIPPER_SMOOTH, STEPS_PER_TICK, TICKS};
 use crate::plant::protocol::{Observation, ARM_JOINTS};
 use crate::plant::{Plant, PlantError};
 use crate::train::api::{ParamStore, Trainable};
@@ -107,7 +107,7 @@ impl Gripper {
             self.closed = false;
         }
         let g = if self.closed { 1.0 } else { 0.0 };
-        self.smoothed += GRIPPER_SMOOTH * (g - self.smoothed);
+        self.smoothed = smooth_gripper(self.smoothed, g);
         g
     }
 }

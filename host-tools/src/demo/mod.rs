@@ -23,6 +23,11 @@ pub const STEPS_PER_TICK: u16 = 2;
 /// smoothing: `s ← s + GRIPPER_SMOOTH·(g − s)`; reaches 94% in four ticks).
 pub const GRIPPER_SMOOTH: f32 = 0.5;
 
+/// The recorded gripper value after a tick that issued command `g` from `s`.
+pub fn smooth_gripper(s: f32, g: f32) -> f32 {
+    s + GRIPPER_SMOOTH * (g - s)
+}
+
 /// When and where the scripted motion goes; one per demonstration.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
@@ -250,7 +255,7 @@ fn run(
             gripper_state,
             command,
         });
-        gripper_state += GRIPPER_SMOOTH * (command.gripper - gripper_state);
+        gripper_state = smooth_gripper(gripper_state, command.gripper);
         obs = next;
     }
     Ok(Recording {
