@@ -9,6 +9,7 @@ use a3rnn_host_tools::dataset::{Dataset, FRAME_BYTES};
 use a3rnn_host_tools::train::api::Trainable;
 use a3rnn_host_tools::train::checkpoint::Checkpoint;
 use a3rnn_host_tools::train::model::A3Model;
+use a3rnn_runtime::coords::image_px_to_feat;
 use anyhow::Context;
 
 fn main() -> anyhow::Result<()> {
@@ -48,6 +49,9 @@ fn main() -> anyhow::Result<()> {
     // Do the attention points at tick 0 tell the place? Per point coordinate,
     // the spread of the place means against the spread within a place.
     let mut pts: Vec<(u32, Vec<f32>)> = Vec::new();
+    // Per BU channel: the mean share of its tick-0 map within one feature cell
+    // of the cube (a uniform map puts 9/1024 there).
+    let mut on_cube: Vec<f64> = Vec::new();
     for e in &ds.episodes {
         let mut state = model.zero_state();
         let v = model.step(
@@ -56,6 +60,21 @@ fn main() -> anyhow::Result<()> {
             &e.images[..FRAME_BYTES],
             &bounds.normalize(&e.joints[0]),
         );
+        let nbu = v.bu_points.len();
+        if let Some(hw) = v.bu_maps.len().checked_div(nbu) {
+            let side = (hw as f64).sqrt() as usize;
+            on_cube.resize(nbu, 0.0);
+            let to_cell = |px: f32| (image_px_to_feat(px) * (side - 1) as f32).round() as i64;
+            let (cx, cy) = (to_cell(e.cube_px[0][0]), to_cell(e.cube_px[0][1]));
+            for (n, map) in v.bu_maps.chunks_exact(hw).enumerate() {
+                for (i, &m) in map.iter().enumerate() {
+                    let (x, y) = ((i % side) as i64, (i / side) as i64);
+                    if (x - cx).abs() <= 1 && (y - cy).abs() <= 1 {
+                        on_cube[n] += m as f64 / ds.episodes.len() as f64;
+                    }
+                }
+            }
+        }
         let flat = v
             .td_points
             .iter()
@@ -106,6 +125,12 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     println!("  the cube's pixel (x, y) at tick 0 per place: {cube:.1?}");
+    if let Some((n, m)) = on_cube.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) {
+        println!(
+            "  BU map mass within 1 cell of the cube at tick 0: best channel {n} {m:.3} (uniform {:.4})",
+            9.0 / 1024.0
+        );
+    }
     for (v, name) in ["own frames", "other place's frames"].iter().enumerate() {
         println!(
             "{name:>22}: joint MSE first {k} ticks {:.3e}, all ticks {:.3e}",

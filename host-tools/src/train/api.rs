@@ -113,7 +113,7 @@ pub struct LossTerms {
 pub struct AttnMetrics {
     /// Mean distance (image px) from each TD point to the cube pixel.
     pub td_px_dist: f32,
-    /// Share of (tick, point) pairs with a TD point within 3 px of the cube.
+    /// Share of ticks with at least one TD point within 3 px of the cube.
     pub td_within_3px: f32,
     /// Mean entropy (nats) of the TD attention maps.
     pub td_entropy: f32,

@@ -2744,12 +2744,13 @@ fn metrics<S: Scalar>(
     cube: &[[f32; 2]],
 ) -> AttnMetrics {
     let px = |v: S| feat_to_image_px(v.to_f64() as f32);
-    let (mut dist, mut within, mut cnt, mut bu_d, mut bu_cnt) =
-        (0.0f64, 0.0f64, 0usize, 0.0f64, 0usize);
+    let (mut dist, mut within, mut cnt, mut ticks, mut bu_d, mut bu_cnt) =
+        (0.0f64, 0.0f64, 0usize, 0usize, 0.0f64, 0usize);
     for (f, c) in cube.iter().enumerate().take(dm.n) {
         if !c[0].is_finite() {
             continue;
         }
+        let mut nearest = f64::INFINITY;
         for k in 0..dm.ntd {
             let (x, y) = (
                 px(pttd[f * 2 * dm.ntd + 2 * k]),
@@ -2757,9 +2758,12 @@ fn metrics<S: Scalar>(
             );
             let e = (((x - c[0]).powi(2) + (y - c[1]).powi(2)) as f64).sqrt();
             dist += e;
-            within += (e <= 3.0) as u8 as f64;
+            nearest = nearest.min(e);
             cnt += 1;
         }
+        // The metric: a tick counts when any of its TD points is on the cube.
+        within += (nearest <= 3.0) as u8 as f64;
+        ticks += 1;
         if dm.bu {
             let m = (0..dm.nbu)
                 .map(|k| {
@@ -2777,7 +2781,7 @@ fn metrics<S: Scalar>(
     let c = cnt.max(1) as f64;
     AttnMetrics {
         td_px_dist: (dist / c) as f32,
-        td_within_3px: (within / c) as f32,
+        td_within_3px: (within / ticks.max(1) as f64) as f32,
         td_entropy: spatial_softmax::mean_entropy(atd, dm.hw) as f32,
         bu_px_dist: (bu_d / bu_cnt.max(1) as f64) as f32,
     }
@@ -2972,4 +2976,42 @@ pub fn synthetic_episodes(
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tick_counts_as_on_the_cube_when_any_td_point_is_within_3_px() {
+        let dm = Dims {
+            b: 1,
+            t: 2,
+            n: 2,
+            img: 64,
+            feat: 32,
+            hw: 4,
+            t1: 1,
+            t2: 1,
+            nbu: 0,
+            d: 1,
+            ntd: 2,
+            heads: 1,
+            ffn: 1,
+            qh: 1,
+            h: 1,
+            hs: 1,
+            nj: 1,
+            bu: false,
+            fusion: Fusion::Transformer,
+        };
+        // The cube at image px (31.5, 31.5) = feature coordinate 0.5.
+        let cube = [[31.5, 31.5]; 2];
+        // Tick 0: one point on the cube, one 31 px away; tick 1: both far.
+        let pttd = [0.5, 0.5, 0.0, 0.5, 0.0, 0.5, 1.0, 0.5];
+        let atd = [0.25f64; 16];
+        let m = metrics(&dm, &pttd, &[], &atd, &cube);
+        assert_eq!(m.td_within_3px, 0.5);
+        assert!((m.td_px_dist - (0.0 + 31.0 + 31.0 + 31.0) / 4.0).abs() < 1e-4);
+    }
 }
