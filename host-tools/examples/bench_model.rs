@@ -53,6 +53,7 @@ fn main() {
         learn_tau_td: false,
         blind_ticks: 0,
         blind_frames: false,
+        joint_only_epochs: 0,
     };
     let mut ps = model.init(0);
     // Warm-up (page faults, rayon pool).

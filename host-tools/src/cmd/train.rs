@@ -60,6 +60,13 @@ pub struct TrainArgs {
     /// then cannot tell the place either, only the cube can.
     #[arg(long, requires = "blind_ticks")]
     pub blind_frames: bool,
+    /// Train the first N epochs on the joint loss alone (α = β = 0), then on
+    /// the whole loss (a named option, a schedule of the loss weights; 0 = the
+    /// paper). On this task the reconstruction and regularisation terms pull
+    /// the BU maps off the cube early on; the joint loss alone keeps a BU map
+    /// on it and learns to read it.
+    #[arg(long, default_value_t = 0)]
+    pub joint_only_epochs: u64,
     /// Joint input noise std, as a fraction of the normalised range.
     #[arg(long, default_value_t = 0.1)]
     pub joint_noise: f32,
@@ -129,6 +136,7 @@ impl TrainArgs {
             learn_tau_td: self.learn_tau_td,
             blind_ticks: self.blind_ticks,
             blind_frames: self.blind_frames,
+            joint_only_epochs: self.joint_only_epochs,
         })
     }
 

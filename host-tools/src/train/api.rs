@@ -74,6 +74,25 @@ pub struct TrainConfig {
     pub blind_ticks: usize,
     /// During the blind ticks, also hold the image at the first frame.
     pub blind_frames: bool,
+    /// Epochs `1..=joint_only_epochs` train on `L_body` alone (α = β = 0), the
+    /// later ones on the whole loss: a schedule of the loss weights (named
+    /// option; 0 = the paper). See [`TrainConfig::at_epoch`].
+    pub joint_only_epochs: u64,
+}
+
+impl TrainConfig {
+    /// The recipe in force during `epoch` (1-based): the loss-weight schedule
+    /// applied. Measured on this task: the reconstruction and regularisation
+    /// terms move a BU map off the cube within 10 epochs, while `L_body` alone
+    /// keeps it there and learns to read it (README "Status").
+    pub fn at_epoch(&self, epoch: u64) -> TrainConfig {
+        let mut c = self.clone();
+        if epoch <= self.joint_only_epochs {
+            c.alpha = 0.0;
+            c.beta = 0.0;
+        }
+        c
+    }
 }
 
 /// One mini-batch: whole sequences, already normalised.

@@ -85,6 +85,8 @@ struct RecipeRepr {
     blind_ticks: usize,
     #[serde(default)]
     blind_frames: bool,
+    #[serde(default)]
+    joint_only_epochs: u64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -111,6 +113,7 @@ fn recipe_of(t: &TrainConfig) -> RecipeRepr {
         learn_tau_td: t.learn_tau_td,
         blind_ticks: t.blind_ticks,
         blind_frames: t.blind_frames,
+        joint_only_epochs: t.joint_only_epochs,
     }
 }
 
@@ -132,6 +135,7 @@ fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
         learn_tau_td: r.learn_tau_td,
         blind_ticks: r.blind_ticks,
         blind_frames: r.blind_frames,
+        joint_only_epochs: r.joint_only_epochs,
     }
 }
 
@@ -350,6 +354,7 @@ mod tests {
                 learn_tau_td: true,
                 blind_ticks: 7,
                 blind_frames: true,
+                joint_only_epochs: 30,
             },
             bounds: JointBounds {
                 min: [-1.0; cap::JOINTS],

@@ -724,6 +724,7 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
             learn_tau_td: false,
             blind_ticks: 0,
             blind_frames: false,
+            joint_only_epochs: 0,
         };
         let (l, m) = model.forward_backward(&mut ps, &batch, &tc, 0);
         assert!(l.total.is_finite() && l.total > 0.0, "{v:?}: {l:?}");
@@ -831,6 +832,7 @@ fn thread_split_gives_the_same_gradients_and_repeats_bit_exactly() {
         learn_tau_td: false,
         blind_ticks: 0,
         blind_frames: false,
+        joint_only_epochs: 0,
     };
     let grads = |threads: usize| {
         let model = A3Model {
@@ -887,6 +889,7 @@ fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
         learn_tau_td: true,
         blind_ticks: 0,
         blind_frames: false,
+        joint_only_epochs: 0,
     };
     let mut ps = model.init(6);
     let mut first = None;

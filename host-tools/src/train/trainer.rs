@@ -368,6 +368,7 @@ fn train_in_pool<M: Trainable>(
     for epoch in done + 1..=opts.epochs {
         let t0 = Instant::now();
         let order = epoch_order(opts.seed, epoch, n);
+        let recipe = cfg.at_epoch(epoch);
         let mut acc = (LossTerms::default(), AttnMetrics::default());
         for (b, idx) in order.chunks(opts.batch).enumerate() {
             let batch = Batch {
@@ -378,7 +379,7 @@ fn train_in_pool<M: Trainable>(
             let (l, a) = model.forward_backward(
                 &mut params,
                 &batch,
-                cfg,
+                &recipe,
                 noise_seed(opts.seed, epoch, b as u64),
             );
             ensure!(
@@ -600,6 +601,7 @@ pub(crate) mod tests {
             learn_tau_td: false,
             blind_ticks: 0,
             blind_frames: false,
+            joint_only_epochs: 0,
         }
     }
 
@@ -679,6 +681,50 @@ pub(crate) mod tests {
             strip(read_csv(&cut_dir.path().join("losses.csv")).unwrap()),
             strip(read_csv(&full_dir.path().join("losses.csv")).unwrap())
         );
+    }
+
+    /// [`LinearJoints`] that records the loss weights of every batch it trains on.
+    struct WeightsSeen(std::sync::Mutex<Vec<(f32, f32)>>);
+
+    impl Trainable for WeightsSeen {
+        type State = usize;
+        fn init(&self, seed: u64) -> ParamStore {
+            LinearJoints.init(seed)
+        }
+        fn forward_backward(
+            &self,
+            params: &mut ParamStore,
+            batch: &Batch,
+            cfg: &TrainConfig,
+            noise_seed: u64,
+        ) -> (LossTerms, AttnMetrics) {
+            self.0.lock().unwrap().push((cfg.alpha, cfg.beta));
+            LinearJoints.forward_backward(params, batch, cfg, noise_seed)
+        }
+        fn zero_state(&self) -> usize {
+            0
+        }
+        fn step(&self, p: &ParamStore, s: &mut usize, i: &[u8], j: &[f32]) -> TickView {
+            LinearJoints.step(p, s, i, j)
+        }
+    }
+
+    #[test]
+    fn joint_only_epochs_train_on_the_joint_loss_then_the_whole_loss() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = TrainConfig {
+            alpha: 0.3,
+            beta: 2.0,
+            joint_only_epochs: 2,
+            ..tiny_cfg()
+        };
+        let model = WeightsSeen(Default::default());
+        train(&model, &tiny_dataset(), &cfg, &opts(dir.path(), 4)).unwrap();
+        // Two batches per epoch (6 episodes, batch 4).
+        let seen = model.0.into_inner().unwrap();
+        assert_eq!(seen, [[(0.0, 0.0); 4], [(0.3, 2.0); 4]].concat());
+        assert_eq!(cfg.at_epoch(2).alpha, 0.0);
+        assert_eq!(cfg.at_epoch(3), cfg);
     }
 
     #[test]
