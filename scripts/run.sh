@@ -1,19 +1,38 @@
 #!/usr/bin/env bash
 # The main job of a3rnn-edge (README.md): demonstrations → training → closed loop in the simulator.
-# Does its own set-up. EPOCHS (default 400), SEED (0) and VARIANT (a3rnn) may be set in the environment.
+# Does its own set-up. Environment knobs:
+#   RECIPE  look (default): the named recipe that lifts the cube at the three trained places (README "Status"):
+#           L_body alone, ticks 1..40 blind (own joint predictions fed back, first frame held), batch 1,
+#           one thread (a run is reproducible for a given seed and thread count).
+#           paper: the paper's method as model.md writes it (all loss terms, teacher forcing, batch 5).
+#   EPOCHS  (look: 200, paper: 400), SEED (0), VARIANT (a3rnn).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export A3_VENV="${A3_VENV:-$PWD/.venv}"
-EPOCHS="${EPOCHS:-400}"
+RECIPE="${RECIPE:-look}"
 SEED="${SEED:-0}"
 VARIANT="${VARIANT:-a3rnn}"
-RUN="runs/${VARIANT}-s${SEED}"
+case "$RECIPE" in
+    look)
+        EPOCHS="${EPOCHS:-200}"
+        FLAGS=(--blind-ticks 40 --blind-frames --batch 1 --alpha 0 --beta 0 --threads 1)
+        ;;
+    paper)
+        EPOCHS="${EPOCHS:-400}"
+        FLAGS=(--threads 2)
+        ;;
+    *)
+        echo "RECIPE must be look or paper, not '$RECIPE'" >&2
+        exit 2
+        ;;
+esac
+RUN="runs/${VARIANT}-${RECIPE}-s${SEED}"
 
 cargo build --release -p a3rnn-host-tools --bin a3
 A3=target/release/a3
 mkdir -p runs
 [ -f runs/demos.mcap ] || $A3 collect --out runs/demos.mcap --frames runs/demo-frames --json
 $A3 train --data runs/demos.mcap --variant "$VARIANT" --epochs "$EPOCHS" --seed "$SEED" --out "$RUN" \
-    --threads 2 --ckpt-every 25 --snapshot-epochs "0,10,50,100,200,300,$EPOCHS" --json
-$A3 eval --checkpoint "$RUN/ckpt.safetensors" --episodes 3 --held-out-episodes 2 --json
+    "${FLAGS[@]}" --ckpt-every 25 --snapshot-epochs "0,10,50,100,200,$EPOCHS" --json
+$A3 eval --checkpoint "$RUN/ckpt.safetensors" --episodes 9 --held-out-episodes 4 --json
