@@ -5,7 +5,7 @@
 #           L_body alone, ticks 1..40 blind (own joint predictions fed back, first frame held), batch 1,
 #           one thread (a run is reproducible for a given seed and thread count).
 #           paper: the paper's method as model.md writes it (all loss terms, teacher forcing, batch 5).
-#   EPOCHS  (look: 200, paper: 400), SEED (0), VARIANT (a3rnn).
+#   EPOCHS  (look: 300, paper: 400), SEED (0), VARIANT (a3rnn).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -15,7 +15,7 @@ SEED="${SEED:-0}"
 VARIANT="${VARIANT:-a3rnn}"
 case "$RECIPE" in
     look)
-        EPOCHS="${EPOCHS:-200}"
+        EPOCHS="${EPOCHS:-300}"
         FLAGS=(--blind-ticks 40 --blind-frames --batch 1 --alpha 0 --beta 0 --threads 1)
         ;;
     paper)

@@ -253,9 +253,18 @@ mod tests {
             "0,10,100",
             "--lr",
             "3e-4",
+            "--blind-ticks",
+            "40",
+            "--blind-frames",
+            "--joint-only-epochs",
+            "30",
         ])
         .unwrap();
         let c = a.train_config().unwrap();
+        assert_eq!(
+            (c.blind_ticks, c.blind_frames, c.joint_only_epochs),
+            (40, true, 30)
+        );
         assert_eq!(c.model.variant, Variant::V3);
         assert_eq!(c.model.tau_td, 0.05);
         assert_eq!(c.losses, Variant::V3.losses());
