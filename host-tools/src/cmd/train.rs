@@ -63,8 +63,8 @@ pub struct TrainArgs {
     /// Train the first N epochs on the joint loss alone (α = β = 0), then on
     /// the whole loss (a named option, a schedule of the loss weights; 0 = the
     /// paper). On this task the reconstruction and regularisation terms pull
-    /// the BU maps off the cube early on; the joint loss alone keeps a BU map
-    /// on it and learns to read it.
+    /// the BU maps off the cube early on; with the joint loss alone the joint
+    /// prediction learns to read the cube's place from the image.
     #[arg(long, default_value_t = 0)]
     pub joint_only_epochs: u64,
     /// Joint input noise std, as a fraction of the normalised range.

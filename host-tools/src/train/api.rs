@@ -83,8 +83,8 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// The recipe in force during `epoch` (1-based): the loss-weight schedule
     /// applied. Measured on this task: the reconstruction and regularisation
-    /// terms move a BU map off the cube within 10 epochs, while `L_body` alone
-    /// keeps it there and learns to read it (README "Status").
+    /// terms move a BU map off the cube within 10 epochs, while with `L_body`
+    /// alone the joint prediction learns to read the cube's place (README "Status").
     pub fn at_epoch(&self, epoch: u64) -> TrainConfig {
         let mut c = self.clone();
         if epoch <= self.joint_only_epochs {

@@ -64,7 +64,7 @@ pub struct TrainSummary {
     pub total: f32,
     /// Last epoch's mean TD-point-to-cube distance (px).
     pub td_px_dist: f32,
-    /// Last epoch's share of TD points within 3 px of the cube.
+    /// Last epoch's share of ticks with a TD point within 3 px of the cube.
     pub td_within_3px: f32,
     /// Last epoch's TD map entropy.
     pub td_entropy: f32,
