@@ -6,6 +6,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# A build of the workspace takes about 5 GiB under target/ (plus 1 GiB of venv): say so up front rather than
+# fail mid-link with "No space left on device".
+need_gib=7
+free_gib=$(( $(df -Pk . | awk 'NR==2 {print $4}') / 1024 / 1024 ))
+if [ "$free_gib" -lt "$need_gib" ]; then
+    echo "setup: only ${free_gib} GiB free on $(df -P . | awk 'NR==2 {print $6}'); the build needs about ${need_gib} GiB." >&2
+    echo "setup: free some space (e.g. old clones' target/ folders, or 'cargo clean' in one) and re-run." >&2
+    exit 1
+fi
+
 if ! rustup target list --installed | grep -q '^thumbv7em-none-eabihf$'; then
     echo "setup: adding Rust target thumbv7em-none-eabihf"
     rustup target add thumbv7em-none-eabihf

@@ -43,17 +43,8 @@ fn main() {
         bounds: compute_bounds(&eps),
     };
     let tc = TrainConfig {
-        model: cfg,
-        losses: variant.losses(),
-        alpha: 0.1,
-        beta: 1.0,
-        joint_noise: 0.1,
         image_noise: 0.02,
-        heatmap_sigma2: 0.1,
-        learn_tau_td: false,
-        blind_ticks: 0,
-        blind_frames: false,
-        joint_only_epochs: 0,
+        ..TrainConfig::paper(cfg)
     };
     let mut ps = model.init(0);
     // Warm-up (page faults, rayon pool).

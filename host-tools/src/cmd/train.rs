@@ -67,6 +67,16 @@ pub struct TrainArgs {
     /// prediction learns to read the cube's place from the image.
     #[arg(long, default_value_t = 0)]
     pub joint_only_epochs: u64,
+    /// Start τ_TD at this warm value and lower it geometrically to --tau-td
+    /// over --tau-td-warm-epochs epochs (a named option, a schedule of the TD
+    /// temperature; off = the paper's fixed τ_TD). A warm TD map is near
+    /// uniform and passes the loss a gradient to the TD query; the cold end is
+    /// the peaked map the runtime runs. Not with --learn-tau-td.
+    #[arg(long, requires = "tau_td_warm_epochs", conflicts_with = "learn_tau_td")]
+    pub tau_td_warm: Option<f32>,
+    /// Epochs of the --tau-td-warm schedule; from the next epoch on τ_TD = --tau-td.
+    #[arg(long, requires = "tau_td_warm")]
+    pub tau_td_warm_epochs: Option<u64>,
     /// Joint input noise std, as a fraction of the normalised range.
     #[arg(long, default_value_t = 0.1)]
     pub joint_noise: f32,
@@ -125,6 +135,16 @@ impl TrainArgs {
         model
             .validate()
             .map_err(|e| anyhow::anyhow!("model config: {e:?}"))?;
+        if let Some(w) = self.tau_td_warm {
+            anyhow::ensure!(
+                w.is_finite() && w > 0.0,
+                "--tau-td-warm must be a positive temperature, got {w}"
+            );
+            anyhow::ensure!(
+                self.tau_td_warm_epochs.unwrap_or(0) > 0,
+                "--tau-td-warm-epochs must be at least 1 for the schedule to run"
+            );
+        }
         Ok(TrainConfig {
             model,
             losses: self.variant.losses(),
@@ -137,6 +157,8 @@ impl TrainArgs {
             blind_ticks: self.blind_ticks,
             blind_frames: self.blind_frames,
             joint_only_epochs: self.joint_only_epochs,
+            tau_td_warm: self.tau_td_warm.unwrap_or(0.0),
+            tau_td_warm_epochs: self.tau_td_warm_epochs.unwrap_or(0),
         })
     }
 
@@ -282,6 +304,36 @@ mod tests {
         assert_eq!(o.adam.lr, 3e-4);
         assert_eq!(o.adam.eps, 1e-7);
         assert_eq!(o.snapshots.unwrap().frames, [0, 29, 59, 89, 119]);
+    }
+
+    #[test]
+    fn tau_td_schedule_flags_go_together_and_not_with_a_learned_temperature() {
+        let c = parse(&["--tau-td-warm", "1", "--tau-td-warm-epochs", "50"])
+            .unwrap()
+            .train_config()
+            .unwrap();
+        assert_eq!((c.tau_td_warm, c.tau_td_warm_epochs), (1.0, 50));
+        assert_eq!(c.at_epoch(51).model.tau_td, c.model.tau_td);
+        let off = parse(&[]).unwrap().train_config().unwrap();
+        assert_eq!((off.tau_td_warm, off.tau_td_warm_epochs), (0.0, 0));
+        assert!(parse(&["--tau-td-warm", "1"]).is_err());
+        assert!(parse(&["--tau-td-warm-epochs", "5"]).is_err());
+        assert!(parse(&[
+            "--tau-td-warm",
+            "1",
+            "--tau-td-warm-epochs",
+            "5",
+            "--learn-tau-td"
+        ])
+        .is_err());
+        for (w, e) in [("0", "5"), ("nan", "5"), ("1", "0")] {
+            let err = parse(&["--tau-td-warm", w, "--tau-td-warm-epochs", e])
+                .unwrap()
+                .train_config()
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("--tau-td-warm"), "{err}");
+        }
     }
 
     #[test]

@@ -78,11 +78,39 @@ pub struct TrainConfig {
     /// later ones on the whole loss: a schedule of the loss weights (named
     /// option; 0 = the paper). See [`TrainConfig::at_epoch`].
     pub joint_only_epochs: u64,
+    /// Warm start of a TD temperature schedule (named option; 0 = off, the
+    /// paper's fixed τ_TD): epoch 1 runs at τ_TD = `tau_td_warm`, and τ_TD falls
+    /// geometrically to the model's `tau_td` at epoch `tau_td_warm_epochs + 1`,
+    /// then stays there. A warm map passes the joint loss a gradient to the TD
+    /// query; a cold one is peaked, as the runtime runs it.
+    pub tau_td_warm: f32,
+    /// Epochs of the TD temperature schedule (see `tau_td_warm`).
+    pub tau_td_warm_epochs: u64,
 }
 
 impl TrainConfig {
-    /// The recipe in force during `epoch` (1-based): the loss-weight schedule
-    /// applied. Measured on this task: the reconstruction and regularisation
+    /// The paper's recipe for `model` (model.md §5, its variant's loss terms):
+    /// α 0.1, β 1, joint input noise 0.1, σ² 0.1, every named option off.
+    pub fn paper(model: ModelConfig) -> TrainConfig {
+        TrainConfig {
+            model,
+            losses: model.variant.losses(),
+            alpha: 0.1,
+            beta: 1.0,
+            joint_noise: 0.1,
+            image_noise: 0.0,
+            heatmap_sigma2: 0.1,
+            learn_tau_td: false,
+            blind_ticks: 0,
+            blind_frames: false,
+            joint_only_epochs: 0,
+            tau_td_warm: 0.0,
+            tau_td_warm_epochs: 0,
+        }
+    }
+
+    /// The recipe in force during `epoch` (1-based): the loss-weight and TD
+    /// temperature schedules applied. Measured on this task: the reconstruction and regularisation
     /// terms move a BU map off the cube within 10 epochs, while with `L_body`
     /// alone the joint prediction learns to read the cube's place (README "Status").
     pub fn at_epoch(&self, epoch: u64) -> TrainConfig {
@@ -90,6 +118,12 @@ impl TrainConfig {
         if epoch <= self.joint_only_epochs {
             c.alpha = 0.0;
             c.beta = 0.0;
+        }
+        if self.tau_td_warm > 0.0 && epoch <= self.tau_td_warm_epochs {
+            // Geometric: equal ratios per epoch, so each decade of τ takes as long.
+            let t = epoch.saturating_sub(1) as f64 / self.tau_td_warm_epochs as f64;
+            let (w, cold) = (self.tau_td_warm as f64, self.model.tau_td as f64);
+            c.model.tau_td = (w.ln() * (1.0 - t) + cold.ln() * t).exp() as f32;
         }
         c
     }
@@ -180,4 +214,13 @@ pub trait Trainable {
         image: &[u8],
         joints: &[f32],
     ) -> TickView;
+    /// This model as `step` must run it under `recipe` (an epoch's
+    /// [`TrainConfig::at_epoch`]), when a schedule changes what `step` reads
+    /// (τ_TD); `None` when nothing changes.
+    fn scheduled(&self, _recipe: &TrainConfig) -> Option<Self>
+    where
+        Self: Sized,
+    {
+        None
+    }
 }

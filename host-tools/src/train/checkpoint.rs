@@ -87,6 +87,10 @@ struct RecipeRepr {
     blind_frames: bool,
     #[serde(default)]
     joint_only_epochs: u64,
+    #[serde(default)]
+    tau_td_warm: f32,
+    #[serde(default)]
+    tau_td_warm_epochs: u64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -114,6 +118,8 @@ fn recipe_of(t: &TrainConfig) -> RecipeRepr {
         blind_ticks: t.blind_ticks,
         blind_frames: t.blind_frames,
         joint_only_epochs: t.joint_only_epochs,
+        tau_td_warm: t.tau_td_warm,
+        tau_td_warm_epochs: t.tau_td_warm_epochs,
     }
 }
 
@@ -136,6 +142,8 @@ fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
         blind_ticks: r.blind_ticks,
         blind_frames: r.blind_frames,
         joint_only_epochs: r.joint_only_epochs,
+        tau_td_warm: r.tau_td_warm,
+        tau_td_warm_epochs: r.tau_td_warm_epochs,
     }
 }
 
@@ -355,6 +363,8 @@ mod tests {
                 blind_ticks: 7,
                 blind_frames: true,
                 joint_only_epochs: 30,
+                tau_td_warm: 0.5,
+                tau_td_warm_epochs: 20,
             },
             bounds: JointBounds {
                 min: [-1.0; cap::JOINTS],

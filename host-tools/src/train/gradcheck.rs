@@ -555,6 +555,7 @@ fn model_check_fed_back(
         weights,
         sigma2: 0.1,
         learn_tau_td: learn_tau,
+        tau_td: cfg.tau_td as f64,
         joint_noise: 0.05,
         image_noise: 0.02,
         noise_seed: 9,
@@ -713,19 +714,7 @@ fn every_variant_runs_forward_backward_with_finite_losses() {
             episodes: eps.iter().collect(),
             bounds: compute_bounds(&eps),
         };
-        let tc = super::api::TrainConfig {
-            model: cfg,
-            losses: v.losses(),
-            alpha: 0.1,
-            beta: 1.0,
-            joint_noise: 0.1,
-            image_noise: 0.0,
-            heatmap_sigma2: 0.1,
-            learn_tau_td: false,
-            blind_ticks: 0,
-            blind_frames: false,
-            joint_only_epochs: 0,
-        };
+        let tc = super::api::TrainConfig::paper(cfg);
         let (l, m) = model.forward_backward(&mut ps, &batch, &tc, 0);
         assert!(l.total.is_finite() && l.total > 0.0, "{v:?}: {l:?}");
         assert!(m.td_entropy.is_finite() && m.td_entropy > 0.0);
@@ -769,6 +758,7 @@ fn step_matches_training_forward(blind_ticks: usize, blind_frames: bool) {
         weights: [0.0; N_TERMS],
         sigma2: 0.1,
         learn_tau_td: false,
+        tau_td: cfg.tau_td as f64,
         joint_noise: 0.0,
         image_noise: 0.0,
         noise_seed: 0,
@@ -822,17 +812,8 @@ fn thread_split_gives_the_same_gradients_and_repeats_bit_exactly() {
         bounds: compute_bounds(&eps),
     };
     let tc = super::api::TrainConfig {
-        model: cfg,
-        losses: Variant::A3rnn.losses(),
-        alpha: 0.1,
-        beta: 1.0,
-        joint_noise: 0.1,
         image_noise: 0.05,
-        heatmap_sigma2: 0.1,
-        learn_tau_td: false,
-        blind_ticks: 0,
-        blind_frames: false,
-        joint_only_epochs: 0,
+        ..super::api::TrainConfig::paper(cfg)
     };
     let grads = |threads: usize| {
         let model = A3Model {
@@ -879,17 +860,9 @@ fn plain_gradient_descent_on_the_f32_path_lowers_the_loss() {
         bounds: compute_bounds(&eps),
     };
     let tc = super::api::TrainConfig {
-        model: cfg,
-        losses: Variant::A3rnn.losses(),
-        alpha: 0.1,
-        beta: 1.0,
         joint_noise: 0.0,
-        image_noise: 0.0,
-        heatmap_sigma2: 0.1,
         learn_tau_td: true,
-        blind_ticks: 0,
-        blind_frames: false,
-        joint_only_epochs: 0,
+        ..super::api::TrainConfig::paper(cfg)
     };
     let mut ps = model.init(6);
     let mut first = None;

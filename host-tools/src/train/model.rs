@@ -160,6 +160,9 @@ pub struct RunOpts {
     pub sigma2: f64,
     /// Use the learned `attn.log_tau_td` (must be present).
     pub learn_tau_td: bool,
+    /// τ_TD when it is not learned: the model config's, or the epoch's value of
+    /// a temperature schedule ([`TrainConfig::at_epoch`]).
+    pub tau_td: f64,
     /// Joint input noise std (normalised units).
     pub joint_noise: f64,
     /// Image input noise std (`[0,1]` units).
@@ -417,7 +420,10 @@ impl A3Model {
     pub fn from_checkpoint(
         ckpt: &super::checkpoint::Checkpoint,
     ) -> anyhow::Result<(A3Model, ParamStore)> {
-        let mut model = A3Model::new(ckpt.train.model, ckpt.train.learn_tau_td);
+        // The temperature its last epoch trained at (a TD temperature schedule
+        // may still have been warm).
+        let model_cfg = ckpt.train.at_epoch(ckpt.epoch).model;
+        let mut model = A3Model::new(model_cfg, ckpt.train.learn_tau_td);
         model.threads = 1;
         model.blind_ticks = ckpt.train.blind_ticks;
         model.blind_frames = ckpt.train.blind_frames;
@@ -748,7 +754,7 @@ impl A3Model {
         let tau_td = match (opts.learn_tau_td, ids.log_tau) {
             (true, Some(i)) => w[i][0].exp(),
             (true, None) => panic!("learn_tau_td is set but the store has no {LOG_TAU_TD}"),
-            (false, _) => S::from_f64(self.cfg.tau_td as f64),
+            (false, _) => S::from_f64(opts.tau_td),
         };
         let td_scale = S::one() / ((S::from_f64(d as f64)).sqrt() * tau_td);
         let td_view = Scores {
@@ -2825,6 +2831,7 @@ impl Trainable for A3Model {
             weights: term_weights(&self.cfg, &cfg.losses, cfg.alpha as f64, cfg.beta as f64),
             sigma2: cfg.heatmap_sigma2 as f64,
             learn_tau_td: cfg.learn_tau_td,
+            tau_td: cfg.model.tau_td as f64,
             joint_noise: cfg.joint_noise as f64,
             image_noise: cfg.image_noise as f64,
             noise_seed,
@@ -2856,6 +2863,13 @@ impl Trainable for A3Model {
             },
             out.metrics,
         )
+    }
+
+    fn scheduled(&self, recipe: &TrainConfig) -> Option<Self> {
+        (recipe.model != self.cfg).then(|| A3Model {
+            cfg: recipe.model,
+            ..self.clone()
+        })
     }
 
     fn zero_state(&self) -> StepState {
@@ -2900,6 +2914,7 @@ impl Trainable for A3Model {
             weights: [0.0; N_TERMS],
             sigma2: 0.1,
             learn_tau_td: params.index(LOG_TAU_TD).is_some(),
+            tau_td: self.cfg.tau_td as f64,
             joint_noise: 0.0,
             image_noise: 0.0,
             noise_seed: 0,
@@ -2981,6 +2996,40 @@ pub fn synthetic_episodes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_checkpoint_runs_at_the_td_temperature_its_last_epoch_trained_at() {
+        use super::super::adam::{Adam, AdamConfig};
+        use super::super::checkpoint::{Checkpoint, RunInfo};
+        let cfg = ModelConfig {
+            tau_td: 0.01,
+            ..Default::default()
+        };
+        let params = A3Model::new(cfg, false).init(1);
+        let tau = |epoch| {
+            let ckpt = Checkpoint {
+                params: params.clone(),
+                adam: Adam::new(AdamConfig::default(), &params),
+                epoch,
+                train: TrainConfig {
+                    tau_td_warm: 1.0,
+                    tau_td_warm_epochs: 2,
+                    ..TrainConfig::paper(cfg)
+                },
+                bounds: crate::dataset::compute_bounds(&[]),
+                run: RunInfo {
+                    seed: 0,
+                    batch: 1,
+                    threads: 1,
+                },
+                places: vec![],
+            };
+            A3Model::from_checkpoint(&ckpt).unwrap().0.cfg.tau_td
+        };
+        assert!((tau(1) - 1.0).abs() < 1e-6, "{}", tau(1));
+        assert!((tau(2) / 0.1 - 1.0).abs() < 1e-5, "{}", tau(2));
+        assert_eq!((tau(3), tau(300)), (0.01, 0.01));
+    }
 
     #[test]
     fn a_tick_counts_as_on_the_cube_when_any_td_point_is_within_3_px() {

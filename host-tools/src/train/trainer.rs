@@ -319,8 +319,9 @@ fn train_in_pool<M: Trainable>(
     let mut snapshot_at = |epoch: u64, params: &ParamStore| -> Result<()> {
         if let (Some(plan), Some(cl)) = (&opts.snapshots, cos_log.as_mut()) {
             if plan.epochs.contains(&epoch) {
+                let tuned = model.scheduled(&cfg.at_epoch(epoch));
                 let r = snapshot::take(
-                    model,
+                    tuned.as_ref().unwrap_or(model),
                     params,
                     &data.episodes[plan.episode],
                     &data.bounds,
@@ -591,17 +592,8 @@ pub(crate) mod tests {
 
     pub fn tiny_cfg() -> TrainConfig {
         TrainConfig {
-            model: ModelConfig::default(),
-            losses: Variant::A3rnn.losses(),
-            alpha: 0.1,
-            beta: 1.0,
             joint_noise: 0.01,
-            image_noise: 0.0,
-            heatmap_sigma2: 0.1,
-            learn_tau_td: false,
-            blind_ticks: 0,
-            blind_frames: false,
-            joint_only_epochs: 0,
+            ..TrainConfig::paper(ModelConfig::default())
         }
     }
 
@@ -683,8 +675,8 @@ pub(crate) mod tests {
         );
     }
 
-    /// [`LinearJoints`] that records the loss weights of every batch it trains on.
-    struct WeightsSeen(std::sync::Mutex<Vec<(f32, f32)>>);
+    /// [`LinearJoints`] that records the loss weights and τ_TD of every batch it trains on.
+    struct WeightsSeen(std::sync::Mutex<Vec<(f32, f32, f32)>>);
 
     impl Trainable for WeightsSeen {
         type State = usize;
@@ -698,7 +690,10 @@ pub(crate) mod tests {
             cfg: &TrainConfig,
             noise_seed: u64,
         ) -> (LossTerms, AttnMetrics) {
-            self.0.lock().unwrap().push((cfg.alpha, cfg.beta));
+            self.0
+                .lock()
+                .unwrap()
+                .push((cfg.alpha, cfg.beta, cfg.model.tau_td));
             LinearJoints.forward_backward(params, batch, cfg, noise_seed)
         }
         fn zero_state(&self) -> usize {
@@ -722,8 +717,35 @@ pub(crate) mod tests {
         train(&model, &tiny_dataset(), &cfg, &opts(dir.path(), 4)).unwrap();
         // Two batches per epoch (6 episodes, batch 4).
         let seen = model.0.into_inner().unwrap();
-        assert_eq!(seen, [[(0.0, 0.0); 4], [(0.3, 2.0); 4]].concat());
+        let tau = cfg.model.tau_td;
+        assert_eq!(seen, [[(0.0, 0.0, tau); 4], [(0.3, 2.0, tau); 4]].concat());
         assert_eq!(cfg.at_epoch(2).alpha, 0.0);
+        assert_eq!(cfg.at_epoch(3), cfg);
+    }
+
+    #[test]
+    fn tau_td_schedule_falls_geometrically_from_warm_to_the_model_temperature() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = TrainConfig {
+            tau_td_warm: 1.0,
+            tau_td_warm_epochs: 2,
+            ..tiny_cfg()
+        };
+        cfg.model.tau_td = 0.01;
+        let model = WeightsSeen(Default::default());
+        train(&model, &tiny_dataset(), &cfg, &opts(dir.path(), 4)).unwrap();
+        // Epoch 1 warm, epoch 2 halfway in log τ (√(1 · 0.01)), epochs 3.. cold; two batches each.
+        let taus: Vec<f32> = model.0.into_inner().unwrap().iter().map(|s| s.2).collect();
+        let want = [1.0, 1.0, 0.1, 0.1, 0.01, 0.01, 0.01, 0.01];
+        for (got, want) in taus.iter().zip(want) {
+            assert!((got / want - 1.0).abs() < 1e-5, "{taus:?}");
+        }
+        assert_eq!(taus.len(), want.len());
+        // The loss weights are untouched by the temperature schedule.
+        assert_eq!(
+            (cfg.at_epoch(1).alpha, cfg.at_epoch(1).beta),
+            (cfg.alpha, cfg.beta)
+        );
         assert_eq!(cfg.at_epoch(3), cfg);
     }
 
