@@ -24,6 +24,12 @@ pub mod lstm;
 pub mod mha;
 pub mod spatial_softmax;
 
+/// Exponent below which an `exp` in an op is set to exactly 0 (softmax logit
+/// gaps, heatmap Gaussians): `e^−30 ≈ 1e−13` is irrelevant next to the peak's 1,
+/// while keeping such values would breed f32 subnormals in every product
+/// downstream, which are two orders of magnitude slower on x86.
+pub const EXP_FLOOR: f64 = -30.0;
+
 /// The float type an op runs in (f32 to train, f64 to check gradients).
 pub trait Scalar:
     Copy

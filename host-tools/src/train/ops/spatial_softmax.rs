@@ -38,16 +38,10 @@ fn positions<S: Scalar>(n: usize) -> [S; MAX_SIDE] {
 /// Largest map side (the image side bounds every map).
 const MAX_SIDE: usize = a3rnn_runtime::config::cap::IMG;
 
-/// Logit gap below the map's maximum at which a weight is set to exactly 0:
-/// `e^−30 ≈ 1e−13` is irrelevant next to the maximum's 1, while keeping such
-/// weights would breed f32 subnormals in every product downstream (the pooling
-/// matmul, the backward), which are two orders of magnitude slower on x86.
-const EXP_FLOOR: f64 = -30.0;
-
 /// `a[r] = softmax_p(scale · x[r, p])` and `pt[r] = Σ_p a[r,p]·(x_p, y_p)`.
 pub fn forward<S: Scalar>(v: &Scores, x: &[S], scale: S, a: &mut [S], pt: &mut [S]) {
     let hw = v.h * v.w;
-    let floor = S::from_f64(EXP_FLOOR);
+    let floor = S::from_f64(super::EXP_FLOOR);
     let (xs, ys) = (positions::<S>(v.w), positions::<S>(v.h));
     for r in 0..v.rows {
         let ar = &mut a[r * hw..(r + 1) * hw];
