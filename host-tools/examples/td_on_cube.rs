@@ -9,8 +9,7 @@
 use a3rnn_host_tools::dataset::{Dataset, FRAME_BYTES};
 use a3rnn_host_tools::train::api::Trainable;
 use a3rnn_host_tools::train::checkpoint::Checkpoint;
-use a3rnn_host_tools::train::model::A3Model;
-use a3rnn_runtime::coords::feat_to_image_px;
+use a3rnn_host_tools::train::model::{point_px_dist, A3Model};
 use anyhow::Context;
 use std::collections::BTreeMap;
 
@@ -23,9 +22,9 @@ struct Tally {
 }
 
 impl Tally {
-    fn add(&mut self, d: f32) {
+    fn add(&mut self, d: f64) {
         self.ticks += 1;
-        self.dist += d as f64;
+        self.dist += d;
         self.within3 += (d <= 3.0) as usize;
         self.within5 += (d <= 5.0) as usize;
     }
@@ -61,15 +60,11 @@ fn main() -> anyhow::Result<()> {
                 img,
                 &ckpt.bounds.normalize(&e.joints[t]),
             );
-            let [cx, cy] = e.cube_px[t];
             let d = view
                 .td_points
                 .iter()
-                .map(|p| {
-                    let (x, y) = (feat_to_image_px(p[0]), feat_to_image_px(p[1]));
-                    ((x - cx).powi(2) + (y - cy).powi(2)).sqrt()
-                })
-                .fold(f32::INFINITY, f32::min);
+                .map(|&p| point_px_dist(p, e.cube_px[t]))
+                .fold(f64::INFINITY, f64::min);
             place.add(d);
             all.add(d);
         }

@@ -2741,6 +2741,13 @@ fn query_bu_cos<S: Scalar>(qa: &[S], qbu: &[S], d: usize) -> Vec<f32> {
         .collect()
 }
 
+/// Distance in image pixels from an attention point (`[0,1]²` map coordinates)
+/// to a pixel such as the cube's.
+pub fn point_px_dist(p: [f32; 2], px: [f32; 2]) -> f64 {
+    let (x, y) = (feat_to_image_px(p[0]), feat_to_image_px(p[1]));
+    (((x - px[0]).powi(2) + (y - px[1]).powi(2)) as f64).sqrt()
+}
+
 /// TD/BU attention metrics against the cube pixel (frames with a NaN cube pixel skipped).
 fn metrics<S: Scalar>(
     dm: &Dims,
@@ -2749,7 +2756,7 @@ fn metrics<S: Scalar>(
     atd: &[S],
     cube: &[[f32; 2]],
 ) -> AttnMetrics {
-    let px = |v: S| feat_to_image_px(v.to_f64() as f32);
+    let point = |pts: &[S], i: usize| [pts[i].to_f64() as f32, pts[i + 1].to_f64() as f32];
     let (mut dist, mut within, mut cnt, mut ticks, mut bu_d, mut bu_cnt) =
         (0.0f64, 0.0f64, 0usize, 0usize, 0.0f64, 0usize);
     for (f, c) in cube.iter().enumerate().take(dm.n) {
@@ -2758,11 +2765,7 @@ fn metrics<S: Scalar>(
         }
         let mut nearest = f64::INFINITY;
         for k in 0..dm.ntd {
-            let (x, y) = (
-                px(pttd[f * 2 * dm.ntd + 2 * k]),
-                px(pttd[f * 2 * dm.ntd + 2 * k + 1]),
-            );
-            let e = (((x - c[0]).powi(2) + (y - c[1]).powi(2)) as f64).sqrt();
+            let e = point_px_dist(point(pttd, f * 2 * dm.ntd + 2 * k), *c);
             dist += e;
             nearest = nearest.min(e);
             cnt += 1;
@@ -2772,13 +2775,7 @@ fn metrics<S: Scalar>(
         ticks += 1;
         if dm.bu {
             let m = (0..dm.nbu)
-                .map(|k| {
-                    let (x, y) = (
-                        px(ptbu[f * 2 * dm.nbu + 2 * k]),
-                        px(ptbu[f * 2 * dm.nbu + 2 * k + 1]),
-                    );
-                    (((x - c[0]).powi(2) + (y - c[1]).powi(2)) as f64).sqrt()
-                })
+                .map(|k| point_px_dist(point(ptbu, f * 2 * dm.nbu + 2 * k), *c))
                 .fold(f64::INFINITY, f64::min);
             bu_d += m;
             bu_cnt += 1;
