@@ -50,7 +50,7 @@ fn bench_conv(c: &mut Criterion) {
         let mut out = vec![0i8; p.output_len()];
         g.throughput(Throughput::Elements(p.macs() as u64));
         g.bench_function(name, |bch| {
-            bch.iter(|| conv2d_3x3_s8(&p, black_box(&x), &w, &b, &r, black_box(&mut out)))
+            bch.iter(|| conv2d_3x3_s8(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out)))
         });
     }
     g.finish();
@@ -80,10 +80,28 @@ fn bench_dense(c: &mut Criterion) {
         };
         g.throughput(Throughput::Elements((n * m) as u64));
         g.bench_function(format!("dense_s8_{n}_to_{m}"), |bch| {
-            bch.iter(|| dense_s8(&p8, black_box(&x8), &w, &b, &r, black_box(&mut o8)))
+            bch.iter(|| {
+                dense_s8(
+                    &p8,
+                    black_box(&x8),
+                    &w,
+                    &b,
+                    r[..].into(),
+                    black_box(&mut o8),
+                )
+            })
         });
         g.bench_function(format!("dense_s16_{n}_to_{m}"), |bch| {
-            bch.iter(|| dense_s16(&p16, black_box(&x16), &w, &b, &r, black_box(&mut o16)))
+            bch.iter(|| {
+                dense_s16(
+                    &p16,
+                    black_box(&x16),
+                    &w,
+                    &b,
+                    r[..].into(),
+                    black_box(&mut o16),
+                )
+            })
         });
     }
     g.finish();
@@ -110,8 +128,8 @@ fn bench_lstm(c: &mut Criterion) {
             w_ih: &w_ih,
             w_hh: &w_hh,
             bias: &bias,
-            rq_ih: &rq_ih,
-            rq_hh: &rq_hh,
+            rq_ih: rq_ih[..].into(),
+            rq_hh: rq_hh[..].into(),
             cell_frac_bits: 11,
         };
         let x: Vec<i16> = (0..n).map(|_| rng.gen()).collect();

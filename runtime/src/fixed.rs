@@ -156,6 +156,96 @@ impl Requant {
     }
 }
 
+/// Per-row (per-output-channel) requantization, read in place.
+///
+/// A blob stores a layer's multipliers and shifts as two arrays (`i32`, `i8`)
+/// that the runtime reads where they lie in flash; tests and host code often
+/// hold `[Requant]`. Kernels take this view so both work without a copy. The
+/// parts are validated by whoever builds the view (the blob parser checks every
+/// pair with [`Requant::new_checked`]; a `[Requant]` is valid by construction).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RequantRows<'a> {
+    /// An array of validated pairs.
+    Pairs(&'a [Requant]),
+    /// Two parallel arrays of equal length, every pair validated.
+    Split {
+        /// Mantissas.
+        mult: &'a [i32],
+        /// Exponents.
+        shift: &'a [i8],
+    },
+}
+
+impl<'a> RequantRows<'a> {
+    /// A split view, if the arrays have equal length and every pair is valid.
+    pub fn split(mult: &'a [i32], shift: &'a [i8]) -> Option<RequantRows<'a>> {
+        let ok = mult.len() == shift.len()
+            && mult
+                .iter()
+                .zip(shift)
+                .all(|(&m, &s)| Requant::new_checked(m, s).is_some());
+        ok.then_some(RequantRows::Split { mult, shift })
+    }
+
+    /// Number of rows.
+    pub const fn len(&self) -> usize {
+        match self {
+            RequantRows::Pairs(p) => p.len(),
+            RequantRows::Split { mult, .. } => mult.len(),
+        }
+    }
+
+    /// True if there are no rows.
+    pub const fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Row `i`'s multiplier. `i < len()` is the caller's contract (checked once
+    /// by each kernel's `shapes_ok`); past the end it returns a zero scale
+    /// rather than panic.
+    #[inline(always)]
+    pub fn at(&self, i: usize) -> Requant {
+        match self {
+            RequantRows::Pairs(p) => p.get(i).copied().unwrap_or_default(),
+            RequantRows::Split { mult, shift } => match (mult.get(i), shift.get(i)) {
+                (Some(&mult), Some(&shift)) => Requant { mult, shift },
+                _ => Requant::default(),
+            },
+        }
+    }
+
+    /// Rows `start..start + len` (for kernels run over a group of channels).
+    pub fn sub(&self, start: usize, len: usize) -> RequantRows<'a> {
+        match *self {
+            RequantRows::Pairs(p) => RequantRows::Pairs(&p[start..start + len]),
+            RequantRows::Split { mult, shift } => RequantRows::Split {
+                mult: &mult[start..start + len],
+                shift: &shift[start..start + len],
+            },
+        }
+    }
+}
+
+impl<'a> From<&'a [Requant]> for RequantRows<'a> {
+    fn from(p: &'a [Requant]) -> Self {
+        RequantRows::Pairs(p)
+    }
+}
+
+impl<'a, const N: usize> From<&'a [Requant; N]> for RequantRows<'a> {
+    fn from(p: &'a [Requant; N]) -> Self {
+        RequantRows::Pairs(p)
+    }
+}
+
+/// The LeakyReLU negative slope of model.md, 0.3, as a [`Requant`]
+/// (`0.6·2^−1`, mantissa `round(0.6·2^31)`): a constant, so the step never
+/// derives it from a float.
+pub const LEAKY_SLOPE: Requant = Requant {
+    mult: 1_288_490_189,
+    shift: -1,
+};
+
 /// `2^e` as f64 for |e| < 1023, built from the bits (no libm).
 fn pow2(e: i32) -> f64 {
     f64::from_bits(((e + 1023) as u64) << 52)
@@ -260,6 +350,30 @@ mod tests {
         assert!(Requant::new_checked(1 << 30, 31).is_none());
         assert!(Requant::new_checked(1 << 30, -32).is_none());
         assert!(Requant::new_checked(0, 0).is_some());
+    }
+
+    #[test]
+    fn leaky_slope_constant_is_0_3() {
+        assert_eq!(Some(LEAKY_SLOPE), Requant::from_f64(0.3));
+        assert!((LEAKY_SLOPE.to_f64() - 0.3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn requant_rows_split_and_pairs_agree() {
+        let pairs = [
+            Requant::from_f64(0.25).unwrap(),
+            Requant::from_f64(3.0).unwrap(),
+        ];
+        let mult = [pairs[0].mult, pairs[1].mult];
+        let shift = [pairs[0].shift, pairs[1].shift];
+        let split = RequantRows::split(&mult, &shift).unwrap();
+        let p = RequantRows::from(&pairs);
+        for i in 0..2 {
+            assert_eq!(split.at(i), p.at(i));
+        }
+        assert_eq!(split.at(5), Requant::default());
+        assert!(RequantRows::split(&[5], &[0]).is_none());
+        assert!(RequantRows::split(&mult, &shift[..1]).is_none());
     }
 
     #[test]

@@ -8,6 +8,7 @@ pub mod checkpoint;
 mod gradcheck;
 pub mod init;
 pub mod metrics_log;
+pub mod fstep;
 pub mod model;
 pub mod ops;
 pub mod plot;

@@ -30,7 +30,7 @@
 //! slope is rounded once more, so the result is within **1 LSB** of
 //! `round(0.3·acc·rq)`.
 
-use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant};
+use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant, RequantRows};
 
 /// Shape and quantization parameters of one 3×3, padding-1 convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,7 +119,7 @@ pub fn conv2d_3x3_s8(
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
-    requant: &[Requant],
+    requant: RequantRows,
     output: &mut [i8],
 ) {
     debug_assert!(p.shapes_ok(
@@ -153,7 +153,7 @@ pub fn conv2d_3x3_s8(
                 if let Some(slope) = p.leaky {
                     acc = leaky_relu_acc(acc, slope);
                 }
-                *out = requant_to_i8(acc, requant[o], p.output_zp);
+                *out = requant_to_i8(acc, requant.at(o), p.output_zp);
             }
         }
     }
@@ -233,7 +233,7 @@ pub(crate) mod tests {
         for case in 0..300 {
             let (p, x, w, b, rq) = random_case(&mut rng, 1 + case % 2, false);
             let mut out = std::vec![0i8; p.output_len()];
-            conv2d_3x3_s8(&p, &x, &w, &b, &rq, &mut out);
+            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut out);
             for oy in 0..p.out_h() {
                 for ox in 0..p.out_w() {
                     for o in 0..p.out_c {
@@ -255,7 +255,7 @@ pub(crate) mod tests {
         for case in 0..300 {
             let (p, x, w, b, rq) = random_case(&mut rng, 1 + case % 2, true);
             let mut out = std::vec![0i8; p.output_len()];
-            conv2d_3x3_s8(&p, &x, &w, &b, &rq, &mut out);
+            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut out);
             for oy in 0..p.out_h() {
                 for ox in 0..p.out_w() {
                     for o in 0..p.out_c {
@@ -359,7 +359,7 @@ pub(crate) mod tests {
                 .map(|o| Requant::from_f64(s_x * s_w[o] / s_y).unwrap())
                 .collect();
             let mut out = std::vec![0i8; p.output_len()];
-            conv2d_3x3_s8(&p, &qx, &qw, &qb, &rq, &mut out);
+            conv2d_3x3_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out);
             for (k, &(y, sw_abs, sx_abs, taps)) in want.iter().enumerate() {
                 let o = k % c_out;
                 let bound = s_y / 2.0

@@ -23,7 +23,9 @@
 //! The int16 output is exactly the requantization rule applied to the exact
 //! integer sum (0 LSB); the i32 output is the exact sum.
 
-use crate::fixed::{requant_to_i16, Requant};
+#[cfg(test)]
+use crate::fixed::Requant;
+use crate::fixed::{requant_to_i16, RequantRows};
 
 /// Longest input row for which the i32 accumulator cannot overflow.
 pub const DENSE_S16_MAX_IN: usize = 256;
@@ -104,7 +106,7 @@ pub fn dense_s16(
     input: &[i16],
     weights: &[i8],
     bias: &[i32],
-    requant: &[Requant],
+    requant: RequantRows,
     output: &mut [i16],
 ) {
     debug_assert!(p.shapes_ok(
@@ -114,12 +116,13 @@ pub fn dense_s16(
         requant.len(),
         output.len()
     ));
-    for ((out, row), (&b, &rq)) in output
+    for (r, ((out, row), &b)) in output
         .iter_mut()
         .zip(weights.chunks_exact(p.in_len.max(1)))
-        .zip(bias.iter().zip(requant))
+        .zip(bias)
+        .enumerate()
     {
-        *out = requant_to_i16(dot_s8_s16(row, input).saturating_add(b), rq);
+        *out = requant_to_i16(dot_s8_s16(row, input).saturating_add(b), requant.at(r));
     }
 }
 
@@ -149,7 +152,7 @@ mod tests {
                 .collect();
             let mut out = std::vec![0i16; p.out_len];
             let mut acc = std::vec![0i32; p.out_len];
-            dense_s16(&p, &x, &w, &b, &rq, &mut out);
+            dense_s16(&p, &x, &w, &b, rq[..].into(), &mut out);
             dense_s16_acc(&p, &x, &w, &b, &mut acc);
             for r in 0..p.out_len {
                 let exact: i64 = b[r] as i64

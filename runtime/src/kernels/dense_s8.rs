@@ -15,7 +15,7 @@
 //! Exact requantization of the exact integer sum (0 LSB) without activation;
 //! within 1 LSB with LeakyReLU (the slope is one extra rounding).
 
-use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant};
+use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant, RequantRows};
 
 /// Longest input for which the i32 accumulator provably cannot overflow.
 pub const DENSE_S8_MAX_IN: usize = 65_536;
@@ -67,7 +67,7 @@ pub fn dense_s8(
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
-    requant: &[Requant],
+    requant: RequantRows,
     output: &mut [i8],
 ) {
     debug_assert!(p.shapes_ok(
@@ -78,11 +78,13 @@ pub fn dense_s8(
         output.len()
     ));
     let zp = p.input_zp;
-    for ((out, row), (&b, &rq)) in output
+    for (r, ((out, row), &b)) in output
         .iter_mut()
         .zip(weights.chunks_exact(p.in_len.max(1)))
-        .zip(bias.iter().zip(requant))
+        .zip(bias)
+        .enumerate()
     {
+        let rq = requant.at(r);
         let dot: i32 = row
             .iter()
             .zip(input)
@@ -125,7 +127,7 @@ mod tests {
                 .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-5.0..-2.0))).unwrap())
                 .collect();
             let mut out = std::vec![0i8; p.out_len];
-            dense_s8(&p, &x, &w, &b, &rq, &mut out);
+            dense_s8(&p, &x, &w, &b, rq[..].into(), &mut out);
             for r in 0..p.out_len {
                 let acc: i64 = b[r] as i64
                     + (0..p.in_len)

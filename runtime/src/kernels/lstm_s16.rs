@@ -47,7 +47,9 @@
 use super::dense_s16::{dot_s8_s16, DENSE_S16_MAX_IN};
 use super::sigmoid_tanh_s16::{sigmoid_s16, tanh_s16};
 use crate::config::cap;
-use crate::fixed::{requant_to_i16, round_shift_i64, sat_i16, Requant};
+#[cfg(test)]
+use crate::fixed::Requant;
+use crate::fixed::{requant_to_i16, round_shift_i64, sat_i16, RequantRows};
 
 /// Quantized weights of one LSTM cell, read in place from the blob.
 #[derive(Clone, Copy, Debug)]
@@ -63,9 +65,9 @@ pub struct LstmS16Weights<'a> {
     /// `[4h]` one bias, at scale `s_x·s_w_ih[r]`.
     pub bias: &'a [i32],
     /// `[4h]` input product → Q3.12.
-    pub rq_ih: &'a [Requant],
+    pub rq_ih: RequantRows<'a>,
     /// `[4h]` recurrent product → Q3.12.
-    pub rq_hh: &'a [Requant],
+    pub rq_hh: RequantRows<'a>,
     /// Fractional bits `k` of the cell state (`c = q/2^k`), in `[8, 15]`.
     pub cell_frac_bits: u32,
 }
@@ -122,7 +124,7 @@ fn gate(w: &LstmS16Weights, r: usize, x: &[i16], h: &[i16]) -> i16 {
     let hd = w.hidden;
     let zi = dot_s8_s16(&w.w_ih[r * n..][..n], x).saturating_add(w.bias[r]);
     let zh = dot_s8_s16(&w.w_hh[r * hd..][..hd], h);
-    sat_i16(requant_to_i16(zi, w.rq_ih[r]) as i32 + requant_to_i16(zh, w.rq_hh[r]) as i32)
+    sat_i16(requant_to_i16(zi, w.rq_ih.at(r)) as i32 + requant_to_i16(zh, w.rq_hh.at(r)) as i32)
 }
 
 /// One step: updates `h` (Q0.15) and `c` (`q/2^k`) in place from input `x`.
@@ -235,8 +237,8 @@ mod tests {
             w_ih: &cell.w_ih,
             w_hh: &cell.w_hh,
             bias: &cell.bias,
-            rq_ih: &cell.rq_ih,
-            rq_hh: &cell.rq_hh,
+            rq_ih: cell.rq_ih[..].into(),
+            rq_hh: cell.rq_hh[..].into(),
             cell_frac_bits: k,
         };
         let (mut hq, mut cq) = (std::vec![0i16; h], std::vec![0i16; h]);
@@ -327,8 +329,8 @@ mod tests {
             w_ih: &w_ih,
             w_hh: &w_hh,
             bias: &b,
-            rq_ih: &rq,
-            rq_hh: &rq,
+            rq_ih: rq[..].into(),
+            rq_hh: rq[..].into(),
             cell_frac_bits: 11,
         };
         let (mut h, mut c) = ([0i16; 2], [2048i16, -4096]); // c = 1.0, −2.0
@@ -353,8 +355,8 @@ mod tests {
             w_ih: &a,
             w_hh: &a,
             bias: &b,
-            rq_ih: &r,
-            rq_hh: &r,
+            rq_ih: r[..].into(),
+            rq_hh: r[..].into(),
             cell_frac_bits: 11,
         };
         assert!(!w.shapes_ok(big, big, big));
@@ -364,8 +366,8 @@ mod tests {
             w_ih: &a[..8],
             w_hh: &a[..4],
             bias: &b[..4],
-            rq_ih: &r[..4],
-            rq_hh: &r[..4],
+            rq_ih: r[..4].into(),
+            rq_hh: r[..4].into(),
             cell_frac_bits: 11,
         };
         assert!(small.shapes_ok(2, 1, 1));

@@ -106,8 +106,8 @@ mod tests {
             w_ih: &qih,
             w_hh: &qhh,
             bias: &qb,
-            rq_ih: &rq_ih,
-            rq_hh: &rq_hh,
+            rq_ih: rq_ih[..].into(),
+            rq_hh: rq_hh[..].into(),
             cell_frac_bits: 11,
         };
         let wih: Vec<f32> = (0..qih.len())

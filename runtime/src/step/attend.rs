@@ -1,0 +1,140 @@
+//! The A³ module's attention (model.md §2): BU spatial softmax → BU points and
+//! pseudo-queries (channel group by channel group), and the TD attention
+//! (the A² step) → TD maps and points.
+
+use super::plan::{BuPlan, Conv, Plan};
+use super::{ActData, Command, Part, Probe, BU_GROUP, HW};
+use crate::blob::Act;
+use crate::config::cap;
+use crate::kernels::attention_pool_s16::{bu_pool_s16, td_attention_s16, TdParams};
+use crate::kernels::conv2d_s8::Conv2dS8Params;
+use crate::kernels::softmax_s16::PRE_SHIFT_I8;
+use crate::kernels::spatial_softmax_s16::softmax_map;
+
+/// BU head in groups of [`BU_GROUP`] channels (trunk 2 in `a`, `f_TD` in `b`)
+/// → one map at a time in `m` → the point into `cmd`, the pooled token into
+/// `tokens` (`[n_bu, d]`).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn bu_branch<P: Probe>(
+    plan: &Plan,
+    bu: &BuPlan,
+    a: &[u8],
+    b: &[u8],
+    g: &mut [u8],
+    m: &mut [u8],
+    tokens: &mut [i16],
+    cmd: &mut Command,
+    probe: &mut P,
+) {
+    let feat = plan.feat;
+    let hw = feat * feat;
+    let shape = plan.td_shape();
+    let d = shape.c;
+    let nbu = bu.head.p.out_c;
+    let in_c = bu.head.p.in_c;
+    let trunk2: &[i8] = bytemuck::cast_slice(&a[..hw * in_c]);
+    let f_td: &[i8] = bytemuck::cast_slice(&b[..hw * d]);
+    let (map, exps) = m.split_at_mut(2 * HW);
+    let map: &mut [i16] = bytemuck::cast_slice_mut(&mut map[..2 * hw]);
+    let exps: &mut [u32] = bytemuck::cast_slice_mut(&mut exps[..4 * HW]);
+    for g0 in (0..nbu).step_by(BU_GROUP) {
+        let cg = (nbu - g0).min(BU_GROUP);
+        let group = Conv {
+            p: Conv2dS8Params {
+                out_c: cg,
+                ..bu.head.p
+            },
+            w: &bu.head.w[g0 * 9 * in_c..(g0 + cg) * 9 * in_c],
+            b: &bu.head.b[g0..g0 + cg],
+            rq: bu.head.rq.sub(g0, cg),
+        };
+        let g8: &mut [i8] = bytemuck::cast_slice_mut(&mut g[..hw * cg]);
+        super::cnn::conv(&group, trunk2, g8);
+        let part = Part {
+            first: g0,
+            count: cg,
+            of: nbu,
+        };
+        probe.act(Act::BuFeat, part, ActData::I8(g8));
+        for j in 0..cg {
+            let ch = g0 + j;
+            let g8: &[i8] = g8;
+            let pt = softmax_map(
+                feat,
+                feat,
+                |i| g8[i * cg + j] as i32,
+                PRE_SHIFT_I8,
+                bu.map_rq,
+                exps,
+                map,
+            );
+            cmd.bu_points[ch] = pt;
+            let one = Part {
+                first: ch,
+                count: 1,
+                of: nbu,
+            };
+            probe.act(Act::BuMap, one, ActData::I16(map));
+            let tok = &mut tokens[ch * d..(ch + 1) * d];
+            bu_pool_s16(map, 1, f_td, shape, plan.td_zp, bu.pool_rq, tok);
+        }
+    }
+    cmd.n_bu = nbu as u8;
+    probe.act(
+        Act::BuPoints,
+        Part::whole(nbu),
+        ActData::Points(&cmd.bu_points[..nbu]),
+    );
+    probe.act(
+        Act::BuQueries,
+        Part::whole(nbu),
+        ActData::I16(&tokens[..nbu * d]),
+    );
+}
+
+/// The A² step: amalgamated queries `q_a` (`[n_td, d]`) against `f_TD` (in
+/// `b`) → TD maps (in `td`) and the TD points into `cmd`.
+pub(super) fn td_attention<P: Probe>(
+    plan: &Plan,
+    q_a: &[i16],
+    b: &[u8],
+    td: &mut [u8],
+    cmd: &mut Command,
+    probe: &mut P,
+) {
+    let shape = plan.td_shape();
+    let (hw, d) = (shape.hw(), shape.c);
+    let ntd = plan.cfg.n_td as usize;
+    let f_td: &[i8] = bytemuck::cast_slice(&b[..hw * d]);
+    let (scores, rest) = td.split_at_mut(4 * HW);
+    let (exps, maps) = rest.split_at_mut(4 * HW);
+    let scores: &mut [i32] = bytemuck::cast_slice_mut(&mut scores[..4 * hw]);
+    let exps: &mut [u32] = bytemuck::cast_slice_mut(&mut exps[..4 * hw]);
+    let maps: &mut [i16] = bytemuck::cast_slice_mut(&mut maps[..2 * cap::MAX_N_TD * HW]);
+    let p = TdParams {
+        n_q: ntd,
+        shape,
+        feat_zp: plan.td_zp,
+        rq: plan.td_rq,
+    };
+    td_attention_s16(
+        &q_a[..ntd * d],
+        f_td,
+        &p,
+        scores,
+        exps,
+        &mut maps[..ntd * hw],
+        &mut cmd.td_points[..ntd],
+    );
+    cmd.n_td = ntd as u8;
+    probe.act(
+        Act::TdMap,
+        Part::whole(ntd),
+        ActData::I16(&maps[..ntd * hw]),
+    );
+    probe.act(
+        Act::TdPoints,
+        Part::whole(ntd),
+        ActData::Points(&cmd.td_points[..ntd]),
+    );
+}

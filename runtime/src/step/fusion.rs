@@ -1,0 +1,326 @@
+//! The TD queries and their fusion with the BU pseudo-queries (model.md §2.3–2.4):
+//! the query MLP from `h_shared`, then the Transformer encoder–decoder
+//! (pre-LN, final LNs), variant (4)'s MLP, or nothing (A²RNN).
+//!
+//! LayerNorm's ε (PyTorch's 1e−5) is folded to 0: with int16 tokens the
+//! variance term `ΣD²/d` of any non-constant token exceeds `d²·ε/s_x²` by
+//! orders of magnitude (a residual token of spread 0.1 at `s_x = 2^−13` gives
+//! about 7·10^5 against 10^3), so ε moves the output by far less than one LSB;
+//! a constant token normalises to 0 either way.
+
+use super::plan::{AttnBlock, Dense, FfnBlock, FusionPlan, Plan};
+use super::{ActData, Part, Probe};
+use crate::blob::Act;
+use crate::config::cap;
+use crate::fixed::{leaky_relu_acc, requant_to_i16, sat_i16, sat_i32, LEAKY_SLOPE};
+use crate::kernels::dense_s16::{dense_s16, dot_s8_s16, DENSE_S16_MAX_IN};
+use crate::kernels::layernorm_s16::layernorm_s16;
+use crate::kernels::mha_s16::mha_s16;
+
+const TOK_BU: usize = cap::MAX_N_BU * cap::MAX_D;
+const TOK_TD: usize = cap::MAX_N_TD * cap::MAX_D;
+/// i16 elements of the token arena: query hidden, q_TD, seven BU-sized token
+/// buffers, the FFN hidden layer, the decoder stream, q_A, variant (4)'s input.
+pub(super) const TOKENS_LEN: usize = cap::MAX_FFN
+    + 3 * TOK_TD
+    + 7 * TOK_BU
+    + cap::MAX_N_BU * cap::MAX_FFN
+    + (cap::MAX_N_TD + cap::MAX_N_BU) * cap::MAX_D;
+
+/// `a + b`, saturated to int16, counting saturations.
+#[inline(always)]
+fn add_sat(a: i32, b: i32, sat: &mut u32) -> i16 {
+    let s = a + b;
+    let q = sat_i16(s);
+    *sat += (q as i32 != s) as u32;
+    q
+}
+
+/// Accumulator of row `r` over an input of any length (chunks of the i32-safe
+/// length, summed in i64, saturated once), plus the bias.
+#[inline(always)]
+fn row_acc(l: &Dense, r: usize, x: &[i16]) -> i32 {
+    let k = l.p.in_len;
+    let row = &l.w[r * k..(r + 1) * k];
+    let mut acc = l.b[r] as i64;
+    for (wc, xc) in row.chunks(DENSE_S16_MAX_IN).zip(x.chunks(DENSE_S16_MAX_IN)) {
+        acc += dot_s8_s16(wc, xc) as i64;
+    }
+    sat_i32(acc)
+}
+
+/// A dense layer with LeakyReLU on the accumulator.
+fn dense_leaky(l: &Dense, x: &[i16], out: &mut [i16]) {
+    for (r, o) in out[..l.p.out_len].iter_mut().enumerate() {
+        *o = requant_to_i16(leaky_relu_acc(row_acc(l, r, x), LEAKY_SLOPE), l.rq.at(r));
+    }
+}
+
+/// One dense layer over the front of `x` into the front of `out`.
+fn dense(l: &Dense, x: &[i16], out: &mut [i16]) {
+    dense_s16(
+        &l.p,
+        &x[..l.p.in_len],
+        l.w,
+        l.b,
+        l.rq,
+        &mut out[..l.p.out_len],
+    );
+}
+
+struct Bufs<'t> {
+    ln: &'t mut [i16],
+    q: &'t mut [i16],
+    k: &'t mut [i16],
+    v: &'t mut [i16],
+    ctx: &'t mut [i16],
+    hid: &'t mut [i16],
+}
+
+/// `x ← x + out_proj(attention(LN(x), kv))`; `kv = None` is self-attention
+/// (K/V from the same LN output), else K/V rows read `kv`'s tokens.
+fn attn_block<P: Probe>(
+    blk: &AttnBlock,
+    x: &mut [i16],
+    kv: Option<&[i16]>,
+    bufs: &mut Bufs,
+    acts: [Act; 4],
+    sat: &mut u32,
+    probe: &mut P,
+) {
+    let [a_ln, a_qkv, a_ctx, a_res] = acts;
+    let (n_q, n_k, d) = (blk.mha.n_q, blk.mha.n_k, blk.mha.d);
+    for i in 0..n_q {
+        layernorm_s16(
+            &blk.ln,
+            &x[i * d..(i + 1) * d],
+            &mut bufs.ln[i * d..(i + 1) * d],
+        );
+    }
+    probe.act(a_ln, Part::whole(n_q), ActData::I16(&bufs.ln[..n_q * d]));
+    let (wq, wk, wv) = (
+        blk.qkv.rows(0, d),
+        blk.qkv.rows(d, d),
+        blk.qkv.rows(2 * d, d),
+    );
+    for i in 0..n_q {
+        dense(&wq, &bufs.ln[i * d..], &mut bufs.q[i * d..]);
+    }
+    let src: &[i16] = kv.unwrap_or(bufs.ln);
+    for j in 0..n_k {
+        dense(&wk, &src[j * d..], &mut bufs.k[j * d..]);
+        dense(&wv, &src[j * d..], &mut bufs.v[j * d..]);
+    }
+    for (t, buf, n) in [(0, &bufs.q, n_q), (1, &bufs.k, n_k), (2, &bufs.v, n_k)] {
+        let part = Part {
+            first: t,
+            count: 1,
+            of: 3,
+        };
+        probe.act(a_qkv, part, ActData::I16(&buf[..n * d]));
+    }
+    let mut scores = [0i64; cap::MAX_N_BU];
+    mha_s16(
+        &bufs.q[..n_q * d],
+        &bufs.k[..n_k * d],
+        &bufs.v[..n_k * d],
+        &blk.mha,
+        &mut scores[..n_k],
+        &mut bufs.ctx[..n_q * d],
+    );
+    probe.act(a_ctx, Part::whole(n_q), ActData::I16(&bufs.ctx[..n_q * d]));
+    for i in 0..n_q {
+        let c = &bufs.ctx[i * d..(i + 1) * d];
+        for r in 0..d {
+            let branch = requant_to_i16(row_acc(&blk.out, r, c), blk.out.rq.at(r)) as i32;
+            let res = blk.res_rq.apply(x[i * d + r] as i32);
+            x[i * d + r] = add_sat(branch, res, sat);
+        }
+    }
+    probe.act(a_res, Part::whole(n_q), ActData::I16(&x[..n_q * d]));
+}
+
+/// `x ← x + W2·relu(W1·LN(x))`.
+fn ffn_block<P: Probe>(
+    blk: &FfnBlock,
+    x: &mut [i16],
+    n: usize,
+    bufs: &mut Bufs,
+    acts: [Act; 3],
+    sat: &mut u32,
+    probe: &mut P,
+) {
+    let [a_ln, a_hid, a_res] = acts;
+    let d = blk.w2.p.out_len;
+    let f = blk.w1.p.out_len;
+    for i in 0..n {
+        layernorm_s16(
+            &blk.ln,
+            &x[i * d..(i + 1) * d],
+            &mut bufs.ln[i * d..(i + 1) * d],
+        );
+        let hid = &mut bufs.hid[i * f..(i + 1) * f];
+        dense(&blk.w1, &bufs.ln[i * d..], hid);
+        hid.iter_mut().for_each(|v| *v = (*v).max(0));
+    }
+    probe.act(a_ln, Part::whole(n), ActData::I16(&bufs.ln[..n * d]));
+    probe.act(a_hid, Part::whole(n), ActData::I16(&bufs.hid[..n * f]));
+    for i in 0..n {
+        let hid = &bufs.hid[i * f..(i + 1) * f];
+        for r in 0..d {
+            let branch = requant_to_i16(row_acc(&blk.w2, r, hid), blk.w2.rq.at(r)) as i32;
+            let res = blk.res_rq.apply(x[i * d + r] as i32);
+            x[i * d + r] = add_sat(branch, res, sat);
+        }
+    }
+    probe.act(a_res, Part::whole(n), ActData::I16(&x[..n * d]));
+}
+
+/// `out = sat(rq(tokens) + embed)`: a token stream at its input scale.
+fn embed(tokens: &[i16], rq: crate::fixed::Requant, emb: &[i16], out: &mut [i16], sat: &mut u32) {
+    for ((o, &t), &e) in out.iter_mut().zip(tokens).zip(emb) {
+        *o = add_sat(rq.apply(t as i32), e as i32, sat);
+    }
+}
+
+/// The amalgamated queries `q_A` (`[n_td, d]`, a slice of `tok`) from the
+/// previous shared hidden state and the BU pseudo-queries.
+pub(super) fn queries<'t, P: Probe>(
+    plan: &Plan,
+    h_shared: &[i16],
+    bu_tokens: &[i16],
+    tok: &'t mut [i16],
+    sat: &mut u32,
+    probe: &mut P,
+) -> &'t [i16] {
+    let c = &plan.cfg;
+    let (d, ntd, nbu) = (c.d_td as usize, c.n_td as usize, c.n_bu as usize);
+    let (qh, rest) = tok.split_at_mut(cap::MAX_FFN);
+    let (qtd, rest) = rest.split_at_mut(TOK_TD);
+    let (xd, rest) = rest.split_at_mut(TOK_TD);
+    let (qa, rest) = rest.split_at_mut(TOK_TD);
+    let (xe, rest) = rest.split_at_mut(TOK_BU);
+    let (eo, rest) = rest.split_at_mut(TOK_BU);
+    let (ln, rest) = rest.split_at_mut(TOK_BU);
+    let (q, rest) = rest.split_at_mut(TOK_BU);
+    let (k, rest) = rest.split_at_mut(TOK_BU);
+    let (v, rest) = rest.split_at_mut(TOK_BU);
+    let (ctx, rest) = rest.split_at_mut(TOK_BU);
+    let (hid, cat) = rest.split_at_mut(cap::MAX_N_BU * cap::MAX_FFN);
+
+    let hs = plan.query1.p.in_len;
+    let nqh = plan.query1.p.out_len;
+    dense_leaky(&plan.query1, &h_shared[..hs], qh);
+    probe.act(Act::QueryHidden, Part::whole(nqh), ActData::I16(&qh[..nqh]));
+    dense(&plan.query2, qh, qtd);
+    probe.act(
+        Act::TdQueries,
+        Part::whole(ntd),
+        ActData::I16(&qtd[..ntd * d]),
+    );
+    match &plan.fusion {
+        FusionPlan::None => qtd,
+        FusionPlan::Mlp(f) => {
+            cat[..ntd * d].copy_from_slice(&qtd[..ntd * d]);
+            for (o, &t) in cat[ntd * d..(ntd + nbu) * d].iter_mut().zip(bu_tokens) {
+                *o = sat_i16(f.bu_rq.apply(t as i32));
+            }
+            let nh = f.w1.p.out_len;
+            dense_leaky(&f.w1, &cat[..(ntd + nbu) * d], hid);
+            probe.act(Act::FuseHidden, Part::whole(nh), ActData::I16(&hid[..nh]));
+            dense(&f.w2, hid, qa);
+            probe.act(Act::FuseOut, Part::whole(ntd), ActData::I16(&qa[..ntd * d]));
+            qa
+        }
+        FusionPlan::Transformer(t) => {
+            let mut bufs = Bufs {
+                ln,
+                q,
+                k,
+                v,
+                ctx,
+                hid,
+            };
+            embed(
+                &bu_tokens[..nbu * d],
+                t.enc_in_rq,
+                t.bu_embed,
+                &mut xe[..nbu * d],
+                sat,
+            );
+            probe.act(Act::EncIn, Part::whole(nbu), ActData::I16(&xe[..nbu * d]));
+            let xe = &mut xe[..nbu * d];
+            attn_block(
+                &t.enc_sa,
+                xe,
+                None,
+                &mut bufs,
+                [Act::EncLn1, Act::EncQkv, Act::EncCtx, Act::EncRes1],
+                sat,
+                probe,
+            );
+            ffn_block(
+                &t.enc_ffn,
+                xe,
+                nbu,
+                &mut bufs,
+                [Act::EncLn2, Act::EncFfnHidden, Act::EncRes2],
+                sat,
+                probe,
+            );
+            for i in 0..nbu {
+                layernorm_s16(
+                    &t.enc_norm,
+                    &xe[i * d..(i + 1) * d],
+                    &mut eo[i * d..(i + 1) * d],
+                );
+            }
+            probe.act(Act::EncOut, Part::whole(nbu), ActData::I16(&eo[..nbu * d]));
+            embed(
+                &qtd[..ntd * d],
+                t.dec_in_rq,
+                t.td_embed,
+                &mut xd[..ntd * d],
+                sat,
+            );
+            probe.act(Act::DecIn, Part::whole(ntd), ActData::I16(&xd[..ntd * d]));
+            let xd = &mut xd[..ntd * d];
+            attn_block(
+                &t.dec_sa,
+                xd,
+                None,
+                &mut bufs,
+                [Act::DecLn1, Act::DecQkv, Act::DecCtx, Act::DecRes1],
+                sat,
+                probe,
+            );
+            attn_block(
+                &t.dec_ca,
+                xd,
+                Some(&eo[..nbu * d]),
+                &mut bufs,
+                [Act::DecLn2, Act::DecCaQkv, Act::DecCaCtx, Act::DecRes2],
+                sat,
+                probe,
+            );
+            ffn_block(
+                &t.dec_ffn,
+                xd,
+                ntd,
+                &mut bufs,
+                [Act::DecLn3, Act::DecFfnHidden, Act::DecRes3],
+                sat,
+                probe,
+            );
+            for i in 0..ntd {
+                layernorm_s16(
+                    &t.dec_norm,
+                    &xd[i * d..(i + 1) * d],
+                    &mut qa[i * d..(i + 1) * d],
+                );
+            }
+            probe.act(Act::DecOut, Part::whole(ntd), ActData::I16(&qa[..ntd * d]));
+            qa
+        }
+    }
+}

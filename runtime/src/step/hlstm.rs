@@ -1,0 +1,130 @@
+//! The hierarchical LSTM (model.md §3) and the joint head: LSTM_TD, LSTM_BU and
+//! LSTM_J read this tick's points / joints and the previous `h_shared`; the
+//! shared cell reads their new hidden states; the joint head reads `h_J`.
+
+use super::plan::Plan;
+use super::{ActData, CellState, Command, Part, Probe, State};
+use crate::blob::Act;
+use crate::config::cap;
+use crate::fixed::{round_shift_i64, sat_i16};
+use crate::kernels::dense_s16::dense_s16;
+use crate::kernels::lstm_s16::{lstm_s16_step, LstmS16Weights};
+
+/// Longest cell input: points or joints ⊕ h_shared, or the shared cell's three hiddens.
+const X_MAX: usize = 3 * cap::MAX_HIDDEN + 2 * cap::MAX_N_BU;
+
+fn run_cell<P: Probe>(
+    w: &LstmS16Weights,
+    x: &[i16],
+    cell: &mut CellState,
+    acts: [Act; 2],
+    probe: &mut P,
+) {
+    let h = w.hidden;
+    lstm_s16_step(w, &x[..w.input_len], &mut cell.h[..h], &mut cell.c[..h]);
+    probe.act(acts[0], Part::whole(h), ActData::I16(&cell.c[..h]));
+    probe.act(acts[1], Part::whole(h), ActData::I16(&cell.h[..h]));
+}
+
+/// Points (Q15) ⊕ h_shared (Q15) into `x`; returns the length.
+fn points_and_shared(
+    x: &mut [i16],
+    pts: &[crate::kernels::spatial_softmax_s16::PointQ15],
+    hs: &[i16],
+) -> usize {
+    let np = pts.len();
+    for (i, p) in pts.iter().enumerate() {
+        x[2 * i] = p.x;
+        x[2 * i + 1] = p.y;
+    }
+    x[2 * np..2 * np + hs.len()].copy_from_slice(hs);
+    2 * np + hs.len()
+}
+
+/// All four cells and the joint head; returns the `PredJoints` integers.
+pub(super) fn cells_and_joint_head<P: Probe>(
+    plan: &Plan,
+    state: &mut State,
+    cmd: &Command,
+    joints: &[i32; cap::JOINTS],
+    blind: bool,
+    sat: &mut u32,
+    probe: &mut P,
+) -> [i16; cap::JOINTS] {
+    let c = &plan.cfg;
+    let hs = c.shared_hidden as usize;
+    let h = c.lstm_hidden as usize;
+    let h_shared = state.shared.h;
+    let h_shared = &h_shared[..hs];
+    let mut x = [0i16; X_MAX];
+
+    points_and_shared(&mut x, &cmd.td_points[..cmd.n_td as usize], h_shared);
+    run_cell(
+        &plan.lstm_td,
+        &x,
+        &mut state.td,
+        [Act::LstmTdCell, Act::LstmTdHidden],
+        probe,
+    );
+    if let Some(bu) = &plan.bu {
+        points_and_shared(&mut x, &cmd.bu_points[..cmd.n_bu as usize], h_shared);
+        run_cell(
+            &bu.cell,
+            &x,
+            &mut state.bu,
+            [Act::LstmBuCell, Act::LstmBuHidden],
+            probe,
+        );
+    }
+    // LSTM_J's input is Q14 (module docs of `step`): normalised joints, or the
+    // previous prediction during the blind ticks, then h_shared halved.
+    for (dim, xj) in x[..cap::JOINTS].iter_mut().enumerate() {
+        *xj = if blind {
+            sat_i16(plan.feedback_rq.apply(state.fed_back[dim] as i32))
+        } else {
+            let (q, s) = plan.joint_io[dim].normalize(joints[dim]);
+            *sat += s as u32;
+            q
+        };
+    }
+    probe.act(
+        Act::Joints,
+        Part::whole(cap::JOINTS),
+        ActData::I16(&x[..cap::JOINTS]),
+    );
+    for (o, &v) in x[cap::JOINTS..cap::JOINTS + hs].iter_mut().zip(h_shared) {
+        *o = round_shift_i64(v as i64, 1) as i16;
+    }
+    run_cell(
+        &plan.lstm_j,
+        &x,
+        &mut state.joint,
+        [Act::LstmJCell, Act::LstmJHidden],
+        probe,
+    );
+
+    x[..h].copy_from_slice(&state.td.h[..h]);
+    let mut n = h;
+    if plan.bu.is_some() {
+        x[n..n + h].copy_from_slice(&state.bu.h[..h]);
+        n += h;
+    }
+    x[n..n + h].copy_from_slice(&state.joint.h[..h]);
+    run_cell(
+        &plan.lstm_s,
+        &x,
+        &mut state.shared,
+        [Act::LstmSCell, Act::LstmSHidden],
+        probe,
+    );
+
+    let mut pred = [0i16; cap::JOINTS];
+    let l = &plan.head_j;
+    dense_s16(&l.p, &state.joint.h[..h], l.w, l.b, l.rq, &mut pred);
+    probe.act(
+        Act::PredJoints,
+        Part::whole(cap::JOINTS),
+        ActData::I16(&pred),
+    );
+    pred
+}

@@ -1,0 +1,714 @@
+//! Boot-time resolution of a blob into a [`Plan`]: every weight slice (in
+//! place, no copy), every per-row multiplier view, every activation's
+//! quantization, and every kernel's shape check, once. After `Plan::new`
+//! succeeds, [`super::step`] has nothing left to check.
+
+use crate::blob::{Act, Blob, DType, JointIo, Kind};
+use crate::config::{cap, Fusion, ModelConfig};
+use crate::fixed::{Requant, RequantRows, LEAKY_SLOPE};
+use crate::kernels::conv2d_s8::Conv2dS8Params;
+use crate::kernels::dense_s16::{DenseS16Params, DENSE_S16_MAX_IN};
+use crate::kernels::layernorm_s16::LayerNormS16Params;
+use crate::kernels::lstm_s16::LstmS16Weights;
+use crate::kernels::mha_s16::MhaParams;
+use crate::kernels::spatial_softmax_s16::MapShape;
+use crate::params::Param;
+use core::fmt;
+
+/// Why a blob cannot be planned (it parsed, but the step cannot run it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanError {
+    /// A tensor the step reads is absent or has another dtype than the step needs.
+    Tensor {
+        /// The parameter.
+        param: Param,
+        /// The dtype the step reads.
+        want: DType,
+    },
+    /// A weight has no per-row requantization.
+    RowRequant(Param),
+    /// An activation point the step needs is absent or has another dtype.
+    Act {
+        /// The point.
+        act: Act,
+        /// The dtype the step needs.
+        want: DType,
+    },
+    /// An LSTM cell format is not `2^−k`, `k ∈ [8, 15]`.
+    CellFormat(Act),
+    /// A layer's shapes do not fit its kernel (names the layer).
+    Shape(&'static str),
+}
+
+impl fmt::Display for PlanError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            PlanError::Tensor { param, want } => write!(
+                f,
+                "tensor {} is missing or not {}: this blob was not made by `a3 quantize` for this runtime",
+                param.name(),
+                want.name()
+            ),
+            PlanError::RowRequant(p) => write!(f, "weight {} has no per-row requantization", p.name()),
+            PlanError::Act { act, want } => write!(
+                f,
+                "activation point {} is missing or not {}",
+                act.name(),
+                want.name()
+            ),
+            PlanError::CellFormat(a) => write!(
+                f,
+                "LSTM cell point {} is not a power-of-two format 2^-k with k in 8..=15",
+                a.name()
+            ),
+            PlanError::Shape(what) => write!(f, "layer {what}: shapes do not fit its kernel"),
+        }
+    }
+}
+
+/// A dense layer: int8 weights `[out, in]`, i32 bias, per-row requant.
+#[derive(Clone, Copy, Debug)]
+pub struct Dense<'a> {
+    /// Shape.
+    pub p: DenseS16Params,
+    /// Weights, row-major.
+    pub w: &'a [i8],
+    /// Bias.
+    pub b: &'a [i32],
+    /// Per-row multipliers.
+    pub rq: RequantRows<'a>,
+}
+
+impl<'a> Dense<'a> {
+    /// Rows `r0 .. r0 + n` as a layer of their own.
+    pub fn rows(&self, r0: usize, n: usize) -> Dense<'a> {
+        let k = self.p.in_len;
+        Dense {
+            p: DenseS16Params {
+                in_len: k,
+                out_len: n,
+            },
+            w: &self.w[r0 * k..(r0 + n) * k],
+            b: &self.b[r0..r0 + n],
+            rq: self.rq.sub(r0, n),
+        }
+    }
+}
+
+/// A 3×3 convolution.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv<'a> {
+    /// Shape and zero points.
+    pub p: Conv2dS8Params,
+    /// Weights, OHWI.
+    pub w: &'a [i8],
+    /// Bias.
+    pub b: &'a [i32],
+    /// Per-output-channel multipliers.
+    pub rq: RequantRows<'a>,
+}
+
+/// A LayerNorm.
+pub type Ln<'a> = LayerNormS16Params<'a>;
+
+/// Pre-LN self- or cross-attention sub-block with its residual.
+#[derive(Clone, Copy, Debug)]
+pub struct AttnBlock<'a> {
+    /// Pre-LayerNorm of the queries' tokens.
+    pub ln: Ln<'a>,
+    /// Q, K, V projection `[3d, d]`.
+    pub qkv: Dense<'a>,
+    /// The attention's requants.
+    pub mha: MhaParams,
+    /// Output projection `[d, d]` into the residual's scale.
+    pub out: Dense<'a>,
+    /// The residual input into the residual's scale.
+    pub res_rq: Requant,
+}
+
+/// Pre-LN feed-forward sub-block with its residual.
+#[derive(Clone, Copy, Debug)]
+pub struct FfnBlock<'a> {
+    /// Pre-LayerNorm.
+    pub ln: Ln<'a>,
+    /// `[ffn, d]`, ReLU.
+    pub w1: Dense<'a>,
+    /// `[d, ffn]` into the residual's scale.
+    pub w2: Dense<'a>,
+    /// The residual input into the residual's scale.
+    pub res_rq: Requant,
+}
+
+/// The Transformer fusion (model.md §2.4).
+#[derive(Clone, Copy, Debug)]
+pub struct Transformer<'a> {
+    /// BU slot embedding at the encoder input's scale.
+    pub bu_embed: &'a [i16],
+    /// BU pseudo-queries → encoder input scale.
+    pub enc_in_rq: Requant,
+    /// Encoder self-attention.
+    pub enc_sa: AttnBlock<'a>,
+    /// Encoder FFN.
+    pub enc_ffn: FfnBlock<'a>,
+    /// Encoder final LN.
+    pub enc_norm: Ln<'a>,
+    /// TD slot embedding at the decoder input's scale.
+    pub td_embed: &'a [i16],
+    /// TD queries → decoder input scale.
+    pub dec_in_rq: Requant,
+    /// Decoder self-attention.
+    pub dec_sa: AttnBlock<'a>,
+    /// Decoder cross-attention (K/V rows of `qkv` read the encoder output).
+    pub dec_ca: AttnBlock<'a>,
+    /// Decoder FFN.
+    pub dec_ffn: FfnBlock<'a>,
+    /// Decoder final LN: the amalgamated queries.
+    pub dec_norm: Ln<'a>,
+}
+
+/// Variant (4)'s fusion MLP.
+#[derive(Clone, Copy, Debug)]
+pub struct FuseMlp<'a> {
+    /// `[ffn, (n_td + n_bu)·d]`, LeakyReLU.
+    pub w1: Dense<'a>,
+    /// q_BU → q_TD's scale (the MLP's one input scale).
+    pub bu_rq: Requant,
+    /// `[n_td·d, ffn]`.
+    pub w2: Dense<'a>,
+}
+
+/// How the amalgamated queries are made.
+#[derive(Clone, Copy, Debug)]
+pub enum FusionPlan<'a> {
+    /// A²RNN: `q_A = q_TD`.
+    None,
+    /// Variant (4).
+    Mlp(FuseMlp<'a>),
+    /// A³RNN and (1)–(3).
+    Transformer(Transformer<'a>),
+}
+
+/// The BU branch.
+#[derive(Clone, Copy, Debug)]
+pub struct BuPlan<'a> {
+    /// BU head conv (no activation).
+    pub head: Conv<'a>,
+    /// Spatial-softmax exponent requant (τ_BU folded in).
+    pub map_rq: Requant,
+    /// Pooling requant into the pseudo-queries' scale.
+    pub pool_rq: Requant,
+    /// LSTM_BU.
+    pub cell: LstmS16Weights<'a>,
+}
+
+/// Everything [`super::step`] reads, resolved from the blob at boot.
+#[derive(Clone, Copy, Debug)]
+pub struct Plan<'a> {
+    /// The blob's config.
+    pub cfg: ModelConfig,
+    /// Bytes of one observation image.
+    pub frame_len: usize,
+    /// Feature map shape (`feat × feat`).
+    pub feat: usize,
+    /// Trunk conv 1 (stride 2).
+    pub trunk1: Conv<'a>,
+    /// Trunk conv 2.
+    pub trunk2: Conv<'a>,
+    /// TD head.
+    pub td_head: Conv<'a>,
+    /// Zero point of `f_TD`.
+    pub td_zp: i32,
+    /// BU branch (absent for A²RNN).
+    pub bu: Option<BuPlan<'a>>,
+    /// Query MLP layer 1 (LeakyReLU).
+    pub query1: Dense<'a>,
+    /// Query MLP layer 2.
+    pub query2: Dense<'a>,
+    /// Fusion.
+    pub fusion: FusionPlan<'a>,
+    /// TD attention exponent requant.
+    pub td_rq: Requant,
+    /// LSTM_TD.
+    pub lstm_td: LstmS16Weights<'a>,
+    /// LSTM_J.
+    pub lstm_j: LstmS16Weights<'a>,
+    /// Shared cell.
+    pub lstm_s: LstmS16Weights<'a>,
+    /// Joint head.
+    pub head_j: Dense<'a>,
+    /// PredJoints → Q14 (the blind-tick feedback).
+    pub feedback_rq: Requant,
+    /// Raw joint units ↔ the model's.
+    pub joint_io: [JointIo; cap::JOINTS],
+    /// Episode ticks `1..blind_ticks` feed back the joint prediction.
+    pub blind_ticks: u16,
+    /// Hold the first frame during the blind ticks.
+    pub blind_frames: bool,
+}
+
+struct R<'b, 'a>(&'b Blob<'a>);
+
+impl<'a> R<'_, 'a> {
+    fn i8(&self, p: Param) -> Result<&'a [i8], PlanError> {
+        self.0.tensor_i8(p, Kind::Values).ok_or(PlanError::Tensor {
+            param: p,
+            want: DType::I8,
+        })
+    }
+    fn i16(&self, p: Param) -> Result<&'a [i16], PlanError> {
+        self.0.tensor_i16(p, Kind::Values).ok_or(PlanError::Tensor {
+            param: p,
+            want: DType::I16,
+        })
+    }
+    fn i32(&self, p: Param) -> Result<&'a [i32], PlanError> {
+        self.0.tensor_i32(p, Kind::Values).ok_or(PlanError::Tensor {
+            param: p,
+            want: DType::I32,
+        })
+    }
+    fn tensor_rq(&self, p: Param) -> Result<Requant, PlanError> {
+        self.0
+            .tensor(p, Kind::Values)
+            .map(|t| t.quant.requant)
+            .ok_or(PlanError::RowRequant(p))
+    }
+    fn rows(&self, p: Param) -> Result<RequantRows<'a>, PlanError> {
+        let c = self.0.channel_requant(p).ok_or(PlanError::RowRequant(p))?;
+        RequantRows::split(c.mults(), c.shifts()).ok_or(PlanError::RowRequant(p))
+    }
+    fn act(&self, a: Act, want: DType) -> Result<crate::blob::Quant, PlanError> {
+        match self.0.act(a) {
+            Some(q) if q.dtype == want => Ok(q.quant),
+            _ => Err(PlanError::Act { act: a, want }),
+        }
+    }
+    fn act_rq(&self, a: Act, want: DType) -> Result<Requant, PlanError> {
+        Ok(self.act(a, want)?.requant)
+    }
+    fn dense(
+        &self,
+        w: Param,
+        b: Param,
+        in_len: usize,
+        name: &'static str,
+    ) -> Result<Dense<'a>, PlanError> {
+        let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
+        let out_len = bv.len();
+        let p = DenseS16Params { in_len, out_len };
+        // Long inputs (variant (4)) are run in chunks of DENSE_S16_MAX_IN.
+        let ok = in_len > 0 && wv.len() == in_len * out_len && rq.len() == out_len;
+        if !ok || (in_len > DENSE_S16_MAX_IN && w != Param::FuseMlpW1) {
+            return Err(PlanError::Shape(name));
+        }
+        Ok(Dense {
+            p,
+            w: wv,
+            b: bv,
+            rq,
+        })
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn conv(
+        &self,
+        w: Param,
+        b: Param,
+        hw: (usize, usize),
+        stride: usize,
+        zps: (i32, i32),
+        leaky: bool,
+        name: &'static str,
+    ) -> Result<Conv<'a>, PlanError> {
+        let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
+        let out_c = bv.len();
+        let in_c = wv.len() / (9 * out_c.max(1));
+        let p = Conv2dS8Params {
+            in_h: hw.0,
+            in_w: hw.0,
+            in_c,
+            out_c,
+            stride,
+            input_zp: zps.0,
+            output_zp: zps.1,
+            leaky: leaky.then_some(LEAKY_SLOPE),
+        };
+        let out = p.out_h() * p.out_w() * out_c;
+        if !p.shapes_ok(hw.0 * hw.0 * in_c, wv.len(), bv.len(), rq.len(), out) || hw.0 != hw.1 {
+            return Err(PlanError::Shape(name));
+        }
+        Ok(Conv {
+            p,
+            w: wv,
+            b: bv,
+            rq,
+        })
+    }
+    fn ln(&self, w: Param, b: Param, d: usize, name: &'static str) -> Result<Ln<'a>, PlanError> {
+        let ln = LayerNormS16Params {
+            gain: self.i16(w)?,
+            bias: self.i32(b)?,
+            eps_q: 0,
+            rq_out: self.tensor_rq(w)?,
+        };
+        if !ln.shapes_ok(d, d) {
+            return Err(PlanError::Shape(name));
+        }
+        Ok(ln)
+    }
+    fn cell_bits(&self, a: Act) -> Result<u32, PlanError> {
+        let rq = self.act_rq(a, DType::I16)?;
+        let k = 1 - rq.shift as i32;
+        if rq.mult != 1 << 30 || !(8..=15).contains(&k) {
+            return Err(PlanError::CellFormat(a));
+        }
+        Ok(k as u32)
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn cell(
+        &self,
+        wih: Param,
+        whh: Param,
+        b: Param,
+        cell: Act,
+        input_len: usize,
+        hidden: usize,
+        name: &'static str,
+    ) -> Result<LstmS16Weights<'a>, PlanError> {
+        let w = LstmS16Weights {
+            input_len,
+            hidden,
+            w_ih: self.i8(wih)?,
+            w_hh: self.i8(whh)?,
+            bias: self.i32(b)?,
+            rq_ih: self.rows(wih)?,
+            rq_hh: self.rows(whh)?,
+            cell_frac_bits: self.cell_bits(cell)?,
+        };
+        if !w.shapes_ok(input_len, hidden, hidden) {
+            return Err(PlanError::Shape(name));
+        }
+        Ok(w)
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn attn(
+        &self,
+        ps: [Param; 6],
+        acts: [Act; 3],
+        n_q: usize,
+        n_k: usize,
+        d: usize,
+        heads: usize,
+        name: &'static str,
+    ) -> Result<AttnBlock<'a>, PlanError> {
+        let [ln_w, ln_b, in_w, in_b, out_w, out_b] = ps;
+        let [probs, ctx, res] = acts;
+        let mha = MhaParams {
+            n_q,
+            n_k,
+            d,
+            heads,
+            score_rq: self.act_rq(probs, DType::I16)?,
+            out_rq: self.act_rq(ctx, DType::I16)?,
+        };
+        let hd = mha.head_dim();
+        if heads == 0 || d % heads != 0 || hd > 64 || n_k == 0 {
+            return Err(PlanError::Shape(name));
+        }
+        let qkv = self.dense(in_w, in_b, d, name)?;
+        let out = self.dense(out_w, out_b, d, name)?;
+        if qkv.p.out_len != 3 * d || out.p.out_len != d {
+            return Err(PlanError::Shape(name));
+        }
+        Ok(AttnBlock {
+            ln: self.ln(ln_w, ln_b, d, name)?,
+            qkv,
+            mha,
+            out,
+            res_rq: self.act_rq(res, DType::I16)?,
+        })
+    }
+    fn ffn(
+        &self,
+        ps: [Param; 6],
+        res: Act,
+        d: usize,
+        name: &'static str,
+    ) -> Result<FfnBlock<'a>, PlanError> {
+        let [ln_w, ln_b, w1, b1, w2, b2] = ps;
+        let w1 = self.dense(w1, b1, d, name)?;
+        let w2 = self.dense(w2, b2, w1.p.out_len, name)?;
+        if w2.p.out_len != d || w1.p.out_len > cap::MAX_FFN {
+            return Err(PlanError::Shape(name));
+        }
+        Ok(FfnBlock {
+            ln: self.ln(ln_w, ln_b, d, name)?,
+            w1,
+            w2,
+            res_rq: self.act_rq(res, DType::I16)?,
+        })
+    }
+}
+
+impl<'a> Plan<'a> {
+    /// Resolve and check everything the step needs (module docs).
+    pub fn new(blob: &Blob<'a>) -> Result<Plan<'a>, PlanError> {
+        use Param::*;
+        let r = R(blob);
+        let cfg = *blob.config();
+        let u = |v: u16| v as usize;
+        let (img, feat) = (u(cfg.img), cfg.feat());
+        let (nbu, d, ntd, heads) = (u(cfg.n_bu), u(cfg.d_td), u(cfg.n_td), u(cfg.heads));
+        let (h, hs, nj) = (u(cfg.lstm_hidden), u(cfg.shared_hidden), u(cfg.joints));
+        if nj != cap::JOINTS {
+            return Err(PlanError::Shape("joints"));
+        }
+        let zp = |a: Act| r.act(a, DType::I8).map(|q| q.zero_point);
+        let (z_img, z_t1, z_t2, z_td) = (
+            zp(Act::Image)?,
+            zp(Act::Trunk1)?,
+            zp(Act::Trunk2)?,
+            zp(Act::TdFeat)?,
+        );
+        if z_img != -128 {
+            return Err(PlanError::Shape("in.image (zero point must be -128)"));
+        }
+        let trunk1 = r.conv(
+            Trunk1W,
+            Trunk1B,
+            (img, img),
+            2,
+            (z_img, z_t1),
+            true,
+            "cnn.trunk1",
+        )?;
+        let trunk2 = r.conv(
+            Trunk2W,
+            Trunk2B,
+            (feat, feat),
+            1,
+            (z_t1, z_t2),
+            true,
+            "cnn.trunk2",
+        )?;
+        let td_head = r.conv(
+            TdHeadW,
+            TdHeadB,
+            (feat, feat),
+            1,
+            (z_t2, z_td),
+            false,
+            "cnn.td_head",
+        )?;
+        let td_head = Conv {
+            p: Conv2dS8Params {
+                leaky: Some(LEAKY_SLOPE),
+                ..td_head.p
+            },
+            ..td_head
+        };
+        if trunk1.p.in_c != cap::IMG_C
+            || trunk2.p.in_c != trunk1.p.out_c
+            || td_head.p.in_c != trunk2.p.out_c
+            || td_head.p.out_c != d
+            || trunk1.p.out_h() != feat
+        {
+            return Err(PlanError::Shape("cnn"));
+        }
+        let bu = if cfg.variant.has_bu() {
+            let z_bu = zp(Act::BuFeat)?;
+            let head = r.conv(
+                BuHeadW,
+                BuHeadB,
+                (feat, feat),
+                1,
+                (z_t2, z_bu),
+                false,
+                "cnn.bu_head",
+            )?;
+            if head.p.out_c != nbu || head.p.in_c != trunk2.p.out_c {
+                return Err(PlanError::Shape("cnn.bu_head"));
+            }
+            r.act(Act::BuMap, DType::I16)?;
+            Some(BuPlan {
+                head,
+                map_rq: r.act_rq(Act::BuMap, DType::I16)?,
+                pool_rq: r.act_rq(Act::BuQueries, DType::I16)?,
+                cell: r.cell(
+                    LstmBuWih,
+                    LstmBuWhh,
+                    LstmBuB,
+                    Act::LstmBuCell,
+                    2 * nbu + hs,
+                    h,
+                    "hlstm.bu",
+                )?,
+            })
+        } else {
+            None
+        };
+        let query1 = r.dense(QueryW1, QueryB1, hs, "query_mlp.0")?;
+        let query2 = r.dense(QueryW2, QueryB2, query1.p.out_len, "query_mlp.2")?;
+        if query2.p.out_len != ntd * d || query1.p.out_len > cap::MAX_FFN {
+            return Err(PlanError::Shape("query_mlp"));
+        }
+        let fusion = match cfg.variant.fusion() {
+            Fusion::None => FusionPlan::None,
+            Fusion::Mlp => {
+                let w1 = r.dense(FuseMlpW1, FuseMlpB1, (ntd + nbu) * d, "fusion.mlp.0")?;
+                let w2 = r.dense(FuseMlpW2, FuseMlpB2, w1.p.out_len, "fusion.mlp.2")?;
+                if w2.p.out_len != ntd * d || w1.p.out_len > cap::MAX_FFN {
+                    return Err(PlanError::Shape("fusion.mlp"));
+                }
+                FusionPlan::Mlp(FuseMlp {
+                    w1,
+                    bu_rq: r.tensor_rq(FuseMlpW1)?,
+                    w2,
+                })
+            }
+            Fusion::Transformer => {
+                let bu_embed = r.i16(BuEmbed)?;
+                let td_embed = r.i16(TdEmbed)?;
+                if bu_embed.len() != nbu * d || td_embed.len() != ntd * d {
+                    return Err(PlanError::Shape("fusion embeddings"));
+                }
+                FusionPlan::Transformer(Transformer {
+                    bu_embed,
+                    enc_in_rq: r.act_rq(Act::EncIn, DType::I16)?,
+                    enc_sa: r.attn(
+                        [EncLn1W, EncLn1B, EncSaInW, EncSaInB, EncSaOutW, EncSaOutB],
+                        [Act::EncProbs, Act::EncCtx, Act::EncRes1],
+                        nbu,
+                        nbu,
+                        d,
+                        heads,
+                        "fusion.enc.self_attn",
+                    )?,
+                    enc_ffn: r.ffn(
+                        [EncLn2W, EncLn2B, EncFfnW1, EncFfnB1, EncFfnW2, EncFfnB2],
+                        Act::EncRes2,
+                        d,
+                        "fusion.enc.ffn",
+                    )?,
+                    enc_norm: r.ln(EncNormW, EncNormB, d, "fusion.enc.norm")?,
+                    td_embed,
+                    dec_in_rq: r.act_rq(Act::DecIn, DType::I16)?,
+                    dec_sa: r.attn(
+                        [DecLn1W, DecLn1B, DecSaInW, DecSaInB, DecSaOutW, DecSaOutB],
+                        [Act::DecProbs, Act::DecCtx, Act::DecRes1],
+                        ntd,
+                        ntd,
+                        d,
+                        heads,
+                        "fusion.dec.self_attn",
+                    )?,
+                    dec_ca: r.attn(
+                        [DecLn2W, DecLn2B, DecCaInW, DecCaInB, DecCaOutW, DecCaOutB],
+                        [Act::DecCaProbs, Act::DecCaCtx, Act::DecRes2],
+                        ntd,
+                        nbu,
+                        d,
+                        heads,
+                        "fusion.dec.cross_attn",
+                    )?,
+                    dec_ffn: r.ffn(
+                        [DecLn3W, DecLn3B, DecFfnW1, DecFfnB1, DecFfnW2, DecFfnB2],
+                        Act::DecRes3,
+                        d,
+                        "fusion.dec.ffn",
+                    )?,
+                    dec_norm: r.ln(DecNormW, DecNormB, d, "fusion.dec.norm")?,
+                })
+            }
+        };
+        let n_mod = if cfg.variant.has_bu() { 3 } else { 2 };
+        let head_j = r.dense(HeadJW, HeadJB, h, "head.j")?;
+        if head_j.p.out_len != nj {
+            return Err(PlanError::Shape("head.j"));
+        }
+        Ok(Plan {
+            cfg,
+            frame_len: img * img * cap::IMG_C,
+            feat,
+            trunk1,
+            trunk2,
+            td_head,
+            td_zp: z_td,
+            bu,
+            query1,
+            query2,
+            fusion,
+            td_rq: r.act_rq(Act::TdMap, DType::I16)?,
+            lstm_td: r.cell(
+                LstmTdWih,
+                LstmTdWhh,
+                LstmTdB,
+                Act::LstmTdCell,
+                2 * ntd + hs,
+                h,
+                "hlstm.td",
+            )?,
+            lstm_j: r.cell(
+                LstmJWih,
+                LstmJWhh,
+                LstmJB,
+                Act::LstmJCell,
+                nj + hs,
+                h,
+                "hlstm.j",
+            )?,
+            lstm_s: r.cell(
+                LstmSWih,
+                LstmSWhh,
+                LstmSB,
+                Act::LstmSCell,
+                n_mod * h,
+                hs,
+                "hlstm.shared",
+            )?,
+            head_j,
+            feedback_rq: r.act_rq(Act::PredJoints, DType::I16)?,
+            joint_io: *blob.joint_io(),
+            blind_ticks: 0,
+            blind_frames: false,
+        })
+    }
+
+    /// Feature map shape of `f_TD` (HWC).
+    pub fn td_shape(&self) -> MapShape {
+        MapShape {
+            h: self.feat,
+            w: self.feat,
+            c: self.cfg.d_td as usize,
+        }
+    }
+
+    /// Multiply-accumulates of one tick (convolutions, dense layers, LSTM
+    /// products, attention dot products, pooling).
+    pub fn macs(&self) -> usize {
+        let c = &self.cfg;
+        let hw = self.feat * self.feat;
+        let (d, nbu, ntd) = (c.d_td as usize, c.n_bu as usize, c.n_td as usize);
+        let dense = |l: &Dense| l.p.macs();
+        let mut m = self.trunk1.p.macs() + self.trunk2.p.macs() + self.td_head.p.macs();
+        m += dense(&self.query1) + dense(&self.query2);
+        m += ntd * hw * d; // TD scores
+        m += self.lstm_td.macs() + self.lstm_j.macs() + self.lstm_s.macs() + dense(&self.head_j);
+        if let Some(bu) = &self.bu {
+            m += bu.head.p.macs() + nbu * hw * d + bu.cell.macs();
+        }
+        let attn = |b: &AttnBlock, n_q: usize, n_k: usize| {
+            let d = b.mha.d;
+            n_q * d * d + 2 * n_k * d * d + 2 * n_q * n_k * d + n_q * d * d
+        };
+        let ffn = |f: &FfnBlock, n: usize| n * (dense(&f.w1) + dense(&f.w2));
+        match &self.fusion {
+            FusionPlan::None => {}
+            FusionPlan::Mlp(f) => m += dense(&f.w1) + dense(&f.w2),
+            FusionPlan::Transformer(t) => {
+                m += attn(&t.enc_sa, nbu, nbu) + ffn(&t.enc_ffn, nbu);
+                m += attn(&t.dec_sa, ntd, ntd) + attn(&t.dec_ca, ntd, nbu) + ffn(&t.dec_ffn, ntd);
+            }
+        }
+        m
+    }
+}
