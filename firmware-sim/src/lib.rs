@@ -1,23 +1,38 @@
 //! The a3rnn controller as firmware.
 //!
 //! This crate is the firmware's logic, `no_std` so the same code runs as a host
-//! process and on a Cortex-M7. Today it owns the boot path: find the model blob
-//! in the flash image, validate it once with the runtime's checked parser, and
-//! either come up ready or refuse with the reason. A refused blob is never
-//! half-run: the controller stays in [`Mode::Safe`] and holds a safe command.
+//! process and on a Cortex-M7:
+//! - [`flash`]: the flash image (boot header + model blob) and its checked parse;
+//! - boot (here): find the blob in the image, validate it once with the runtime's
+//!   checked parser, and either come up ready or refuse with the reason. A refused
+//!   blob is never half-run: the controller stays in [`Mode::Safe`];
+//! - [`link`]: the host ⇄ firmware frames (postcard + COBS, versioned, CRC'd);
+//! - [`safety`]: joint limits, per-tick change, watchdog (the one home of the values);
+//! - [`firmware`]: the control logic over the link, generic over a [`firmware::Policy`].
 #![no_std]
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+#[cfg(test)]
+extern crate std;
+
+pub mod firmware;
+pub mod flash;
+pub mod link;
+pub mod safety;
+
 use a3rnn_runtime::blob::{Blob, BlobError};
 use a3rnn_runtime::config::ModelConfig;
 use core::fmt;
+use flash::{FlashError, FlashImage};
 
 /// Why the firmware refused to come up.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum BootError {
     /// The flash partition holds no bytes at all (nothing was flashed).
     EmptyFlash,
+    /// The flash image's boot header or blob CRC is wrong.
+    Flash(FlashError),
     /// The blob in flash failed validation; the runtime says why.
     Blob(BlobError),
 }
@@ -26,6 +41,7 @@ impl fmt::Display for BootError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             BootError::EmptyFlash => write!(f, "flash is empty: flash a model blob first"),
+            BootError::Flash(e) => write!(f, "flash image refused at boot: {e}"),
             BootError::Blob(e) => write!(f, "model blob refused at boot: {e}"),
         }
     }
@@ -60,8 +76,16 @@ pub struct Controller<'flash> {
 }
 
 impl<'flash> Controller<'flash> {
-    /// Boot from a flash partition whose first byte is the blob's first byte.
-    /// Bytes after the blob (erased flash) are ignored.
+    /// Boot from a flash image ([`flash`]): boot header, blob CRC, then the
+    /// runtime's blob parser (format version, config against the compiled
+    /// capacities). `image` must start 16-byte aligned, as flash does.
+    pub fn boot_image(image: &'flash [u8]) -> Result<Controller<'flash>, BootError> {
+        let img = FlashImage::parse(image).map_err(BootError::Flash)?;
+        Controller::boot(img.blob())
+    }
+
+    /// Boot from bytes whose first byte is the blob's first byte (no boot
+    /// header). Bytes after the blob (erased flash) are ignored.
     pub fn boot(flash: &'flash [u8]) -> Result<Controller<'flash>, BootError> {
         if flash.is_empty() {
             return Err(BootError::EmptyFlash);
@@ -86,9 +110,17 @@ impl<'flash> Controller<'flash> {
     }
 }
 
-/// Boot, turning a refusal into [`Mode::Safe`] with its reason (never a panic).
+/// Boot a bare blob, turning a refusal into [`Mode::Safe`] with its reason (never a panic).
 pub fn boot_or_safe(flash: &[u8]) -> (Mode, Result<Controller<'_>, BootError>) {
     match Controller::boot(flash) {
+        Ok(c) => (Mode::Ready, Ok(c)),
+        Err(e) => (Mode::Safe, Err(e)),
+    }
+}
+
+/// Boot a flash image, turning a refusal into [`Mode::Safe`] with its reason.
+pub fn boot_image_or_safe(image: &[u8]) -> (Mode, Result<Controller<'_>, BootError>) {
+    match Controller::boot_image(image) {
         Ok(c) => (Mode::Ready, Ok(c)),
         Err(e) => (Mode::Safe, Err(e)),
     }

@@ -1,12 +1,36 @@
-//! Host process of the firmware: boot from a flash image file and print the
-//! boot log. Exit code 0 = ready, 2 = refused (the reason is printed).
-use a3rnn_firmware_sim::{boot_or_safe, Mode};
+//! Host process of the firmware: `firmware-sim FLASH_IMAGE` boots from the
+//! image file and then serves the link on stdin/stdout until stdin closes
+//! (exit 0). A refused image does not stop it: it serves in safe mode and
+//! answers every hello with the reason. The boot line goes to stderr.
+//!
+//! `firmware-sim --check FLASH_IMAGE` only boots and prints the boot line on
+//! stdout: exit 0 = ready, 2 = refused (the reason is printed).
+//!
+//! The tick cost is measured here, outside the control logic: a wall-clock
+//! meter (ns since start) the firmware reads around each policy call.
+use a3rnn_firmware_sim::firmware::{boot_firmware, CostMeter, Firmware, HoldPolicy, Policy};
+use a3rnn_firmware_sim::{boot_image_or_safe, Mode};
+use std::io::{Read, Write};
 use std::process::ExitCode;
+use std::time::Instant;
+
+struct WallMeter(Instant);
+
+impl CostMeter for WallMeter {
+    fn now(&mut self) -> u64 {
+        u64::try_from(self.0.elapsed().as_nanos()).unwrap_or(u64::MAX)
+    }
+}
 
 fn main() -> ExitCode {
-    let Some(path) = std::env::args().nth(1) else {
-        eprintln!("usage: firmware-sim FLASH_IMAGE");
-        return ExitCode::from(64);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let (check, path) = match args.as_slice() {
+        [p] if p != "--check" => (false, p.clone()),
+        [c, p] if c == "--check" => (true, p.clone()),
+        _ => {
+            eprintln!("usage: firmware-sim [--check] FLASH_IMAGE");
+            return ExitCode::from(64);
+        }
     };
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
@@ -19,23 +43,68 @@ fn main() -> ExitCode {
     let mut words = vec![0u128; bytes.len().div_ceil(16)];
     let flash: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
     flash[..bytes.len()].copy_from_slice(&bytes);
-    let (mode, boot) = boot_or_safe(&flash[..bytes.len()]);
-    match (mode, boot) {
-        (Mode::Ready, Ok(c)) => {
-            let r = c.report();
-            println!(
-                "boot: ready: blob {} bytes, crc {:08x}, {} tensors, variant {}",
-                r.blob_len,
-                r.crc,
-                r.tensors,
-                r.config.variant.name()
-            );
-            ExitCode::SUCCESS
+    let image = &flash[..bytes.len()];
+    if check {
+        return match boot_image_or_safe(image) {
+            (Mode::Ready, Ok(c)) => {
+                let r = c.report();
+                println!(
+                    "boot: ready: blob {} bytes, crc {:08x}, {} tensors, variant {}",
+                    r.blob_len,
+                    r.crc,
+                    r.tensors,
+                    r.config.variant.name()
+                );
+                ExitCode::SUCCESS
+            }
+            (_, Err(e)) => {
+                println!("boot: safe mode: {e}");
+                ExitCode::from(2)
+            }
+            (Mode::Safe, Ok(_)) => unreachable!("boot_image_or_safe pairs Safe with Err"),
+        };
+    }
+    // The policy the firmware runs: the one line to change when the
+    // fixed-point model step lands (it will borrow the blob from `_boot`).
+    let fw = boot_firmware(image, |_boot| HoldPolicy);
+    serve(fw)
+}
+
+fn serve<P: Policy>(mut fw: Firmware<P>) -> ExitCode {
+    match &fw.hello().boot {
+        a3rnn_firmware_sim::link::BootStatus::Ready {
+            blob_len, blob_crc, ..
+        } => eprintln!("firmware-sim: boot: ready: blob {blob_len} bytes, crc {blob_crc:08x}"),
+        a3rnn_firmware_sim::link::BootStatus::Safe { reason } => {
+            eprintln!("firmware-sim: boot: safe mode: {reason}")
         }
-        (_, Err(e)) => {
-            println!("boot: safe mode: {e}");
-            ExitCode::from(2)
+    }
+    let mut meter = WallMeter(Instant::now());
+    let mut stdin = std::io::stdin().lock();
+    let mut stdout = std::io::stdout().lock();
+    let mut buf = vec![0u8; 16 * 1024];
+    let mut write_failed = None;
+    loop {
+        let n = match stdin.read(&mut buf) {
+            Ok(0) => return ExitCode::SUCCESS,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                eprintln!("firmware-sim: reading the link: {e}");
+                return ExitCode::from(74);
+            }
+        };
+        fw.feed(&buf[..n], &mut meter, &mut |frame: &[u8]| {
+            if write_failed.is_none() {
+                if let Err(e) = stdout.write_all(frame).and_then(|_| stdout.flush()) {
+                    write_failed = Some(e);
+                }
+            }
+        });
+        if let Some(e) = write_failed.take() {
+            // The host is gone (broken pipe): nothing left to answer.
+            eprintln!("firmware-sim: writing the link: {e}");
+            return ExitCode::from(74);
         }
-        (Mode::Safe, Ok(_)) => unreachable!("boot_or_safe pairs Safe with Err"),
     }
 }

@@ -1,0 +1,831 @@
+//! The host ⇄ firmware link, version [`LINK_VERSION`]: typed messages,
+//! postcard-encoded, each in a checked envelope, COBS-framed on a byte stream.
+//!
+//! One frame on the wire is `0x00 · COBS(postcard(Envelope)) · 0x00`:
+//! - [`Envelope`] = `{ version: u16, tick: u32, payload: bytes, crc: u32 }`,
+//!   `payload` = postcard of a [`HostMsg`] (host → firmware) or a [`FwMsg`]
+//!   (firmware → host), `crc` = CRC-32/ISO-HDLC ([`a3rnn_runtime::blob::CRC`])
+//!   over `direction · version (LE) · tick (LE) · payload` ([`frame_crc`]).
+//!   The direction byte (`'H'` or `'F'`) is not sent: it only makes a frame sent
+//!   the wrong way fail its CRC. Because the CRC covers the header, a flipped
+//!   tick or version bit is caught like a flipped payload bit.
+//! - The leading `0x00` ends whatever garbage preceded the frame; empty frames
+//!   (two zeros in a row) are skipped, not counted. postcard's
+//!   [`CobsAccumulator`] does the receive side; [`postcard::to_slice_cobs`] the send side.
+//! - Every buffer is an array sized here at compile time: [`HOST_FRAME_MAX`]
+//!   (an observation: 64×64×3 image + 8 joints) and [`FW_FRAME_MAX`].
+//!
+//! Joint units (the controller's raw integers): arm joints in micro-radians,
+//! the gripper (index 7) in Q15 (0 open … [`GRIPPER_ONE`] = 32768 closed).
+//! Attention points are Q15 `(x, y)` in `[0, 1]²` (`a3rnn_runtime::coords`).
+//!
+//! [`FrameReader`] wraps the accumulator with what a firmware needs beyond it:
+//! an oversized frame is dropped up to its closing zero (postcard's accumulator
+//! would start a new frame in its middle), and each frame ends in exactly one
+//! [`Event`], so counters can be matched to what was sent.
+use a3rnn_runtime::blob::CRC;
+use a3rnn_runtime::config::{cap, N_DIMS};
+use bitflags::bitflags;
+use core::fmt;
+use postcard::accumulator::{CobsAccumulator, FeedResult};
+use serde::{Deserialize, Serialize};
+
+/// Link protocol version carried by every envelope.
+pub const LINK_VERSION: u16 = 1;
+/// Arm joints (micro-radians).
+pub const ARM_JOINTS: usize = 7;
+/// Joint-state width: 7 arm joints + the gripper.
+pub const JOINTS: usize = cap::JOINTS;
+/// Index of the gripper value in the joint state.
+pub const GRIPPER_DIM: usize = ARM_JOINTS;
+/// Q15 value of a fully closed gripper (1.0).
+pub const GRIPPER_ONE: i32 = 32768;
+/// Bytes of an observation's image: 64×64 RGB, row 0 = top.
+pub const IMAGE_BYTES: usize = cap::IMG * cap::IMG * cap::IMG_C;
+/// Most TD points a command carries.
+pub const MAX_TD: usize = cap::MAX_N_TD;
+/// Most BU points a command carries.
+pub const MAX_BU: usize = cap::MAX_N_BU;
+/// Longest safe-mode reason carried in a [`HelloReport`] (longer ones are cut).
+pub const REASON_LEN: usize = 200;
+
+const _: () = assert!(JOINTS == ARM_JOINTS + 1);
+
+/// Which way a frame travels (salts its CRC).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dir {
+    /// Host to firmware.
+    HostToFw,
+    /// Firmware to host.
+    FwToHost,
+}
+
+impl Dir {
+    fn byte(self) -> u8 {
+        match self {
+            Dir::HostToFw => b'H',
+            Dir::FwToHost => b'F',
+        }
+    }
+}
+
+/// The checked envelope around every message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Envelope<'a> {
+    /// [`LINK_VERSION`] of the sender.
+    pub version: u16,
+    /// Tick number: an observation's tick, the tick a command answers; 0 for
+    /// messages outside the tick sequence.
+    pub tick: u32,
+    /// postcard bytes of the message.
+    #[serde(borrow)]
+    pub payload: &'a [u8],
+    /// [`frame_crc`] of direction, version, tick and payload.
+    pub crc: u32,
+}
+
+/// CRC-32 of a frame: direction byte, version and tick (little-endian), payload.
+pub fn frame_crc(dir: Dir, version: u16, tick: u32, payload: &[u8]) -> u32 {
+    let mut d = CRC.digest();
+    d.update(&[dir.byte()]);
+    d.update(&version.to_le_bytes());
+    d.update(&tick.to_le_bytes());
+    d.update(payload);
+    d.finalize()
+}
+
+/// Host → firmware messages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum HostMsg<'a> {
+    /// Ask for the [`HelloReport`] (boot report or safe-mode reason).
+    Hello,
+    /// One tick's sensor frame; the tick is the envelope's.
+    Observation {
+        /// [`IMAGE_BYTES`] of RGB.
+        #[serde(borrow)]
+        image: &'a [u8],
+        /// 7 arm joints (µrad) + gripper (Q15).
+        joints: [i32; JOINTS],
+    },
+    /// Start a new episode: reset the policy state and the tick order.
+    Reset,
+    /// "No command arrived in time": the firmware answers with its current
+    /// (possibly held) command. Advances the watchdog by one slot.
+    Poll,
+}
+
+/// Firmware → host messages.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum FwMsg {
+    /// Answer to `Hello` and `Reset` (and to `Poll` before any command).
+    HelloReport(HelloReport),
+    /// Answer to an observation (and to `Poll` once a command exists).
+    Command(Command),
+}
+
+/// Who the firmware is and how it booted.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HelloReport {
+    /// The firmware's [`LINK_VERSION`].
+    pub link_version: u16,
+    /// Boot outcome.
+    pub boot: BootStatus,
+    /// Counters since boot.
+    pub faults: Faults,
+}
+
+/// What boot found.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum BootStatus {
+    /// Image and blob valid: the policy runs.
+    Ready {
+        /// Bytes of the blob.
+        blob_len: u32,
+        /// The blob's CRC-32.
+        blob_crc: u32,
+        /// Tensors in the blob's table.
+        tensors: u16,
+        /// The model the blob holds.
+        config: ConfigSummary,
+    },
+    /// Boot refused: every observation gets the safe command.
+    Safe {
+        /// Why (the boot error's sentence, cut at [`REASON_LEN`] bytes).
+        reason: heapless::String<REASON_LEN>,
+    },
+}
+
+/// The model configuration in a hello: variant code and dimensions in
+/// `ModelConfig::dims` order (`a3rnn_runtime::config::DIM_NAMES`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConfigSummary {
+    /// `config::Variant` code.
+    pub variant: u8,
+    /// The dimension fields.
+    pub dims: [u16; N_DIMS],
+}
+
+bitflags! {
+    /// Status flags of a [`Command`].
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+    pub struct Status: u16 {
+        /// Boot was refused; this is the safe command (observed joints).
+        const SAFE_MODE = 1 << 0;
+        /// No valid observation for `WATCHDOG_SLOTS` frame slots: holding the last command.
+        const WATCHDOG_HOLD = 1 << 1;
+        /// A target was clamped to the joint limits.
+        const CLAMPED_LIMIT = 1 << 2;
+        /// A target was clamped to the per-tick change.
+        const CLAMPED_RATE = 1 << 3;
+        /// Either clamp bit.
+        const CLAMPED = Self::CLAMPED_LIMIT.bits() | Self::CLAMPED_RATE.bits();
+        /// The policy saturated somewhere in this tick.
+        const SATURATED = 1 << 4;
+        /// Frames were rejected since the previous command.
+        const FRAMES_DROPPED = 1 << 5;
+        /// Answers a `Poll`: repeats (or holds) the last decision, no new tick ran.
+        const POLL_REPLY = 1 << 6;
+        /// First command since boot or `Reset`.
+        const FIRST = 1 << 7;
+    }
+}
+
+impl Serialize for Status {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.bits().serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Status {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Ok(Status::from_bits_retain(u16::deserialize(d)?))
+    }
+}
+
+/// Fault and event counters since boot (never reset by `Reset`), in every
+/// [`Command`] and [`HelloReport`]. Each received non-empty frame lands in
+/// exactly one of `accepted`, `crc`, `decode`, `oversize`, `version`,
+/// `malformed`, `duplicate`, `stale` (see [`Faults::frames`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Faults {
+    /// Valid frames acted on (observations, polls, hellos, resets).
+    pub accepted: u32,
+    /// Frames whose CRC did not match.
+    pub crc: u32,
+    /// Frames that were not valid COBS or whose envelope postcard could not read.
+    pub decode: u32,
+    /// Frames longer than [`HOST_FRAME_MAX`], dropped up to their closing zero.
+    pub oversize: u32,
+    /// Frames of another link version.
+    pub version: u32,
+    /// CRC right but the message is unreadable or wrong (image length, trailing bytes).
+    pub malformed: u32,
+    /// Observations whose tick equals the last accepted one.
+    pub duplicate: u32,
+    /// Observations whose tick is older than the last accepted one (stale, out of order).
+    pub stale: u32,
+    /// Valid `Poll`s (also in `accepted`).
+    pub polls: u32,
+    /// Times the watchdog tripped (entered the hold).
+    pub watchdog_trips: u32,
+    /// Commands sent with a clamp bit set.
+    pub clamped: u32,
+    /// Ticks in which the policy saturated.
+    pub saturated: u32,
+}
+
+impl Faults {
+    /// Frames dropped for any reason.
+    pub fn rejected(&self) -> u32 {
+        self.crc
+            .saturating_add(self.decode)
+            .saturating_add(self.oversize)
+            .saturating_add(self.version)
+            .saturating_add(self.malformed)
+            .saturating_add(self.duplicate)
+            .saturating_add(self.stale)
+    }
+
+    /// Every non-empty frame received.
+    pub fn frames(&self) -> u32 {
+        self.accepted.saturating_add(self.rejected())
+    }
+
+    /// Count one rejected frame.
+    pub fn count(&mut self, r: Reject) {
+        let c = match r {
+            Reject::Crc => &mut self.crc,
+            Reject::Decode => &mut self.decode,
+            Reject::Oversize => &mut self.oversize,
+            Reject::Version { .. } => &mut self.version,
+            Reject::Malformed => &mut self.malformed,
+            Reject::Duplicate => &mut self.duplicate,
+            Reject::Stale => &mut self.stale,
+        };
+        *c = c.saturating_add(1);
+    }
+}
+
+/// One tick's answer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Command {
+    /// Tick of the observation this decision answers.
+    pub tick: u32,
+    /// Absolute arm joint targets, µrad, within the joint limits and the per-tick change.
+    pub joint_targets: [i32; ARM_JOINTS],
+    /// Gripper command.
+    pub gripper_closed: bool,
+    /// TD attention points, Q15 `(x, y)`; the first `n_td` are meaningful.
+    pub td_points: [(i16, i16); MAX_TD],
+    /// Number of TD points.
+    pub n_td: u8,
+    /// BU attention points, Q15 `(x, y)`; the first `n_bu` are meaningful.
+    pub bu_points: [(i16, i16); MAX_BU],
+    /// Number of BU points.
+    pub n_bu: u8,
+    /// Status flags.
+    pub status: Status,
+    /// Counters since boot.
+    pub faults: Faults,
+    /// Saturation events the policy reported for this tick.
+    pub saturations: u32,
+    /// Cost of the policy call, measured around it by the caller's meter (host:
+    /// wall-clock ns, varies run to run; 0 when no policy ran). Not a decision:
+    /// replay compares everything else.
+    pub tick_cost: u64,
+}
+
+/// Why a frame was dropped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reject {
+    /// CRC mismatch.
+    Crc,
+    /// Not COBS, or the envelope does not decode.
+    Decode,
+    /// Longer than the receive buffer.
+    Oversize,
+    /// Another link version.
+    Version {
+        /// The version the frame carried.
+        found: u16,
+    },
+    /// CRC right, message unreadable or invalid.
+    Malformed,
+    /// Observation tick equal to the last accepted one.
+    Duplicate,
+    /// Observation tick older than the last accepted one.
+    Stale,
+}
+
+impl fmt::Display for Reject {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Reject::Crc => write!(f, "CRC mismatch"),
+            Reject::Decode => write!(f, "not a COBS/postcard envelope"),
+            Reject::Oversize => write!(f, "frame longer than the receive buffer"),
+            Reject::Version { found } => {
+                write!(f, "link version {found}, expected {LINK_VERSION}")
+            }
+            Reject::Malformed => write!(f, "message malformed"),
+            Reject::Duplicate => write!(f, "duplicate tick"),
+            Reject::Stale => write!(f, "stale or out-of-order tick"),
+        }
+    }
+}
+
+// ---- sizes, fixed at compile time ----
+
+const fn varint_max(bits: usize) -> usize {
+    bits.div_ceil(7)
+}
+
+const fn varint_len(v: usize) -> usize {
+    let mut n = 1;
+    let mut x = v >> 7;
+    while x > 0 {
+        n += 1;
+        x >>= 7;
+    }
+    n
+}
+
+/// Most postcard bytes of a [`HostMsg`]: an observation (variant, image
+/// length prefix and bytes, 8 zig-zag varint joints).
+pub const HOST_PAYLOAD_MAX: usize =
+    1 + varint_len(IMAGE_BYTES) + IMAGE_BYTES + JOINTS * varint_max(32);
+/// Bound on the postcard bytes of a [`FwMsg`] (tested against the largest one).
+pub const FW_PAYLOAD_MAX: usize = 512;
+
+/// Most postcard bytes of an envelope around `payload_max` bytes.
+pub const fn envelope_max(payload_max: usize) -> usize {
+    varint_max(16) + varint_max(32) + varint_len(payload_max) + payload_max + varint_max(32)
+}
+
+/// Most bytes of a frame on the wire: leading zero, COBS of the envelope, trailing zero.
+pub const fn frame_max(payload_max: usize) -> usize {
+    let n = envelope_max(payload_max);
+    1 + n + n.div_ceil(254) + 1 + 1
+}
+
+/// Longest host → firmware frame (an observation), bytes.
+pub const HOST_FRAME_MAX: usize = frame_max(HOST_PAYLOAD_MAX);
+/// Longest firmware → host frame, bytes.
+pub const FW_FRAME_MAX: usize = frame_max(FW_PAYLOAD_MAX);
+
+// ---- send ----
+
+/// Why a frame could not be encoded (a buffer too small: a bug, not input).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EncodeError;
+
+impl fmt::Display for EncodeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "link frame does not fit its buffer")
+    }
+}
+
+/// Encode `msg` as one frame into `out` (via `scratch` for the payload);
+/// returns the frame's bytes (`0x00 · COBS · 0x00`).
+pub fn encode<'o, M: Serialize>(
+    dir: Dir,
+    tick: u32,
+    msg: &M,
+    scratch: &mut [u8],
+    out: &'o mut [u8],
+) -> Result<&'o [u8], EncodeError> {
+    let payload = postcard::to_slice(msg, scratch).map_err(|_| EncodeError)?;
+    let env = Envelope {
+        version: LINK_VERSION,
+        tick,
+        payload,
+        crc: frame_crc(dir, LINK_VERSION, tick, payload),
+    };
+    let (first, rest) = out.split_first_mut().ok_or(EncodeError)?;
+    *first = 0;
+    let n = postcard::to_slice_cobs(&env, rest)
+        .map_err(|_| EncodeError)?
+        .len();
+    Ok(&out[..1 + n])
+}
+
+// ---- receive ----
+
+/// A frame whose envelope decoded with the right version and CRC.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Frame<'a> {
+    /// The envelope's tick.
+    pub tick: u32,
+    /// postcard bytes of the message (borrowed from the reader's buffer).
+    pub payload: &'a [u8],
+}
+
+/// What one closed frame turned out to be.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Event<'a> {
+    /// Envelope valid.
+    Frame(Frame<'a>),
+    /// Dropped, with why.
+    Rejected(Reject),
+}
+
+/// Receive side: COBS accumulation (postcard's [`CobsAccumulator`] of `N`
+/// bytes), envelope decode, version and CRC check. `N` must hold the longest
+/// frame of the direction read ([`HOST_FRAME_MAX`] or [`FW_FRAME_MAX`]).
+pub struct FrameReader<const N: usize> {
+    acc: CobsAccumulator<N>,
+    /// Bytes of the current frame were consumed (so a zero closes a frame).
+    in_frame: bool,
+    /// Inside an oversized frame: drop bytes up to its closing zero.
+    discarding: bool,
+    dir: Dir,
+}
+
+impl<const N: usize> FrameReader<N> {
+    /// A reader of frames travelling `dir`.
+    pub const fn new(dir: Dir) -> Self {
+        FrameReader {
+            acc: CobsAccumulator::new(),
+            in_frame: false,
+            discarding: false,
+            dir,
+        }
+    }
+
+    /// Consume bytes from `input` up to the end of the next frame (or all of
+    /// it). Returns the frame's event, if one closed, and the unconsumed rest.
+    /// Call again with the rest until it is empty. Never panics.
+    pub fn next<'s, 'i>(&'s mut self, input: &'i [u8]) -> (Option<Event<'s>>, &'i [u8]) {
+        if input.is_empty() {
+            return (None, input);
+        }
+        let zero = input.iter().position(|&b| b == 0);
+        if self.discarding {
+            return match zero {
+                None => (None, &[]),
+                Some(n) => {
+                    self.discarding = false;
+                    self.in_frame = false;
+                    (Some(Event::Rejected(Reject::Oversize)), &input[n + 1..])
+                }
+            };
+        }
+        if !self.in_frame && zero == Some(0) {
+            // An empty frame: a delimiter, nothing to report.
+            return (None, &input[1..]);
+        }
+        let dir = self.dir;
+        match self.acc.feed_ref::<Envelope<'s>>(input) {
+            FeedResult::Consumed => {
+                self.in_frame = true;
+                (None, &[])
+            }
+            FeedResult::OverFull(rest) => {
+                self.in_frame = false;
+                if zero.is_some() {
+                    // The whole frame, zero included, was too long; it is over.
+                    (Some(Event::Rejected(Reject::Oversize)), rest)
+                } else {
+                    // The frame goes on past this input: drop up to its zero.
+                    self.discarding = true;
+                    (None, &[])
+                }
+            }
+            FeedResult::DeserError(rest) => {
+                self.in_frame = false;
+                (Some(Event::Rejected(Reject::Decode)), rest)
+            }
+            FeedResult::Success { data, remaining } => {
+                self.in_frame = false;
+                let ev = if data.version != LINK_VERSION {
+                    Event::Rejected(Reject::Version {
+                        found: data.version,
+                    })
+                } else if frame_crc(dir, data.version, data.tick, data.payload) != data.crc {
+                    Event::Rejected(Reject::Crc)
+                } else {
+                    Event::Frame(Frame {
+                        tick: data.tick,
+                        payload: data.payload,
+                    })
+                };
+                (Some(ev), remaining)
+            }
+        }
+    }
+}
+
+/// Decode a host message from a valid frame's payload: the whole payload must
+/// be one message, and an observation's image exactly [`IMAGE_BYTES`].
+pub fn decode_host(payload: &[u8]) -> Result<HostMsg<'_>, Reject> {
+    let (msg, rest) =
+        postcard::take_from_bytes::<HostMsg<'_>>(payload).map_err(|_| Reject::Malformed)?;
+    if !rest.is_empty() {
+        return Err(Reject::Malformed);
+    }
+    if let HostMsg::Observation { image, .. } = msg {
+        if image.len() != IMAGE_BYTES {
+            return Err(Reject::Malformed);
+        }
+    }
+    Ok(msg)
+}
+
+/// Decode a firmware message from a valid frame's payload.
+pub fn decode_fw(payload: &[u8]) -> Result<FwMsg, Reject> {
+    let (msg, rest) = postcard::take_from_bytes::<FwMsg>(payload).map_err(|_| Reject::Malformed)?;
+    if !rest.is_empty() {
+        return Err(Reject::Malformed);
+    }
+    Ok(msg)
+}
+
+/// `s` cut to at most `N` bytes at a character boundary (for reasons).
+pub fn truncated<const N: usize>(s: &str) -> heapless::String<N> {
+    let mut end = s.len().min(N);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    let mut out = heapless::String::new();
+    // Cannot fail: `end <= N`.
+    let _ = out.push_str(&s[..end]);
+    out
+}
+
+/// A `core::fmt::Write` into a fixed buffer that keeps what fits and drops the
+/// rest, so a long `Display` never fails (for boot reasons).
+pub struct Truncating<const N: usize>(pub heapless::String<N>);
+
+impl<const N: usize> fmt::Write for Truncating<N> {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        let mut end = s.len().min(N - self.0.len());
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        // Cannot fail: `end` bytes fit.
+        let _ = self.0.push_str(&s[..end]);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    type HostReader = FrameReader<HOST_FRAME_MAX>;
+
+    fn obs_frame(tick: u32, fill: u8, out: &mut [u8; HOST_FRAME_MAX]) -> usize {
+        let image = [fill; IMAGE_BYTES];
+        let msg = HostMsg::Observation {
+            image: &image,
+            joints: [i32::MIN, i32::MAX, -1, 0, 1, 2, 3, GRIPPER_ONE],
+        };
+        let mut scratch = [0u8; HOST_PAYLOAD_MAX];
+        encode(Dir::HostToFw, tick, &msg, &mut scratch, out)
+            .unwrap()
+            .len()
+    }
+
+    /// Feed `bytes` in chunks of `chunk`; collect (tick, payload length) or rejects.
+    fn read_all(
+        r: &mut HostReader,
+        bytes: &[u8],
+        chunk: usize,
+    ) -> ([Option<Result<u32, Reject>>; 16], usize) {
+        let mut got = [None; 16];
+        let mut n = 0;
+        for part in bytes.chunks(chunk) {
+            let mut rest = part;
+            while !rest.is_empty() {
+                let (ev, r2) = r.next(rest);
+                rest = r2;
+                if let Some(ev) = ev {
+                    got[n] = Some(match ev {
+                        Event::Frame(f) => {
+                            assert!(decode_host(f.payload).is_ok());
+                            Ok(f.tick)
+                        }
+                        Event::Rejected(j) => Err(j),
+                    });
+                    n += 1;
+                }
+            }
+        }
+        (got, n)
+    }
+
+    #[test]
+    fn the_largest_observation_fits_the_compiled_frame_size() {
+        let mut out = [0u8; HOST_FRAME_MAX];
+        let n = obs_frame(u32::MAX, 0xAB, &mut out);
+        assert!(n <= HOST_FRAME_MAX);
+        // And an all-zero image (worst COBS case) too.
+        let n0 = obs_frame(u32::MAX, 0, &mut out);
+        assert!(n0 <= HOST_FRAME_MAX);
+    }
+
+    #[test]
+    fn frames_round_trip_whatever_the_chunking() {
+        let mut a = [0u8; HOST_FRAME_MAX];
+        let mut b = [0u8; HOST_FRAME_MAX];
+        let na = obs_frame(7, 1, &mut a);
+        let nb = obs_frame(8, 0, &mut b);
+        let mut stream = [0u8; 2 * HOST_FRAME_MAX];
+        stream[..na].copy_from_slice(&a[..na]);
+        stream[na..na + nb].copy_from_slice(&b[..nb]);
+        for chunk in [1, 3, 64, 4096, 2 * HOST_FRAME_MAX] {
+            let mut r = HostReader::new(Dir::HostToFw);
+            let (got, n) = read_all(&mut r, &stream[..na + nb], chunk);
+            assert_eq!(n, 2, "chunk {chunk}");
+            assert_eq!(got[0], Some(Ok(7)));
+            assert_eq!(got[1], Some(Ok(8)));
+        }
+    }
+
+    #[test]
+    fn a_flipped_bit_anywhere_in_a_frame_is_never_accepted() {
+        // A small frame so every bit can be tried.
+        let mut scratch = [0u8; 64];
+        let mut out = [0u8; 128];
+        let f = encode(Dir::HostToFw, 42, &HostMsg::Reset, &mut scratch, &mut out)
+            .unwrap()
+            .to_vec_free();
+        for byte in 0..f.len {
+            for bit in 0..8 {
+                let mut bad = f;
+                bad.buf[byte] ^= 1 << bit;
+                let mut r = HostReader::new(Dir::HostToFw);
+                let (got, n) = read_all(&mut r, &bad.buf[..bad.len], 1000);
+                // Flushing zero: a frame still open at the end is closed.
+                let mut r2 = r;
+                let (tail, m) = read_all(&mut r2, &[0], 1);
+                let all = got.iter().take(n).chain(tail.iter().take(m));
+                for g in all {
+                    // Only a flip of the closing delimiter (0x00 → 0x01, a
+                    // COBS code adding one zero after the envelope) leaves the
+                    // content intact; then accepting it is right.
+                    let intact = byte == f.len - 1 && *g == Some(Ok(42));
+                    assert!(
+                        !matches!(g, Some(Ok(_))) || intact,
+                        "flip {byte}.{bit} was accepted: {g:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_frame_sent_the_wrong_way_fails_its_crc() {
+        let mut scratch = [0u8; 64];
+        let mut out = [0u8; 128];
+        let f = encode(Dir::FwToHost, 1, &HostMsg::Hello, &mut scratch, &mut out).unwrap();
+        let mut r = HostReader::new(Dir::HostToFw);
+        let (got, n) = read_all(&mut r, f, 1000);
+        assert_eq!(n, 1);
+        assert_eq!(got[0], Some(Err(Reject::Crc)));
+    }
+
+    #[test]
+    fn oversized_frames_and_garbage_are_dropped_and_the_next_frame_reads() {
+        let mut r = HostReader::new(Dir::HostToFw);
+        // Garbage without a zero longer than the buffer, then a zero.
+        let junk = [0x55u8; HOST_FRAME_MAX + 100];
+        let mut out = [0u8; HOST_FRAME_MAX];
+        let n = obs_frame(3, 9, &mut out);
+        for chunk in [7, 5000, 40_000] {
+            let mut stream = [0u8; 2 * HOST_FRAME_MAX + 200];
+            stream[..junk.len()].copy_from_slice(&junk);
+            stream[junk.len()..junk.len() + n].copy_from_slice(&out[..n]);
+            let (got, k) = read_all(&mut r, &stream[..junk.len() + n], chunk);
+            assert_eq!(k, 2, "chunk {chunk}");
+            assert_eq!(got[0], Some(Err(Reject::Oversize)));
+            assert_eq!(got[1], Some(Ok(3)));
+        }
+        // Short garbage ended by the frame's leading zero: one decode error.
+        let mut stream = [0u8; HOST_FRAME_MAX + 3];
+        stream[..3].copy_from_slice(&[1, 2, 3]);
+        stream[3..3 + n].copy_from_slice(&out[..n]);
+        let (got, k) = read_all(&mut r, &stream[..3 + n], 100);
+        assert_eq!(k, 2);
+        assert_eq!(got[0], Some(Err(Reject::Decode)));
+        assert_eq!(got[1], Some(Ok(3)));
+    }
+
+    #[test]
+    fn trailing_bytes_or_a_short_image_are_malformed() {
+        let image = [0u8; 10];
+        let msg = HostMsg::Observation {
+            image: &image,
+            joints: [0; JOINTS],
+        };
+        let mut buf = [0u8; 100];
+        let p = postcard::to_slice(&msg, &mut buf).unwrap();
+        assert_eq!(decode_host(p), Err(Reject::Malformed));
+        let mut buf = [0u8; 8];
+        let p = postcard::to_slice(&HostMsg::Hello, &mut buf[..]).unwrap();
+        let n = p.len();
+        buf[n] = 0x01;
+        assert_eq!(decode_host(&buf[..n + 1]), Err(Reject::Malformed));
+    }
+
+    #[test]
+    fn the_largest_firmware_messages_fit_their_payload_bound() {
+        let f = u32::MAX;
+        let faults = Faults {
+            accepted: f,
+            crc: f,
+            decode: f,
+            oversize: f,
+            version: f,
+            malformed: f,
+            duplicate: f,
+            stale: f,
+            polls: f,
+            watchdog_trips: f,
+            clamped: f,
+            saturated: f,
+        };
+        let cmd = Command {
+            tick: u32::MAX,
+            joint_targets: [i32::MIN; ARM_JOINTS],
+            gripper_closed: true,
+            td_points: [(i16::MIN, i16::MIN); MAX_TD],
+            n_td: u8::MAX,
+            bu_points: [(i16::MIN, i16::MIN); MAX_BU],
+            n_bu: u8::MAX,
+            status: Status::all(),
+            faults,
+            saturations: u32::MAX,
+            tick_cost: u64::MAX,
+        };
+        let mut reason = heapless::String::<REASON_LEN>::new();
+        while reason.push('\u{7ff}').is_ok() {}
+        let hello_safe = HelloReport {
+            link_version: u16::MAX,
+            boot: BootStatus::Safe { reason },
+            faults,
+        };
+        let hello_ready = HelloReport {
+            link_version: u16::MAX,
+            boot: BootStatus::Ready {
+                blob_len: u32::MAX,
+                blob_crc: u32::MAX,
+                tensors: u16::MAX,
+                config: ConfigSummary {
+                    variant: u8::MAX,
+                    dims: [u16::MAX; N_DIMS],
+                },
+            },
+            faults,
+        };
+        let mut scratch = [0u8; FW_PAYLOAD_MAX];
+        let mut out = [0u8; FW_FRAME_MAX];
+        for m in [
+            FwMsg::Command(cmd),
+            FwMsg::HelloReport(hello_safe),
+            FwMsg::HelloReport(hello_ready),
+        ] {
+            let frame = encode(Dir::FwToHost, u32::MAX, &m, &mut scratch, &mut out).unwrap();
+            let mut r = FrameReader::<FW_FRAME_MAX>::new(Dir::FwToHost);
+            let (ev, _) = r.next(frame);
+            let (ev, _) = match ev {
+                None => r.next(&frame[1..]),
+                some => (some, &[][..]),
+            };
+            match ev {
+                Some(Event::Frame(f)) => assert_eq!(decode_fw(f.payload).unwrap(), m),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_long_reason_is_cut_at_a_character_boundary() {
+        use core::fmt::Write;
+        let mut w = Truncating::<5>(heapless::String::new());
+        let e = 'é';
+        write!(w, "ab{e}cdé").unwrap();
+        assert_eq!(w.0.as_str(), "abéc");
+    }
+
+    /// A copyable fixed buffer, so tests can flip bits in copies.
+    #[derive(Clone, Copy)]
+    struct Buf {
+        buf: [u8; 128],
+        len: usize,
+    }
+
+    trait ToBuf {
+        fn to_vec_free(&self) -> Buf;
+    }
+
+    impl ToBuf for [u8] {
+        fn to_vec_free(&self) -> Buf {
+            let mut b = Buf {
+                buf: [0; 128],
+                len: self.len(),
+            };
+            b.buf[..self.len()].copy_from_slice(self);
+            b
+        }
+    }
+}
