@@ -1,4 +1,4 @@
-//! Model blob writer (format v1): the `std` side of `a3rnn_runtime::blob`.
+//! Model blob writer (format v2): the `std` side of `a3rnn_runtime::blob`.
 //!
 //! The layout has one definition, the runtime's [`blob::write_into`]; this
 //! module only sizes the `Vec`, derives every shape from the config (so a
@@ -6,9 +6,9 @@
 //! wrote with the runtime's own [`Blob::parse`] before handing it out — a
 //! blob this returns is one the controller will accept.
 use a3rnn_runtime::blob::{
-    self, ActRepr, Blob, BlobError, BlobRepr, Data, Kind, Quant, TensorRepr, WriteError,
+    self, ActRepr, Blob, BlobError, BlobRepr, Data, JointIo, Kind, Quant, TensorRepr, WriteError,
 };
-use a3rnn_runtime::config::{JointBounds, ModelConfig};
+use a3rnn_runtime::config::{cap, JointBounds, ModelConfig};
 use a3rnn_runtime::params::Param;
 use std::path::Path;
 
@@ -65,6 +65,10 @@ pub struct BlobSpec {
     pub config: ModelConfig,
     /// Joint normalisation bounds from the training set.
     pub bounds: JointBounds,
+    /// Integer joint I/O maps (raw units ↔ Q14), entry `d` for dimension `d`;
+    /// normally [`JointIo::table_from_bounds`] of `bounds` and the
+    /// `PredJoints` scale.
+    pub joint_io: [JointIo; cap::JOINTS],
     /// Tensors, in the order their data are laid out.
     pub tensors: Vec<HostTensor>,
     /// Activation-point quantization.
@@ -97,7 +101,7 @@ pub enum BlobWriteError {
     Invalid(BlobError),
 }
 
-/// Lay `spec` out as a format v1 blob and check the runtime accepts it.
+/// Lay `spec` out as a format v2 blob and check the runtime accepts it.
 pub fn write_blob(spec: &BlobSpec) -> Result<Vec<u8>, BlobWriteError> {
     let mut reprs = Vec::with_capacity(spec.tensors.len());
     for t in &spec.tensors {
@@ -122,6 +126,7 @@ pub fn write_blob(spec: &BlobSpec) -> Result<Vec<u8>, BlobWriteError> {
     let repr = BlobRepr {
         config: spec.config,
         bounds: spec.bounds,
+        joint_io: spec.joint_io,
         tensors: &reprs,
         acts: &spec.acts,
     };
@@ -173,11 +178,11 @@ impl AlignedBlob {
 
 /// A deterministic blob spec with every tensor `config` uses, filled with
 /// pseudo-random values: i8 matrices, i16 recurrent matrices, i32 vectors and
-/// one per-channel requantization pair. For tests of the writer, `a3 inspect`
+/// one per-channel requantization pair, and the joint I/O table of its bounds
+/// for Q14 predictions. For tests of the writer, `a3 inspect`
 /// and the firmware's boot path; it is not a trained model.
 pub fn synthetic_spec(config: ModelConfig, seed: u64) -> BlobSpec {
     use a3rnn_runtime::blob::{Act, DType};
-    use a3rnn_runtime::config::cap;
     use a3rnn_runtime::fixed::Requant;
     use rand::{rngs::SmallRng, Rng, SeedableRng};
     let mut rng = SmallRng::seed_from_u64(seed);
@@ -229,9 +234,11 @@ pub fn synthetic_spec(config: ModelConfig, seed: u64) -> BlobSpec {
         bounds.min[j] = -2.0 + 0.125 * j as f32;
         bounds.max[j] = 1.5 + 0.25 * j as f32;
     }
+    let joint_io = JointIo::table_from_bounds(&bounds, 1.0 / 16384.0).expect("valid bounds");
     BlobSpec {
         config,
         bounds,
+        joint_io,
         tensors,
         acts: vec![
             ActRepr {
@@ -259,6 +266,7 @@ mod tests {
         let blob = a.parse().unwrap();
         assert_eq!(*blob.config(), spec.config);
         assert_eq!(*blob.bounds(), spec.bounds);
+        assert_eq!(*blob.joint_io(), spec.joint_io);
         assert_eq!(blob.total_len(), bytes.len());
         assert_eq!(blob.tensor_count(), spec.tensors.len());
         for (t, got) in spec.tensors.iter().zip(blob.tensors()) {
@@ -317,6 +325,14 @@ mod tests {
         match write_blob(&spec) {
             Err(BlobWriteError::Invalid(BlobError::MissingTensor { param, kind })) => {
                 assert_eq!((param, kind), (Param::HeadJW, Kind::Values));
+            }
+            other => panic!("{other:?}"),
+        }
+        let mut spec = synthetic_spec(ModelConfig::default(), 1);
+        spec.joint_io[6].out_rq.shift = 31;
+        match write_blob(&spec) {
+            Err(BlobWriteError::Invalid(BlobError::BadJointIo { dim, side, .. })) => {
+                assert_eq!((dim, side), (6, a3rnn_runtime::blob::JointIoSide::Output));
             }
             other => panic!("{other:?}"),
         }

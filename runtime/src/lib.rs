@@ -10,7 +10,8 @@
 //! - [`fixed`]: Q-formats, saturation, the one requantization rule.
 //! - [`kernels`]: one fixed-point kernel per file, each tested against f64.
 //! - [`reference`](mod@reference): the f32 path of the same kernels.
-//! - [`blob`]: model blob format v1: checked view over flash bytes.
+//! - [`units`]: raw joint units (micro-radians, Q15 gripper), Q14 normalised joints.
+//! - [`blob`]: model blob format v2: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
@@ -22,3 +23,4 @@ pub mod fixed;
 pub mod kernels;
 pub mod params;
 pub mod reference;
+pub mod units;

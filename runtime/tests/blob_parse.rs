@@ -1,9 +1,9 @@
-//! Model blob format v1: round trip, refusal of every corruption with its own
+//! Model blob format v2: round trip, refusal of every corruption with its own
 //! error, and `Blob::parse` never panicking on arbitrary bytes.
 use a3rnn_runtime::blob::layout::{self, entry as ent, hdr};
 use a3rnn_runtime::blob::{
-    encoded_len, write_into, Act, ActRepr, Blob, BlobError, BlobRepr, DType, Data, Kind, Quant,
-    QuantOwner, TensorRepr, CRC,
+    encoded_len, write_into, Act, ActRepr, Blob, BlobError, BlobRepr, DType, Data, JointIo,
+    JointIoSide, Kind, Quant, QuantOwner, TensorRepr, CRC,
 };
 
 use a3rnn_runtime::config::{cap, ConfigError, JointBounds, ModelConfig, Variant};
@@ -62,6 +62,7 @@ impl Owned {
 struct Fixture {
     cfg: ModelConfig,
     bounds: JointBounds,
+    joint_io: [JointIo; cap::JOINTS],
     tensors: Vec<(Param, Kind, Shape, Quant, Owned)>,
     acts: Vec<ActRepr>,
 }
@@ -164,9 +165,12 @@ impl Fixture {
             bounds.min[j] = -1.5 + j as f32 * 0.1;
             bounds.max[j] = 2.0 + j as f32 * 0.25;
         }
+        // Q14 predictions: one PredJoints step is 2^-14 of the range.
+        let joint_io = JointIo::table_from_bounds(&bounds, 1.0 / 16384.0).unwrap();
         Fixture {
             cfg,
             bounds,
+            joint_io,
             tensors,
             acts,
         }
@@ -187,6 +191,7 @@ impl Fixture {
         let repr = BlobRepr {
             config: self.cfg,
             bounds: self.bounds,
+            joint_io: self.joint_io,
             tensors: &reprs,
             acts: &self.acts,
         };
@@ -239,6 +244,12 @@ mod blob {
         let blob = b.parse().unwrap();
         assert_eq!(*blob.config(), f.cfg);
         assert_eq!(*blob.bounds(), f.bounds);
+        assert_eq!(*blob.joint_io(), f.joint_io);
+        assert_ne!(
+            f.joint_io[0],
+            JointIo::default(),
+            "the fixture's table is not trivial"
+        );
         assert_eq!(blob.total_len(), b.len);
         assert_eq!(blob.tensor_count(), f.tensors.len());
         assert_eq!(blob.act_count(), f.acts.len());
@@ -371,14 +382,137 @@ mod blob {
     #[test]
     fn other_format_version_is_refused() {
         let (_, b) = valid();
-        let m = patch(&b, hdr::VERSION, &2u16.to_le_bytes());
+        assert_eq!(layout::VERSION, 2);
+        let m = patch(&b, hdr::VERSION, &3u16.to_le_bytes());
         assert_eq!(
             m.parse().unwrap_err(),
             BlobError::UnsupportedVersion {
-                found: 2,
-                supported: 1
+                found: 3,
+                supported: 2
             }
         );
+    }
+
+    /// A genuine v1 layout (128-byte header, no joint I/O table, no tensors)
+    /// with a correct CRC: refused by version, with the way out in words.
+    #[test]
+    fn a_v1_blob_is_refused_with_a_rebuild_hint() {
+        let mut v1 = vec![0u8; 132];
+        v1[0..4].copy_from_slice(&layout::MAGIC);
+        v1[4..6].copy_from_slice(&1u16.to_le_bytes());
+        v1[8..12].copy_from_slice(&132u32.to_le_bytes());
+        v1[12..16].copy_from_slice(&128u32.to_le_bytes());
+        v1[22..46].copy_from_slice(&[
+            8, 0, 16, 0, 32, 0, 16, 0, 32, 0, 4, 0, 4, 0, 64, 0, 64, 0, 64, 0, 64, 0, 8, 0,
+        ]);
+        recrc(&mut v1);
+        let a = Aligned::from_bytes(&v1);
+        let e = a.parse().unwrap_err();
+        assert_eq!(
+            e,
+            BlobError::UnsupportedVersion {
+                found: 1,
+                supported: 2
+            }
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.contains("version 1")
+                && msg.contains("version 2")
+                && msg.contains("re-run `a3 quantize`"),
+            "{msg}"
+        );
+        // Also when it is the valid v2 blob relabelled as v1.
+        let (_, b) = valid();
+        let m = patch(&b, hdr::VERSION, &1u16.to_le_bytes());
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::UnsupportedVersion { found: 1, .. })
+        ));
+    }
+
+    #[test]
+    fn the_tensor_table_starts_after_the_joint_io_table() {
+        assert_eq!(layout::HEADER_LEN, 320);
+        assert_eq!(layout::joint_io::at(0), 128);
+        assert_eq!(layout::joint_io::at(cap::JOINTS), layout::HEADER_LEN);
+        let (f, b) = valid();
+        let blob = b.parse().unwrap();
+        let want = layout::align_up(
+            320 + 48 * f.tensors.len() + 20 * f.acts.len(),
+            layout::ALIGN,
+        );
+        assert_eq!(Some(blob.payload_offset()), want);
+        // The entry bytes are where the layout says.
+        let e = layout::joint_io::at(1);
+        let rd = |o: usize| i32::from_le_bytes(b.bytes()[e + o..e + o + 4].try_into().unwrap());
+        assert_eq!(rd(layout::joint_io::IN_OFFSET), f.joint_io[1].in_offset);
+        assert_eq!(rd(layout::joint_io::IN_MULT), f.joint_io[1].in_rq.mult);
+        assert_eq!(rd(layout::joint_io::OUT_OFFSET), f.joint_io[1].out_offset);
+        assert_eq!(rd(layout::joint_io::OUT_MULT), f.joint_io[1].out_rq.mult);
+        assert_eq!(
+            b.bytes()[e + layout::joint_io::IN_SHIFT] as i8,
+            f.joint_io[1].in_rq.shift
+        );
+        assert_eq!(
+            b.bytes()[e + layout::joint_io::OUT_SHIFT] as i8,
+            f.joint_io[1].out_rq.shift
+        );
+    }
+
+    #[test]
+    fn bad_joint_io_requant_is_refused_with_dimension_and_side() {
+        let (f, b) = valid();
+        let e = layout::joint_io::at(3);
+        let m = patch(&b, e + layout::joint_io::IN_MULT, &5i32.to_le_bytes());
+        let err = m.parse().unwrap_err();
+        assert_eq!(
+            err,
+            BlobError::BadJointIo {
+                dim: 3,
+                side: JointIoSide::Input,
+                mult: 5,
+                shift: f.joint_io[3].in_rq.shift
+            }
+        );
+        let msg = err.to_string();
+        assert!(
+            msg.contains("dimension 3") && msg.contains("input") && msg.contains("a3 quantize"),
+            "{msg}"
+        );
+        let e = layout::joint_io::at(7);
+        let m = patch(&b, e + layout::joint_io::OUT_SHIFT, &40i8.to_le_bytes());
+        let err = m.parse().unwrap_err();
+        assert_eq!(
+            err,
+            BlobError::BadJointIo {
+                dim: 7,
+                side: JointIoSide::Output,
+                mult: f.joint_io[7].out_rq.mult,
+                shift: 40
+            }
+        );
+        assert!(err.to_string().contains("output"), "{err}");
+        // A negative multiplier is invalid too.
+        let m = patch(
+            &b,
+            layout::joint_io::at(0) + layout::joint_io::OUT_MULT,
+            &(-(1i32 << 30)).to_le_bytes(),
+        );
+        assert!(matches!(
+            m.parse(),
+            Err(BlobError::BadJointIo {
+                dim: 0,
+                side: JointIoSide::Output,
+                ..
+            })
+        ));
+        // Zero requants (a zero-range dimension) are valid.
+        let mut z = Fixture::tiny(Variant::A3rnn, 1);
+        z.joint_io[4].in_rq = Requant { mult: 0, shift: 0 };
+        z.joint_io[4].out_rq = Requant { mult: 0, shift: 0 };
+        let zb = z.write();
+        assert_eq!(zb.parse().unwrap().joint_io()[4].in_rq.mult, 0);
     }
 
     #[test]
@@ -728,6 +862,12 @@ mod blob {
                 offset: hdr::RESERVED2 + 3
             }
         );
+        let at = layout::joint_io::at(5) + layout::joint_io::RESERVED + 5;
+        let m = patch(&b, at, &[0x80]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::ReservedNonZero { offset: at }
+        );
         let m = patch(&b, entry_at(2) + ent::RESERVED1, &[1]);
         assert_eq!(
             m.parse().unwrap_err(),
@@ -884,6 +1024,7 @@ mod blob {
         let repr = BlobRepr {
             config: f.cfg,
             bounds: f.bounds,
+            joint_io: f.joint_io,
             tensors: &reprs,
             acts: &f.acts,
         };
@@ -927,7 +1068,7 @@ mod blob {
             total in 0u32..5000,
         ) {
             let mut bytes = Vec::from(layout::MAGIC);
-            bytes.extend_from_slice(&1u16.to_le_bytes());
+            bytes.extend_from_slice(&layout::VERSION.to_le_bytes());
             bytes.extend_from_slice(&0u16.to_le_bytes());
             bytes.extend_from_slice(&total.to_le_bytes());
             bytes.extend_from_slice(&tail);

@@ -1,10 +1,11 @@
 //! `a3 inspect BLOB [--json]`: what a model blob holds — header, config,
-//! joint bounds, the tensor and activation tables, CRC — after validating it
+//! joint bounds, the joint I/O table, the tensor and activation tables, CRC — after validating it
 //! with the runtime's own parser, so a blob this prints is one the controller
 //! accepts, and a bad one is refused with the parser's reason.
 use crate::blob_writer::AlignedBlob;
 use a3rnn_runtime::blob::{layout, Blob, Data};
 use a3rnn_runtime::config::DIM_NAMES;
+use a3rnn_runtime::units::{raw_to_joint, ARM_JOINTS};
 use anyhow::Context;
 use serde_json::{json, Value};
 use std::fmt::Write as _;
@@ -49,6 +50,38 @@ fn dims(shape: &a3rnn_runtime::params::Shape) -> Vec<u32> {
 
 fn data_bytes(d: &Data<'_>) -> usize {
     d.byte_len()
+}
+
+/// The raw unit of joint dimension `dim` (see `a3rnn_runtime::units`).
+fn raw_unit(dim: usize) -> &'static str {
+    if dim < ARM_JOINTS {
+        "microrad"
+    } else {
+        "q15"
+    }
+}
+
+fn joint_io_json(blob: &Blob<'_>) -> Vec<Value> {
+    blob.joint_io()
+        .iter()
+        .enumerate()
+        .map(|(dim, io)| {
+            json!({
+                "dim": dim,
+                "raw_unit": raw_unit(dim),
+                "in_offset": io.in_offset,
+                "in_offset_real": raw_to_joint(dim, io.in_offset),
+                "in_mult": io.in_rq.mult,
+                "in_shift": io.in_rq.shift,
+                "in_scale": io.in_rq.to_f64(),
+                "out_offset": io.out_offset,
+                "out_offset_real": raw_to_joint(dim, io.out_offset),
+                "out_mult": io.out_rq.mult,
+                "out_shift": io.out_rq.shift,
+                "out_scale": io.out_rq.to_f64(),
+            })
+        })
+        .collect()
 }
 
 /// The blob as a JSON value (stable keys, for scripts and reports).
@@ -99,6 +132,7 @@ pub fn to_json(blob: &Blob<'_>) -> Value {
         },
         "config": blob.config(),
         "bounds": blob.bounds(),
+        "joint_io": joint_io_json(blob),
         "tensors": tensors,
         "acts": acts,
     })
@@ -125,6 +159,30 @@ pub fn to_text(blob: &Blob<'_>) -> String {
     let _ = writeln!(s, "joint bounds:");
     for j in 0..b.min.len() {
         let _ = writeln!(s, "  j{j}  min {:>10.5}  max {:>10.5}", b.min[j], b.max[j]);
+    }
+    let _ = writeln!(
+        s,
+        "joint I/O (raw: microrad for j0..j{}, Q15 gripper; model: Q14):",
+        ARM_JOINTS - 1
+    );
+    let _ = writeln!(
+        s,
+        "  {:<3} {:<8} {:>11} {:>10} {:>15} {:>11} {:>10} {:>15}",
+        "dim", "raw", "in_offset", "(real)", "in raw->Q14", "out_offset", "(real)", "out pred->raw"
+    );
+    for (dim, io) in blob.joint_io().iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "  j{:<2} {:<8} {:>11} {:>10.5} {:>15.6e} {:>11} {:>10.5} {:>15.6e}",
+            dim,
+            raw_unit(dim),
+            io.in_offset,
+            raw_to_joint(dim, io.in_offset),
+            io.in_rq.to_f64(),
+            io.out_offset,
+            raw_to_joint(dim, io.out_offset),
+            io.out_rq.to_f64()
+        );
     }
     let _ = writeln!(
         s,
@@ -196,6 +254,13 @@ mod tests {
             assert!(text.contains(t.param.name()), "{}", t.param.name());
         }
         assert!(text.contains("channel_shift") && text.contains("in.image"));
+        assert!(text.contains("joint I/O"), "{text}");
+        let io = blob.joint_io()[2];
+        assert!(
+            text.contains(&format!("{}", io.in_offset))
+                && text.contains(&format!("{:.6e}", io.out_rq.to_f64())),
+            "{text}"
+        );
     }
 
     #[test]
@@ -213,6 +278,21 @@ mod tests {
             assert_eq!(j["bytes"], t.data.byte_len());
             assert_eq!(j["shape"], json!(t.shape.dims()));
         }
+        let io = v["joint_io"].as_array().unwrap();
+        assert_eq!(io.len(), blob.joint_io().len());
+        for (j, (dim, e)) in io.iter().zip(blob.joint_io().iter().enumerate()) {
+            assert_eq!(j["dim"], dim);
+            assert_eq!(j["in_offset"], e.in_offset);
+            assert_eq!(j["out_offset"], e.out_offset);
+            assert_eq!(j["in_mult"], e.in_rq.mult);
+            assert_eq!(j["out_shift"], e.out_rq.shift);
+            // serde_json's default float parsing may be off by an ulp.
+            let close = |v: &Value, want: f64| (v.as_f64().unwrap() - want).abs() <= 1e-12 * want;
+            assert!(close(&j["in_scale"], e.in_rq.to_f64()), "{j}");
+            assert!(close(&j["out_scale"], e.out_rq.to_f64()), "{j}");
+        }
+        assert_eq!(io[7]["raw_unit"], "q15");
+        assert_eq!(io[0]["raw_unit"], "microrad");
     }
 
     #[test]

@@ -1,19 +1,30 @@
-//! Byte offsets of format v1: the one definition the parser, the writer,
+//! Byte offsets of format v2: the one definition the parser, the writer,
 //! `a3 inspect` and the corruption tests share. All integers little-endian;
 //! offsets of header fields are from the blob start, offsets of entry fields
-//! from the entry start. `ARCHITECTURE.md` ("Model blob, format v1") draws
+//! from the entry start. `ARCHITECTURE.md` ("Model blob, format v2") draws
 //! the same table.
+//!
+//! v2 = v1 plus the joint I/O table ([`joint_io`]) between the fixed header
+//! and the tensor table; v1 blobs are refused (re-run `a3 quantize`).
 
 /// `b"A3RB"`: A3RNN blob.
 pub const MAGIC: [u8; 4] = *b"A3RB";
 /// The only format version this runtime reads and writes.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 /// Every weight tensor starts at a multiple of this (from the blob start), and
 /// the blob buffer itself must start at such an address: i16/i32 weights are
 /// then read in place.
 pub const ALIGN: usize = 16;
-/// Bytes of the fixed header (magic … bounds, reserved tail).
-pub const HEADER_LEN: usize = 128;
+/// Bytes of the fixed part of the header (magic … bounds, reserved tail).
+pub const FIXED_HEADER_LEN: usize = 128;
+/// Bytes of one joint I/O table entry.
+pub const JOINT_IO_ENTRY_LEN: usize = 24;
+/// Entries of the joint I/O table: one per joint dimension.
+pub const JOINT_IO_ENTRIES: usize = crate::config::cap::JOINTS;
+/// Bytes of the whole header: the fixed part, then the joint I/O table at
+/// [`hdr::JOINT_IO`]. The tensor table starts here.
+pub const HEADER_LEN: usize = FIXED_HEADER_LEN + JOINT_IO_ENTRIES * JOINT_IO_ENTRY_LEN;
+const _: () = assert!(HEADER_LEN == 320 && HEADER_LEN % ALIGN == 0);
 /// Bytes of one tensor-table entry.
 pub const ENTRY_LEN: usize = 48;
 /// Bytes of one activation-table entry.
@@ -29,7 +40,7 @@ pub mod hdr {
     pub const MAGIC: usize = 0;
     /// `u16` format version.
     pub const VERSION: usize = 4;
-    /// `u16` flags; none defined in v1, must be 0.
+    /// `u16` flags; none defined in v2, must be 0.
     pub const FLAGS: usize = 6;
     /// `u32` total blob length including the CRC, a multiple of 4.
     pub const TOTAL_LEN: usize = 8;
@@ -58,8 +69,36 @@ pub mod hdr {
     pub const BOUNDS_MIN: usize = 56;
     /// `[f32; 8]` joint bounds maximum.
     pub const BOUNDS_MAX: usize = 88;
-    /// 8 reserved bytes, 0, up to [`super::HEADER_LEN`].
+    /// 8 reserved bytes, 0, up to [`super::FIXED_HEADER_LEN`].
     pub const RESERVED2: usize = 120;
+    /// The joint I/O table: [`super::JOINT_IO_ENTRIES`] entries of
+    /// [`super::JOINT_IO_ENTRY_LEN`] bytes (fields in [`super::joint_io`]),
+    /// entry `d` for joint dimension `d`.
+    pub const JOINT_IO: usize = super::FIXED_HEADER_LEN;
+}
+
+/// Joint I/O table entry fields (offset from the entry start); the meaning is
+/// [`crate::blob::JointIo`]'s.
+pub mod joint_io {
+    /// `i32` raw offset subtracted from a reading.
+    pub const IN_OFFSET: usize = 0;
+    /// `i32` input requantization multiplier (raw → Q14).
+    pub const IN_MULT: usize = 4;
+    /// `i32` raw offset added to a prediction.
+    pub const OUT_OFFSET: usize = 8;
+    /// `i32` output requantization multiplier (PredJoints → raw).
+    pub const OUT_MULT: usize = 12;
+    /// `i8` input requantization shift.
+    pub const IN_SHIFT: usize = 16;
+    /// `i8` output requantization shift.
+    pub const OUT_SHIFT: usize = 17;
+    /// 6 reserved bytes, 0, up to [`super::JOINT_IO_ENTRY_LEN`].
+    pub const RESERVED: usize = 18;
+
+    /// Offset of dimension `dim`'s entry from the blob start.
+    pub const fn at(dim: usize) -> usize {
+        super::hdr::JOINT_IO + dim * super::JOINT_IO_ENTRY_LEN
+    }
 }
 
 /// Tensor-table entry fields (offset from the entry start).

@@ -1,4 +1,4 @@
-//! The model blob, format v1: what the quantizer writes, `a3 flash` puts in
+//! The model blob, format v2: what the quantizer writes, `a3 flash` puts in
 //! flash, and the runtime reads its weights from — in place.
 //!
 //! The shape follows smoltcp: [`Blob::parse`] is the checked constructor. It
@@ -33,17 +33,26 @@
 //! channel requantization of that parameter (always both or neither). Each
 //! entry also carries per-tensor [`Quant`] parameters. Activation points
 //! ([`Act`]) have only quantization parameters, in a second table.
+//!
+//! # Joint I/O
+//! The header carries, per joint dimension, the integer maps between raw
+//! joint units ([`crate::units`]) and the model's Q14 normalised joints
+//! ([`JointIo`], [`Blob::joint_io`]), so the step converts readings and
+//! predictions without floats. The float [`JointBounds`] stay for reports
+//! and the f32 reference.
 
 #[cfg(target_endian = "big")]
 compile_error!(
-    "blob format v1 is little-endian and read in place; big-endian targets are not supported"
+    "the model blob format is little-endian and read in place; big-endian targets are not supported"
 );
 
 mod act;
+mod joint_io;
 pub mod layout;
 mod write;
 
 pub use act::{Act, N_ACTS};
+pub use joint_io::{JointIo, JointIoSide};
 pub use write::{encoded_len, write_into, ActRepr, BlobRepr, TensorRepr, WriteError};
 
 use crate::config::{cap, ConfigError, JointBounds, ModelConfig, Variant};
@@ -331,7 +340,7 @@ pub enum BlobError {
         /// The one this runtime reads.
         supported: u16,
     },
-    /// Flag bits that v1 does not define.
+    /// Flag bits that v2 does not define.
     UnknownFlags {
         /// The flags field.
         found: u16,
@@ -365,6 +374,18 @@ pub enum BlobError {
     },
     /// The config does not fit this runtime build.
     Config(ConfigError),
+    /// A joint I/O table entry's requantization is refused by
+    /// [`Requant::new_checked`].
+    BadJointIo {
+        /// Joint dimension (entry index).
+        dim: usize,
+        /// Which of its two maps.
+        side: JointIoSide,
+        /// Multiplier.
+        mult: i32,
+        /// Shift.
+        shift: i8,
+    },
     /// A joint bound is not finite, or `min > max`.
     BadBounds {
         /// Joint index.
@@ -600,9 +621,10 @@ impl fmt::Display for BlobError {
             ),
             UnsupportedVersion { found, supported } => write!(
                 f,
-                "blob format version {found} is not supported (this runtime reads version {supported}); {REBUILD} from the same source tree"
+                "blob format version {found} is not supported (this runtime reads only version {supported}); re-run `a3 quantize` from the same source tree to rebuild the blob{}",
+                if found < supported { " (older blobs lack the joint I/O table)" } else { "" }
             ),
-            UnknownFlags { found } => write!(f, "blob sets flags {found:#06x}, which format v1 does not define; {REBUILD}"),
+            UnknownFlags { found } => write!(f, "blob sets flags {found:#06x}, which format v2 does not define; {REBUILD}"),
             BadTotalLen { found } => write!(
                 f,
                 "blob header says total length {found}, which is below the {} byte minimum or not a multiple of 4; the file is corrupt",
@@ -626,6 +648,13 @@ impl fmt::Display for BlobError {
                 ConfigError::HeadSplit => write!(f, "model config `d_td` is not a multiple of `heads`; fix the config and retrain"),
                 ConfigError::Temperature => write!(f, "model config temperatures must be finite and positive; fix the config"),
             },
+            BadJointIo { dim, side, mult, shift } => write!(
+                f,
+                "joint I/O entry of dimension {dim} has an invalid {} requantization: mult {mult} shift {shift} (mult must be 0 or in [2^30, 2^31), shift in [{}, {}]); {REBUILD}",
+                side.name(),
+                Requant::MIN_SHIFT,
+                Requant::MAX_SHIFT
+            ),
             BadBounds { joint, min, max } => write!(
                 f,
                 "joint {joint} bounds [{min}, {max}] are not finite with min <= max; recompute them from the training set"
@@ -859,6 +888,7 @@ pub struct Blob<'a> {
     bytes: &'a [u8],
     config: ModelConfig,
     bounds: JointBounds,
+    joint_io: [JointIo; cap::JOINTS],
     tensor_count: u16,
     act_count: u16,
     /// Table entry of each `(param, kind)`, or [`NONE`].
@@ -868,7 +898,7 @@ pub struct Blob<'a> {
 }
 
 impl<'a> Blob<'a> {
-    /// Validate `bytes` as a format v1 blob (trailing bytes past `total_len`
+    /// Validate `bytes` as a format v2 blob (trailing bytes past `total_len`
     /// are ignored) and return the checked view. Never panics.
     pub fn parse(bytes: &'a [u8]) -> Result<Blob<'a>, BlobError> {
         let len = bytes.len();
@@ -918,10 +948,11 @@ impl<'a> Blob<'a> {
         }
         r.zeros(hdr::RESERVED0, 1)?;
         r.zeros(hdr::RESERVED1, 2)?;
-        r.zeros(hdr::RESERVED2, layout::HEADER_LEN - hdr::RESERVED2)?;
+        r.zeros(hdr::RESERVED2, layout::FIXED_HEADER_LEN - hdr::RESERVED2)?;
 
         let config = Self::parse_config(r)?;
         let bounds = Self::parse_bounds(r)?;
+        let joint_io = Self::parse_joint_io(r)?;
 
         let tensor_count = r.u16(hdr::TENSOR_COUNT)?;
         if tensor_count as usize > cap::MAX_TENSORS {
@@ -1092,6 +1123,7 @@ impl<'a> Blob<'a> {
             bytes,
             config,
             bounds,
+            joint_io,
             tensor_count,
             act_count,
             index,
@@ -1130,6 +1162,34 @@ impl<'a> Blob<'a> {
             b.max[j] = max;
         }
         Ok(b)
+    }
+
+    fn parse_joint_io(r: Rd<'_>) -> Result<[JointIo; cap::JOINTS], BlobError> {
+        use layout::joint_io as jio;
+        let mut t = [JointIo::default(); cap::JOINTS];
+        for (dim, io) in t.iter_mut().enumerate() {
+            let e = jio::at(dim);
+            let rq = |side, m, s| {
+                let (mult, shift) = (r.i32(e + m)?, r.i8(e + s)?);
+                Requant::new_checked(mult, shift).ok_or(BlobError::BadJointIo {
+                    dim,
+                    side,
+                    mult,
+                    shift,
+                })
+            };
+            *io = JointIo {
+                in_offset: r.i32(e + jio::IN_OFFSET)?,
+                in_rq: rq(JointIoSide::Input, jio::IN_MULT, jio::IN_SHIFT)?,
+                out_offset: r.i32(e + jio::OUT_OFFSET)?,
+                out_rq: rq(JointIoSide::Output, jio::OUT_MULT, jio::OUT_SHIFT)?,
+            };
+            r.zeros(
+                e + jio::RESERVED,
+                layout::JOINT_IO_ENTRY_LEN - jio::RESERVED,
+            )?;
+        }
+        Ok(t)
     }
 
     /// Every used parameter has its values; per-channel pairs are whole and
@@ -1211,6 +1271,12 @@ impl<'a> Blob<'a> {
     /// Joint normalisation bounds (finite, `min ≤ max`).
     pub fn bounds(&self) -> &JointBounds {
         &self.bounds
+    }
+
+    /// The joint I/O table: entry `d` maps raw joint dimension `d` to the
+    /// model's Q14 input and its prediction back (requants validated).
+    pub fn joint_io(&self) -> &[JointIo; cap::JOINTS] {
+        &self.joint_io
     }
 
     /// Number of tensor-table entries.

@@ -10,7 +10,7 @@
 //! [`Blob::parse`]: super::Blob::parse
 
 use super::layout::{self, entry as ent, hdr};
-use super::{Act, DType, Data, Kind, Quant, CRC};
+use super::{Act, DType, Data, JointIo, Kind, Quant, CRC};
 use crate::config::{cap, JointBounds, ModelConfig};
 use crate::params::{Param, Shape};
 use core::fmt;
@@ -46,8 +46,10 @@ pub struct ActRepr {
 pub struct BlobRepr<'d> {
     /// Model config.
     pub config: ModelConfig,
-    /// Joint normalisation bounds.
+    /// Joint normalisation bounds (informational for the fixed-point path).
     pub bounds: JointBounds,
+    /// The integer joint I/O maps, entry `d` for joint dimension `d`.
+    pub joint_io: [JointIo; cap::JOINTS],
     /// Tensors, in the order their data are laid out.
     pub tensors: &'d [TensorRepr<'d>],
     /// Activation points.
@@ -185,6 +187,16 @@ pub fn write_into(repr: &BlobRepr<'_>, out: &mut [u8]) -> Result<usize, WriteErr
     for j in 0..cap::JOINTS {
         w.put(hdr::BOUNDS_MIN + 4 * j, &repr.bounds.min[j].to_le_bytes())?;
         w.put(hdr::BOUNDS_MAX + 4 * j, &repr.bounds.max[j].to_le_bytes())?;
+    }
+    for (dim, io) in repr.joint_io.iter().enumerate() {
+        use layout::joint_io as jio;
+        let e = jio::at(dim);
+        w.put(e + jio::IN_OFFSET, &io.in_offset.to_le_bytes())?;
+        w.put(e + jio::IN_MULT, &io.in_rq.mult.to_le_bytes())?;
+        w.put(e + jio::OUT_OFFSET, &io.out_offset.to_le_bytes())?;
+        w.put(e + jio::OUT_MULT, &io.out_rq.mult.to_le_bytes())?;
+        w.put(e + jio::IN_SHIFT, &io.in_rq.shift.to_le_bytes())?;
+        w.put(e + jio::OUT_SHIFT, &io.out_rq.shift.to_le_bytes())?;
     }
 
     // Offsets first (the closure cannot borrow `w`), then the entries.

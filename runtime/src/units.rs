@@ -1,0 +1,88 @@
+//! Raw joint units: the one home of how joint readings and joint targets are
+//! represented as integers on the controller.
+//!
+//! The joint vector has [`cap::JOINTS`] = 8 dimensions:
+//!
+//! | dims | meaning | raw integer (`i32`) | raw per unit |
+//! |---|---|---|---|
+//! | `0..7` ([`ARM_JOINTS`]) | the 7 Panda arm joint angles | micro-radians | [`MICRORAD_PER_RAD`] = 10⁶ per rad |
+//! | `7` ([`GRIPPER_DIM`]) | gripper value, 0 open … 1 closed | Q15 | [`GRIPPER_ONE`] = 32768 per 1.0 |
+//!
+//! An `i32` in micro-radians spans ±2147 rad; Q15 gripper values span ±65536
+//! (1.0 = 32768 fits, unlike in `i16`).
+//!
+//! The model itself sees *normalised* joints, `(j − min) / (max − min)` with
+//! the blob's [`JointBounds`](crate::config::JointBounds), stored as Q14
+//! ([`JOINT_NORM_FRAC`]): real = `q / 2^14`, so an `i16` holds `[-2, 2)` — a
+//! held-out cube place can take the arm a little outside the training bounds.
+//! The integer maps raw ↔ Q14 are the blob's joint I/O table
+//! ([`crate::blob::JointIo`]); the fixed-point step uses only those.
+//!
+//! The helpers below use floats: they are for the host side (the plant
+//! bridge, the quantizer, tests). The per-tick step never calls them.
+
+use crate::config::cap;
+
+/// Number of arm joints (dimensions `0..ARM_JOINTS`, micro-radians).
+pub const ARM_JOINTS: usize = 7;
+/// The gripper's dimension (Q15, 0 open … 1 closed).
+pub const GRIPPER_DIM: usize = 7;
+/// Raw units (micro-radians) per radian of an arm joint.
+pub const MICRORAD_PER_RAD: f64 = 1e6;
+/// The raw value of a fully closed gripper (1.0 in Q15).
+pub const GRIPPER_ONE: i32 = 32768;
+/// Fractional bits of a normalised joint value (Q14: real = `q / 2^14`).
+pub const JOINT_NORM_FRAC: u32 = 14;
+/// Normalised 1.0 in Q14 (`1 << JOINT_NORM_FRAC`).
+pub const JOINT_NORM_ONE: i32 = 1 << JOINT_NORM_FRAC;
+
+const _: () = assert!(ARM_JOINTS + 1 == cap::JOINTS && GRIPPER_DIM == ARM_JOINTS);
+
+/// Raw units per real unit of dimension `dim`: [`MICRORAD_PER_RAD`] for the
+/// arm joints, [`GRIPPER_ONE`] for the gripper (and any dimension past it).
+pub fn raw_per_unit(dim: usize) -> f64 {
+    if dim < ARM_JOINTS {
+        MICRORAD_PER_RAD
+    } else {
+        GRIPPER_ONE as f64
+    }
+}
+
+/// A real joint value (rad, or gripper 0…1) as its raw integer: rounded half
+/// away from zero and saturated to `i32` (NaN gives 0). Host side.
+pub fn joint_to_raw(dim: usize, v: f32) -> i32 {
+    let x = v as f64 * raw_per_unit(dim);
+    // `as` truncates toward zero and saturates (NaN → 0): no libm needed.
+    (if x >= 0.0 { x + 0.5 } else { x - 0.5 }) as i32
+}
+
+/// A raw joint integer as its real value (rad, or gripper 0…1). Host side.
+pub fn raw_to_joint(dim: usize, raw: i32) -> f32 {
+    (raw as f64 / raw_per_unit(dim)) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn raw_units_round_trip_and_saturate() {
+        assert_eq!(joint_to_raw(0, 1.0), 1_000_000);
+        assert_eq!(joint_to_raw(6, -0.3), -300_000);
+        assert_eq!(joint_to_raw(GRIPPER_DIM, 1.0), GRIPPER_ONE);
+        assert_eq!(joint_to_raw(GRIPPER_DIM, 0.5), 16384);
+        assert_eq!(joint_to_raw(0, 1e30), i32::MAX);
+        assert_eq!(joint_to_raw(0, -1e30), i32::MIN);
+        assert_eq!(joint_to_raw(0, f32::NAN), 0);
+        // Half away from zero.
+        assert_eq!(joint_to_raw(GRIPPER_DIM, 1.5 / 32768.0), 2);
+        assert_eq!(joint_to_raw(GRIPPER_DIM, -1.5 / 32768.0), -2);
+        for dim in 0..cap::JOINTS {
+            for v in [-2.8973f32, -0.3, 0.0, 0.123_456, 0.4, 1.0, 2.8973] {
+                let back = raw_to_joint(dim, joint_to_raw(dim, v));
+                let tol = 0.5 / raw_per_unit(dim) as f32 + 1e-6;
+                assert!((back - v).abs() <= tol, "dim {dim} {v} -> {back}");
+            }
+        }
+    }
+}
