@@ -5,7 +5,7 @@
 //! closed loop and the demonstration, and the grip-site-to-cube distance.
 //!
 //! `cargo run --release -p a3rnn-host-tools --example closed_loop_trace -- CKPT DEMOS`
-use a3rnn_host_tools::cmd::eval::{run_episode, ClosedLoopPlant};
+use a3rnn_host_tools::control::{run_episode, ClosedLoopPlant, TrainablePolicy};
 use a3rnn_host_tools::dataset::Dataset;
 use a3rnn_host_tools::demo::STEPS_PER_TICK;
 use a3rnn_host_tools::plant::protocol::{Observation, ARM_JOINTS};
@@ -57,10 +57,9 @@ fn main() -> anyhow::Result<()> {
             .find(|e| e.place == pl)
             .context("place")?;
         let ticks = e.joints.len();
+        let mut policy = TrainablePolicy::new(&model, &params, bounds);
         let out = run_episode(
-            &model,
-            &params,
-            &bounds,
+            &mut policy,
             &mut rec,
             e.cube_xy,
             e.seed,

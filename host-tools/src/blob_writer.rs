@@ -69,6 +69,8 @@ pub struct BlobSpec {
     /// normally [`JointIo::table_from_bounds`] of `bounds` and the
     /// `PredJoints` scale.
     pub joint_io: [JointIo; cap::JOINTS],
+    /// Control-path recipe options (blind ticks, held first frame).
+    pub recipe: blob::Recipe,
     /// Tensors, in the order their data are laid out.
     pub tensors: Vec<HostTensor>,
     /// Activation-point quantization.
@@ -127,6 +129,7 @@ pub fn write_blob(spec: &BlobSpec) -> Result<Vec<u8>, BlobWriteError> {
         config: spec.config,
         bounds: spec.bounds,
         joint_io: spec.joint_io,
+        recipe: spec.recipe,
         tensors: &reprs,
         acts: &spec.acts,
     };
@@ -239,6 +242,7 @@ pub fn synthetic_spec(config: ModelConfig, seed: u64) -> BlobSpec {
         config,
         bounds,
         joint_io,
+        recipe: blob::Recipe::default(),
         tensors,
         acts: vec![
             ActRepr {

@@ -21,6 +21,8 @@ pub enum Command {
     Collect(crate::cmd::collect::CollectArgs),
     /// Train a variant on the demonstrations (checkpoint, losses.csv, plots, snapshots).
     Train(crate::cmd::train::TrainArgs),
+    /// Quantize a checkpoint into a fixed-point model blob, with a per-layer fidelity report.
+    Quantize(crate::cmd::quantize::QuantizeArgs),
     /// Run a checkpoint in closed loop in the simulator at trained and held-out cube places.
     Eval(crate::cmd::eval::EvalArgs),
 }
@@ -37,5 +39,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Collect(args) => crate::cmd::collect::run(&args),
         Command::Train(args) => crate::cmd::train::run(&args),
         Command::Eval(args) => crate::cmd::eval::run(&args),
+        Command::Quantize(args) => crate::cmd::quantize::run(&args),
     }
 }

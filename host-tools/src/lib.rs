@@ -9,7 +9,9 @@
 pub mod blob_writer;
 pub mod cli;
 pub mod cmd;
+pub mod control;
 pub mod dataset;
 pub mod demo;
 pub mod plant;
+pub mod quantize;
 pub mod train;

@@ -3,7 +3,7 @@
 //! model exactly what the dataset records (joints, smoothed gripper), and the
 //! commands it issues must lift the cube like the demonstration did.
 //! Needs the venv (`bash scripts/setup.sh`, which `scripts/test.sh` runs first).
-use a3rnn_host_tools::cmd::eval::run_episode;
+use a3rnn_host_tools::control::{run_episode, TrainablePolicy};
 use a3rnn_host_tools::demo::{self, DemoSpec};
 use a3rnn_host_tools::plant::{self, venv};
 use a3rnn_host_tools::train::api::{
@@ -72,10 +72,10 @@ fn eval_loop_feeds_the_recorded_inputs_and_an_oracle_lifts_the_cube() {
         },
         inputs: RefCell::new(Vec::new()),
     };
+    let params = ParamStore::default();
+    let mut policy = TrainablePolicy::new(&oracle, &params, oracle.bounds);
     let lifted = run_episode(
-        &oracle,
-        &ParamStore::default(),
-        &oracle.bounds,
+        &mut policy,
         &mut p,
         spec.cube_xy,
         spec.seed,

@@ -29,7 +29,8 @@ pub mod cap {
     /// Joint state width (7 Panda joints + gripper).
     pub const JOINTS: usize = 8;
     /// Largest number of tensors a blob may carry.
-    pub const MAX_TENSORS: usize = 96;
+    /// (A³RNN with per-row requantization of its 27 weights uses 120.)
+    pub const MAX_TENSORS: usize = 128;
 }
 
 /// The six model variants of the paper's Table II.

@@ -192,6 +192,7 @@ impl Fixture {
             config: self.cfg,
             bounds: self.bounds,
             joint_io: self.joint_io,
+            recipe: Default::default(),
             tensors: &reprs,
             acts: &self.acts,
         };
@@ -518,8 +519,18 @@ mod blob {
     #[test]
     fn undefined_flags_are_refused() {
         let (_, b) = valid();
+        let m = patch(&b, hdr::FLAGS, &2u16.to_le_bytes());
+        assert_eq!(m.parse().unwrap_err(), BlobError::UnknownFlags { found: 2 });
+    }
+
+    #[test]
+    fn recipe_round_trips_through_flags_and_blind_ticks() {
+        let (_, b) = valid();
+        assert_eq!(b.parse().unwrap().recipe(), Default::default());
         let m = patch(&b, hdr::FLAGS, &1u16.to_le_bytes());
-        assert_eq!(m.parse().unwrap_err(), BlobError::UnknownFlags { found: 1 });
+        let m = patch(&m, hdr::BLIND_TICKS, &40u16.to_le_bytes());
+        let r = m.parse().unwrap().recipe();
+        assert_eq!((r.blind_ticks, r.blind_frames), (40, true));
     }
 
     #[test]
@@ -900,7 +911,7 @@ mod blob {
         let mut small = Fixture::tiny(Variant::A3rnn, 1);
         small.tensors.truncate(1);
         let s = small.write();
-        // 96 entries claimed in a blob of a few hundred bytes.
+        // MAX_TENSORS entries claimed in a blob of a few hundred bytes.
         let m = patch(
             &s,
             hdr::TENSOR_COUNT,
@@ -1025,6 +1036,7 @@ mod blob {
             config: f.cfg,
             bounds: f.bounds,
             joint_io: f.joint_io,
+            recipe: Default::default(),
             tensors: &reprs,
             acts: &f.acts,
         };

@@ -11,13 +11,12 @@
 //! to the command implied by the predicted smoothed value ([`Gripper`]) → the
 //! plant holds the command for `STEPS_PER_TICK` control steps. An episode
 //! succeeds if the task's success flag (cube lifted) is up at any tick.
-use crate::demo::{smooth_gripper, GRIPPER_SMOOTH, STEPS_PER_TICK, TICKS};
-use crate::plant::protocol::{Observation, ARM_JOINTS};
-use crate::plant::{Plant, PlantError};
-use crate::train::api::{ParamStore, Trainable};
+use crate::blob_writer::AlignedBlob;
+pub use crate::control::{run_episode, Approach, ClosedLoopPlant, Gripper, Outcome};
+use crate::control::{FixedPolicy, Policy, TrainablePolicy};
+use crate::demo::{STEPS_PER_TICK, TICKS};
 use crate::train::checkpoint::Checkpoint;
 use crate::train::model::A3Model;
-use a3rnn_runtime::config::{cap, JointBounds};
 use anyhow::{ensure, Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -25,9 +24,14 @@ use std::path::PathBuf;
 /// Arguments of `a3 eval`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EvalArgs {
-    /// Checkpoint written by `a3 train`.
+    /// Checkpoint written by `a3 train` (its trained cube places and bounds;
+    /// its f32 model drives the loop unless `--blob` is given).
     #[arg(long)]
     pub checkpoint: PathBuf,
+    /// Drive the loop with this model blob's fixed-point step instead (the
+    /// blob `a3 quantize` made of the checkpoint).
+    #[arg(long)]
+    pub blob: Option<PathBuf>,
     /// Episodes at the trained cube places (cycled through the places).
     #[arg(long, default_value_t = 3)]
     pub episodes: usize,
@@ -46,70 +50,6 @@ pub struct EvalArgs {
     /// End with one JSON summary line on stdout.
     #[arg(long)]
     pub json: bool,
-}
-
-/// What the closed loop needs of a plant (the real one, or a fake in tests).
-pub trait ClosedLoopPlant {
-    /// Reset with the cube at `cube_xy`; rendered observation.
-    fn reset_at(&mut self, cube_xy: [f32; 2], seed: u64) -> Result<Observation>;
-    /// Hold targets + gripper for `repeat` control steps; rendered observation.
-    fn command(
-        &mut self,
-        targets: [f32; ARM_JOINTS],
-        gripper: f32,
-        repeat: u16,
-    ) -> Result<Observation>;
-}
-
-impl ClosedLoopPlant for Plant {
-    fn reset_at(&mut self, cube_xy: [f32; 2], seed: u64) -> Result<Observation> {
-        self.reset(cube_xy, 0.0, seed, true)
-            .map_err(|e: PlantError| anyhow::Error::new(e))
-    }
-    fn command(
-        &mut self,
-        targets: [f32; ARM_JOINTS],
-        gripper: f32,
-        repeat: u16,
-    ) -> Result<Observation> {
-        self.step(targets, gripper, repeat, true)
-            .map_err(|e: PlantError| anyhow::Error::new(e))
-    }
-}
-
-/// Gripper command with hysteresis: closes above 0.7, opens below 0.3.
-///
-/// The model predicts the next *recorded* gripper value, which is the issued
-/// command smoothed (`s ← s + k·(g − s)`, k = [`GRIPPER_SMOOTH`]). Its first
-/// step after a close is only k = 0.5, under the 0.7 threshold, so thresholding
-/// the prediction itself never closes in closed loop (the smoothed input stays
-/// 0 and the model keeps predicting 0.5). The thresholds therefore apply to the
-/// command that would produce the prediction: `g = s + (p − s)/k`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Gripper {
-    closed: bool,
-    smoothed: f32,
-}
-
-impl Gripper {
-    /// The smoothed gripper value the model is fed (as the dataset records it).
-    pub fn input(&self) -> f32 {
-        self.smoothed
-    }
-
-    /// Update from the predicted (de-normalised) gripper value; returns the
-    /// command, 1.0 closed, 0.0 open, and advances the smoothed input.
-    pub fn command(&mut self, predicted: f32) -> f32 {
-        let implied = self.smoothed + (predicted - self.smoothed) / GRIPPER_SMOOTH;
-        if implied > 0.7 {
-            self.closed = true;
-        } else if implied < 0.3 {
-            self.closed = false;
-        }
-        let g = if self.closed { 1.0 } else { 0.0 };
-        self.smoothed = smooth_gripper(self.smoothed, g);
-        g
-    }
 }
 
 /// Held-out places: the midpoints between neighbouring trained places, with the
@@ -147,110 +87,6 @@ pub struct EpisodeResult {
     pub approach: Approach,
 }
 
-/// How close an episode came to the cube: what tells a wrong place (the arm
-/// never got there) from a wrong grasp (it got there, closed, and missed).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-pub struct Approach {
-    /// Smallest distance from the grip site to the cube's centre, metres.
-    pub closest_m: f32,
-    /// First tick the gripper command was "closed".
-    pub closed_at: Option<usize>,
-    /// Highest rise of the cube above its start height, metres.
-    pub cube_rise_m: f32,
-}
-
-/// What one closed-loop episode did.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Outcome {
-    /// First tick at which the success flag was up.
-    pub lifted_at: Option<usize>,
-    /// How close it came.
-    pub approach: Approach,
-}
-
-impl Approach {
-    fn observe(&mut self, obs: &Observation, start_z: f32) {
-        let d = (0..3)
-            .map(|i| (obs.ee_pos[i] - obs.cube_pos[i]).powi(2))
-            .sum::<f32>()
-            .sqrt();
-        self.closest_m = self.closest_m.min(d);
-        self.cube_rise_m = self.cube_rise_m.max(obs.cube_pos[2] - start_z);
-    }
-}
-
-/// Run one episode: reset at `cube_xy`, then `ticks` model steps.
-#[allow(clippy::too_many_arguments)]
-pub fn run_episode<M: Trainable, P: ClosedLoopPlant>(
-    model: &M,
-    params: &ParamStore,
-    bounds: &JointBounds,
-    plant: &mut P,
-    cube_xy: [f32; 2],
-    seed: u64,
-    ticks: usize,
-    repeat: u16,
-) -> Result<Outcome> {
-    let mut obs = plant.reset_at(cube_xy, seed)?;
-    let start_z = obs.cube_pos[2];
-    let mut approach = Approach {
-        closest_m: f32::INFINITY,
-        ..Approach::default()
-    };
-    let mut state = model.zero_state();
-    let mut gripper = Gripper::default();
-    for t in 0..ticks {
-        approach.observe(&obs, start_z);
-        if obs.success {
-            return Ok(Outcome {
-                lifted_at: Some(t),
-                approach,
-            });
-        }
-        let img = obs
-            .image
-            .as_ref()
-            .context("the plant sent no image (render was requested)")?;
-        ensure!(
-            img.w as usize == cap::IMG && img.h as usize == cap::IMG,
-            "the plant renders {}×{}, the model takes {}×{}",
-            img.w,
-            img.h,
-            cap::IMG,
-            cap::IMG
-        );
-        let mut raw = [0.0f32; cap::JOINTS];
-        raw[..ARM_JOINTS].copy_from_slice(&obs.joints);
-        raw[ARM_JOINTS] = gripper.input();
-        let view = model.step(params, &mut state, &img.data, &bounds.normalize(&raw));
-        ensure!(
-            view.joints_next.len() == cap::JOINTS,
-            "the model predicted {} joint values, expected {}",
-            view.joints_next.len(),
-            cap::JOINTS
-        );
-        let mut pred = [0.0f32; cap::JOINTS];
-        pred.copy_from_slice(&view.joints_next);
-        let next = bounds.denormalize(&pred);
-        ensure!(
-            next.iter().all(|v| v.is_finite()),
-            "tick {t}: the model predicted non-finite joints {next:?}"
-        );
-        let mut targets = [0.0f32; ARM_JOINTS];
-        targets.copy_from_slice(&next[..ARM_JOINTS]);
-        let g = gripper.command(next[ARM_JOINTS]);
-        if g > 0.5 && approach.closed_at.is_none() {
-            approach.closed_at = Some(t);
-        }
-        obs = plant.command(targets, g, repeat)?;
-    }
-    approach.observe(&obs, start_z);
-    Ok(Outcome {
-        lifted_at: obs.success.then_some(ticks),
-        approach,
-    })
-}
-
 /// The report of `a3 eval`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct EvalReport {
@@ -279,9 +115,8 @@ fn rate(k: usize, n: usize) -> f64 {
 }
 
 /// Run the trained-place episodes, then the held-out ones.
-pub fn evaluate<M: Trainable, P: ClosedLoopPlant>(
-    model: &M,
-    params: &ParamStore,
+pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
+    policy: &mut Po,
     ckpt: &Checkpoint,
     plant: &mut P,
     args: &EvalArgs,
@@ -303,17 +138,8 @@ pub fn evaluate<M: Trainable, P: ClosedLoopPlant>(
     let mut per_episode = Vec::new();
     for (k, (cube_xy, held_out)) in plan.enumerate() {
         let seed = args.seed + k as u64;
-        let outcome = run_episode(
-            model,
-            params,
-            &ckpt.bounds,
-            plant,
-            cube_xy,
-            seed,
-            args.ticks,
-            args.repeat,
-        )
-        .with_context(|| format!("episode {k} (cube at {cube_xy:?})"))?;
+        let outcome = run_episode(policy, plant, cube_xy, seed, args.ticks, args.repeat)
+            .with_context(|| format!("episode {k} (cube at {cube_xy:?})"))?;
         let r = EpisodeResult {
             cube_xy,
             held_out,
@@ -363,8 +189,28 @@ pub fn print_report(r: &EvalReport, json: bool) -> Result<()> {
 pub fn run(args: &EvalArgs) -> Result<()> {
     let ckpt = Checkpoint::load(&args.checkpoint)?;
     let (model, params) = A3Model::from_checkpoint(&ckpt)?;
+    let blob = match &args.blob {
+        Some(p) => Some(AlignedBlob::read(p).with_context(|| format!("reading {}", p.display()))?),
+        None => None,
+    };
+    let mut f32_policy = TrainablePolicy::new(&model, &params, ckpt.bounds);
+    let parsed = match &blob {
+        Some(b) => Some(
+            b.parse()
+                .map_err(|e| anyhow::anyhow!("blob refused: {e}"))?,
+        ),
+        None => None,
+    };
+    let mut fixed = match &parsed {
+        Some(b) => Some(FixedPolicy::new(b)?),
+        None => None,
+    };
+    let policy: &mut dyn Policy = match fixed.as_mut() {
+        Some(f) => f,
+        None => &mut f32_policy,
+    };
     let mut plant = crate::plant::start()?;
-    let report = evaluate(&model, &params, &ckpt, &mut plant, args, |r| {
+    let report = evaluate(policy, &ckpt, &mut plant, args, |r| {
         if !args.json {
             println!(
                 "{} place ({:+.3}, {:+.3}) seed {}: {}",
@@ -395,8 +241,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::protocol::Image;
-    use crate::train::api::TickView;
+    use crate::plant::protocol::{Image, Observation};
+    use crate::train::api::{ParamStore, TickView, Trainable};
+    use a3rnn_runtime::config::JointBounds;
 
     #[test]
     fn gripper_thresholds_the_command_implied_by_the_smoothed_prediction() {
@@ -512,17 +359,9 @@ mod tests {
             commands: Vec::new(),
         };
         let model = Ramp::default();
-        let lifted = run_episode(
-            &model,
-            &ParamStore::default(),
-            &bounds,
-            &mut plant,
-            [0.0, 0.0],
-            1,
-            20,
-            5,
-        )
-        .unwrap();
+        let params = ParamStore::default();
+        let mut policy = TrainablePolicy::new(&model, &params, bounds);
+        let lifted = run_episode(&mut policy, &mut plant, [0.0, 0.0], 1, 20, 5).unwrap();
         assert_eq!(lifted.approach.closed_at, Some(0));
         let lifted = lifted.lifted_at;
         // Joint 0 (range 2): normalised 0.5 → 0.75 is 0.5 rad, then 1.0 rad; the

@@ -2,4 +2,5 @@
 pub mod collect;
 pub mod eval;
 pub mod inspect;
+pub mod quantize;
 pub mod train;

@@ -11,6 +11,10 @@
 pub const MAGIC: [u8; 4] = *b"A3RB";
 /// The only format version this runtime reads and writes.
 pub const VERSION: u16 = 2;
+/// Header flag: hold the episode's first frame during the blind ticks.
+pub const FLAG_HOLD_FIRST_FRAME: u16 = 1 << 0;
+/// Every header flag format v2 defines.
+pub const KNOWN_FLAGS: u16 = FLAG_HOLD_FIRST_FRAME;
 /// Every weight tensor starts at a multiple of this (from the blob start), and
 /// the blob buffer itself must start at such an address: i16/i32 weights are
 /// then read in place.
@@ -40,7 +44,7 @@ pub mod hdr {
     pub const MAGIC: usize = 0;
     /// `u16` format version.
     pub const VERSION: usize = 4;
-    /// `u16` flags; none defined in v2, must be 0.
+    /// `u16` flags: [`super::FLAG_HOLD_FIRST_FRAME`]; other bits must be 0.
     pub const FLAGS: usize = 6;
     /// `u32` total blob length including the CRC, a multiple of 4.
     pub const TOTAL_LEN: usize = 8;
@@ -63,8 +67,9 @@ pub mod hdr {
     pub const TAU_BU: usize = 46;
     /// `f32` τ_TD (informational).
     pub const TAU_TD: usize = 50;
-    /// `u16` reserved, 0.
-    pub const RESERVED1: usize = 54;
+    /// `u16` blind ticks of the recipe: episode ticks `1..blind_ticks` feed
+    /// back the model's own joint prediction (0 = off).
+    pub const BLIND_TICKS: usize = 54;
     /// `[f32; 8]` joint bounds minimum.
     pub const BOUNDS_MIN: usize = 56;
     /// `[f32; 8]` joint bounds maximum.

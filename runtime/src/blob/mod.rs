@@ -41,6 +41,18 @@
 //! predictions without floats. The float [`JointBounds`] stay for reports
 //! and the f32 reference.
 
+/// The training-recipe options that change the control path, stored so the
+/// step runs the checkpoint exactly as `a3 eval` runs it (header field
+/// `blind_ticks` and flag [`layout::FLAG_HOLD_FIRST_FRAME`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Recipe {
+    /// Episode ticks `1..blind_ticks` feed LSTM_J the model's own previous
+    /// joint prediction instead of the measured joints (0 = off).
+    pub blind_ticks: u16,
+    /// During the blind ticks, show the episode's first frame again.
+    pub blind_frames: bool,
+}
+
 #[cfg(target_endian = "big")]
 compile_error!(
     "the model blob format is little-endian and read in place; big-endian targets are not supported"
@@ -889,6 +901,7 @@ pub struct Blob<'a> {
     config: ModelConfig,
     bounds: JointBounds,
     joint_io: [JointIo; cap::JOINTS],
+    recipe: Recipe,
     tensor_count: u16,
     act_count: u16,
     /// Table entry of each `(param, kind)`, or [`NONE`].
@@ -922,7 +935,7 @@ impl<'a> Blob<'a> {
             });
         }
         let flags = r.u16(hdr::FLAGS)?;
-        if flags != 0 {
+        if flags & !layout::KNOWN_FLAGS != 0 {
             return Err(BlobError::UnknownFlags { found: flags });
         }
         let total_len = r.u32(hdr::TOTAL_LEN)?;
@@ -947,7 +960,10 @@ impl<'a> Blob<'a> {
             return Err(BlobError::MisalignedBuffer { addr_mod });
         }
         r.zeros(hdr::RESERVED0, 1)?;
-        r.zeros(hdr::RESERVED1, 2)?;
+        let recipe = Recipe {
+            blind_ticks: r.u16(hdr::BLIND_TICKS)?,
+            blind_frames: flags & layout::FLAG_HOLD_FIRST_FRAME != 0,
+        };
         r.zeros(hdr::RESERVED2, layout::FIXED_HEADER_LEN - hdr::RESERVED2)?;
 
         let config = Self::parse_config(r)?;
@@ -1124,6 +1140,7 @@ impl<'a> Blob<'a> {
             config,
             bounds,
             joint_io,
+            recipe,
             tensor_count,
             act_count,
             index,
@@ -1271,6 +1288,11 @@ impl<'a> Blob<'a> {
     /// Joint normalisation bounds (finite, `min ≤ max`).
     pub fn bounds(&self) -> &JointBounds {
         &self.bounds
+    }
+
+    /// The control-path recipe options (blind ticks, held first frame).
+    pub fn recipe(&self) -> Recipe {
+        self.recipe
     }
 
     /// The joint I/O table: entry `d` maps raw joint dimension `d` to the

@@ -50,6 +50,8 @@ pub struct BlobRepr<'d> {
     pub bounds: JointBounds,
     /// The integer joint I/O maps, entry `d` for joint dimension `d`.
     pub joint_io: [JointIo; cap::JOINTS],
+    /// Control-path recipe options.
+    pub recipe: super::Recipe,
     /// Tensors, in the order their data are laid out.
     pub tensors: &'d [TensorRepr<'d>],
     /// Activation points.
@@ -172,6 +174,13 @@ pub fn write_into(repr: &BlobRepr<'_>, out: &mut [u8]) -> Result<usize, WriteErr
 
     w.put(hdr::MAGIC, &layout::MAGIC)?;
     w.put(hdr::VERSION, &layout::VERSION.to_le_bytes())?;
+    let flags = if repr.recipe.blind_frames {
+        layout::FLAG_HOLD_FIRST_FRAME
+    } else {
+        0
+    };
+    w.put(hdr::FLAGS, &flags.to_le_bytes())?;
+    w.put(hdr::BLIND_TICKS, &repr.recipe.blind_ticks.to_le_bytes())?;
     w.put(hdr::TOTAL_LEN, &(total as u32).to_le_bytes())?;
     w.put(hdr::PAYLOAD_OFFSET, &(payload as u32).to_le_bytes())?;
     w.put(hdr::TENSOR_COUNT, &(nt as u16).to_le_bytes())?;

@@ -668,8 +668,8 @@ impl<'a> Plan<'a> {
             head_j,
             feedback_rq: r.act_rq(Act::PredJoints, DType::I16)?,
             joint_io: *blob.joint_io(),
-            blind_ticks: 0,
-            blind_frames: false,
+            blind_ticks: blob.recipe().blind_ticks,
+            blind_frames: blob.recipe().blind_frames,
         })
     }
 
