@@ -12,6 +12,7 @@ pub mod cmd;
 pub mod control;
 pub mod dataset;
 pub mod demo;
+pub mod fsutil;
 pub mod plant;
 pub mod quantize;
 pub mod train;

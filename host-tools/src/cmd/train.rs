@@ -5,7 +5,7 @@ use crate::train::adam::AdamConfig;
 use crate::train::api::{TrainConfig, Trainable};
 use crate::train::model::A3Model;
 use crate::train::snapshot::SnapshotPlan;
-use crate::train::trainer::{train, TrainOptions, TrainSummary};
+use crate::train::trainer::{is_run_folder, train, TrainOptions, TrainSummary};
 use a3rnn_runtime::config::{ModelConfig, Variant};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -25,9 +25,15 @@ pub struct TrainArgs {
     /// Seed of initialisation, shuffle and input noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Run folder (created): checkpoint, losses.csv, plots, snapshots.
+    /// Run folder (created): checkpoint, losses.csv, plots, snapshots. A folder
+    /// that already holds a run is refused unless --resume continues it or
+    /// --force starts over in it.
     #[arg(long)]
     pub out: PathBuf,
+    /// Start a new run in an --out folder that already holds one (its files
+    /// are replaced as the new run writes them).
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// Sequences per mini-batch.
     #[arg(long, default_value_t = 5)]
     pub batch: usize,
@@ -89,7 +95,8 @@ pub struct TrainArgs {
     /// Write the checkpoint every N epochs (always at the end too); 0 = end only.
     #[arg(long, default_value_t = 50)]
     pub ckpt_every: u64,
-    /// Continue from this checkpoint (same --seed, --batch, variant and recipe).
+    /// Continue from this checkpoint: every recipe flag, --lr, --seed and
+    /// --batch must be the checkpoint's (each difference is named).
     #[arg(long, conflicts_with = "init_from")]
     pub resume: Option<PathBuf>,
     /// Start from this checkpoint's parameter values with this run's recipe
@@ -123,7 +130,8 @@ pub fn parse_variant(s: &str) -> Result<Variant, String> {
 }
 
 impl TrainArgs {
-    /// The model and loss recipe these flags ask for.
+    /// The model and loss recipe these flags ask for, checked
+    /// ([`TrainConfig::check`]: every number finite and in range, the flag named).
     pub fn train_config(&self) -> Result<TrainConfig> {
         let base = ModelConfig::default();
         let model = ModelConfig {
@@ -132,9 +140,6 @@ impl TrainArgs {
             tau_bu: self.tau_bu.unwrap_or(base.tau_bu),
             ..base
         };
-        model
-            .validate()
-            .map_err(|e| anyhow::anyhow!("model config: {e:?}"))?;
         if let Some(w) = self.tau_td_warm {
             anyhow::ensure!(
                 w.is_finite() && w > 0.0,
@@ -145,7 +150,7 @@ impl TrainArgs {
                 "--tau-td-warm-epochs must be at least 1 for the schedule to run"
             );
         }
-        Ok(TrainConfig {
+        let cfg = TrainConfig {
             model,
             losses: self.variant.losses(),
             alpha: self.alpha,
@@ -159,7 +164,38 @@ impl TrainArgs {
             joint_only_epochs: self.joint_only_epochs,
             tau_td_warm: self.tau_td_warm.unwrap_or(0.0),
             tau_td_warm_epochs: self.tau_td_warm_epochs.unwrap_or(0),
-        })
+        };
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    /// Every flag that can be checked without the data, before anything is
+    /// read or written: the recipe ([`TrainArgs::train_config`]), `--lr` in
+    /// (0, 1], `--batch` and `--threads` ≥ 1, and `--out` not an existing run
+    /// folder unless `--resume` or `--force`. (The data-dependent ones,
+    /// `--snapshot-episode`, `--snapshot-frames`, `--blind-ticks` against the
+    /// episode length, are checked by the trainer before it writes anything.)
+    pub fn check(&self) -> Result<TrainConfig> {
+        let cfg = self.train_config()?;
+        anyhow::ensure!(
+            self.lr.is_finite() && self.lr > 0.0 && self.lr <= 1.0,
+            "--lr {}: a learning rate must be a number in (0, 1]",
+            self.lr
+        );
+        anyhow::ensure!(self.batch >= 1, "--batch must be at least 1");
+        anyhow::ensure!(
+            self.threads != Some(0),
+            "--threads must be at least 1 (leave it out for all cores)"
+        );
+        if self.resume.is_none() && !self.force && is_run_folder(&self.out) {
+            anyhow::bail!(
+                "{} already holds a run (a checkpoint or losses.csv): pass --resume {} to \
+                 continue it, --force to start over in it, or another --out",
+                self.out.display(),
+                self.out.join(crate::train::trainer::CKPT_NAME).display()
+            );
+        }
+        Ok(cfg)
     }
 
     /// How to drive the run, given the dataset (for the snapshot frames).
@@ -194,6 +230,7 @@ impl TrainArgs {
             resume: self.resume.clone(),
             init_from: self.init_from.clone(),
             progress: !self.json,
+            force: self.force,
         }
     }
 }
@@ -204,7 +241,7 @@ pub fn run_with<M: Trainable + Sync>(
     args: &TrainArgs,
     data: &Dataset,
 ) -> Result<TrainSummary> {
-    let cfg = args.train_config()?;
+    let cfg = args.check()?;
     let opts = args.options(data);
     let out = train(model, data, &cfg, &opts)?;
     let s = out.summary;
@@ -236,8 +273,8 @@ pub fn load_data(args: &TrainArgs) -> Result<Dataset> {
 
 /// `a3 train`: load the demonstrations, build the variant's model, train.
 pub fn run(args: &TrainArgs) -> Result<()> {
+    let cfg = args.check()?;
     let data = load_data(args)?;
-    let cfg = args.train_config()?;
     let mut model = A3Model::new(cfg.model, cfg.learn_tau_td);
     model.threads = args.options(&data).threads;
     model.blind_ticks = cfg.blind_ticks;
@@ -257,6 +294,10 @@ mod tests {
     }
 
     fn parse(extra: &[&str]) -> Result<TrainArgs, clap::Error> {
+        if extra.contains(&"--out") {
+            let base = ["a3", "--data", "d.mcap", "--epochs", "7"];
+            return Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.args);
+        }
         let base = ["a3", "--data", "d.mcap", "--epochs", "7", "--out", "runs/x"];
         Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.args)
     }
@@ -343,6 +384,62 @@ mod tests {
             err.contains("a3rnn, a2rnn") || err.contains("a2rnn, v1"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn every_bad_numeric_flag_is_refused_by_name_before_any_file_is_touched() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("run");
+        let cases: &[(&[&str], &str)] = &[
+            (&["--image-noise", "nan"], "--image-noise NaN"),
+            (&["--image-noise", "2"], "--image-noise 2"),
+            (&["--heatmap-sigma2", "inf"], "--heatmap-sigma2 inf"),
+            (&["--heatmap-sigma2", "0"], "--heatmap-sigma2 0"),
+            (&["--lr", "1e39"], "--lr inf"),
+            (&["--lr=-1"], "--lr -1"),
+            (&["--lr", "0"], "--lr 0"),
+            (&["--alpha=-0.5"], "--alpha -0.5"),
+            (&["--beta", "NaN"], "--beta NaN"),
+            (&["--joint-noise", "inf"], "--joint-noise inf"),
+            (&["--tau-td", "nan"], "--tau-td NaN"),
+            (&["--tau-bu", "1e39"], "--tau-bu inf"),
+            (
+                &["--tau-td-warm", "inf", "--tau-td-warm-epochs", "3"],
+                "--tau-td-warm",
+            ),
+            (&["--batch", "0"], "--batch"),
+            (&["--threads", "0"], "--threads"),
+        ];
+        for (flags, want) in cases {
+            let mut argv = vec!["--out", out.to_str().unwrap()];
+            argv.extend_from_slice(flags);
+            let a = parse(&argv).unwrap();
+            // --data d.mcap does not exist: a refusal that names the flag came
+            // before the data was read.
+            let err = format!("{:#}", run(&a).unwrap_err());
+            assert!(err.contains(want), "{flags:?}: {err}");
+            assert!(!out.exists(), "{flags:?}: the run folder was created");
+        }
+    }
+
+    #[test]
+    fn out_at_an_existing_run_folder_needs_resume_or_force() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("losses.csv"), "epoch\n").unwrap();
+        let out = dir.path().to_str().unwrap();
+        let err = parse(&["--out", out])
+            .unwrap()
+            .check()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("already holds a run"), "{err}");
+        assert!(err.contains("--resume") && err.contains("--force"), "{err}");
+        parse(&["--out", out, "--force"]).unwrap().check().unwrap();
+        parse(&["--out", out, "--resume", "x.safetensors"])
+            .unwrap()
+            .check()
+            .unwrap();
+        assert!(parse(&["--out", out, "--force", "--resume", "x"]).is_err());
     }
 
     #[test]

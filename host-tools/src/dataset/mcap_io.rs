@@ -15,8 +15,17 @@
 //!   `end` message at the last, with place, cube (x, y), seed, ticks.
 //!
 //! Episode `e`, tick `t` is logged at `e·EPISODE_SPAN + t·tick` nanoseconds, so the
-//! episodes play back to back. The exact layout is in `ARCHITECTURE.md`.
-use super::{compute_bounds, Dataset, Episode, FRAME_BYTES};
+//! episodes play back to back. The metadata record `a3rnn.demos` is written when the
+//! recording is finished and carries the episode count: it is the completeness
+//! marker. The exact layout is in `ARCHITECTURE.md`.
+//!
+//! Writing goes through [`crate::fsutil::AtomicFile`]: `--out` is replaced only by a
+//! finished recording. Reading ([`read_recording`]) takes what standard MCAP
+//! writers produce (uncompressed, zstd or lz4 chunks; messages in any file order,
+//! put in log-time order; any image row stride) and validates every value, naming
+//! the episode and tick of the first bad one.
+use super::{compute_bounds, validate_tick, Dataset, Episode, FRAME_BYTES};
+use crate::fsutil::AtomicFile;
 use a3rnn_runtime::config::cap;
 use anyhow::{anyhow, bail, ensure, Context};
 use foxglove::schemas::{
@@ -57,6 +66,15 @@ pub const ARM_JOINT_NAMES: [&str; 7] = [
 /// episode lasts.
 pub const EPISODE_SPAN_NS: u64 = 1_000_000_000_000;
 
+/// Name of the MCAP metadata record of a recording.
+pub const METADATA_NAME: &str = "a3rnn.demos";
+/// Metadata keys the writer sets itself; [`DemosInfo::facts`] may not use them.
+pub const RESERVED_KEYS: [&str; 3] = ["format_version", "tick_seconds", "episodes"];
+/// Largest MCAP record the reader buffers (a record inside a chunk, or an
+/// unchunked one): a corrupt length cannot make it allocate more. A camera
+/// message is 12 KB.
+pub const MAX_RECORD_BYTES: usize = 64 << 20;
+
 /// What the recording was made with; stored as the MCAP metadata record `a3rnn.demos`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DemosInfo {
@@ -64,6 +82,16 @@ pub struct DemosInfo {
     pub tick_seconds: f64,
     /// Free-form facts (plant software versions, controller gains…).
     pub facts: BTreeMap<String, String>,
+}
+
+/// A recording read back: its episodes and its metadata.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recording {
+    /// The episodes, in log-time order.
+    pub episodes: Vec<Episode>,
+    /// `tick_seconds` and the other facts of the `a3rnn.demos` record (without
+    /// the reserved keys).
+    pub info: DemosInfo,
 }
 
 /// One `/episode` message.
@@ -111,21 +139,37 @@ struct Channels {
     episode: u16,
 }
 
-/// Writes episodes into a `demos.mcap` one at a time.
+/// Writes episodes into a `demos.mcap` one at a time, into a temp file beside the
+/// target; [`DemosWriter::finish`] writes the metadata record and renames it over
+/// the target. Dropped unfinished (an error, a panic), it leaves the target as it was.
 pub struct DemosWriter {
-    w: mcap::Writer<BufWriter<std::fs::File>>,
+    w: mcap::Writer<BufWriter<AtomicFile>>,
     ch: Channels,
+    info: DemosInfo,
     tick_ns: u64,
     next: u32,
     seq: u32,
 }
 
 impl DemosWriter {
-    /// Create (truncate) `path` and write the header, schemas, channels and metadata.
+    /// Start a recording that will replace `path` when finished: writes the
+    /// header, schemas and channels to `<path>.tmp-<pid>`. Refuses reserved keys
+    /// in `info.facts` and a tick length that is not a positive number.
     pub fn create(path: &Path, info: &DemosInfo) -> anyhow::Result<DemosWriter> {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut w = mcap::Writer::new(BufWriter::new(f))?;
+        ensure!(
+            info.tick_seconds.is_finite() && info.tick_seconds > 0.0,
+            "tick_seconds must be a positive number of seconds, got {}",
+            info.tick_seconds
+        );
+        if let Some(k) = RESERVED_KEYS.iter().find(|k| info.facts.contains_key(**k)) {
+            bail!("metadata key `{k}` is set by the writer itself");
+        }
+        let f = AtomicFile::create(path)?;
+        // Uncompressed chunks, as before the zstd/lz4 readers were enabled: what
+        // every Foxglove version reads, and the fastest to write and read.
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .create(BufWriter::new(f))?;
         let mut schema = |s: Option<foxglove::Schema>| -> anyhow::Result<u16> {
             let s = s.ok_or_else(|| anyhow!("foxglove type without a schema"))?;
             Ok(w.add_schema(&s.name, &s.encoding, &s.data)?)
@@ -144,16 +188,10 @@ impl DemosWriter {
             pixel: w.add_channel(ann, TOPIC_CUBE_PIXEL, "protobuf", &none)?,
             episode: w.add_channel(ep, TOPIC_EPISODE, "json", &none)?,
         };
-        let mut meta = info.facts.clone();
-        meta.insert("format_version".into(), FORMAT_VERSION.to_string());
-        meta.insert("tick_seconds".into(), info.tick_seconds.to_string());
-        w.write_metadata(&mcap::records::Metadata {
-            name: "a3rnn.demos".into(),
-            metadata: meta,
-        })?;
         Ok(DemosWriter {
             w,
             ch,
+            info: info.clone(),
             tick_ns: (info.tick_seconds * 1e9).round() as u64,
             next: 0,
             seq: 0,
@@ -174,7 +212,14 @@ impl DemosWriter {
         Ok(())
     }
 
-    /// Append one episode; every per-tick field must have `len` entries.
+    /// Episodes written so far.
+    pub fn episodes(&self) -> u32 {
+        self.next
+    }
+
+    /// Append one episode; every per-tick field must have `len` entries and
+    /// every value must pass the reader's checks ([`super::validate_tick`]), so
+    /// the writer never stores what the reader would refuse.
     pub fn write_episode(&mut self, e: &Episode) -> anyhow::Result<()> {
         let n = e.len();
         ensure!(n > 0, "episode {} has no ticks", self.next);
@@ -188,6 +233,15 @@ impl DemosWriter {
             self.next,
             n
         );
+        ensure!(
+            e.cube_xy.iter().all(|v| v.is_finite()),
+            "episode {}: cube place {:?} is not finite",
+            self.next,
+            e.cube_xy
+        );
+        for t in 0..n {
+            validate_tick(e, t).with_context(|| format!("episode {}, tick {t}", self.next))?;
+        }
         let base = self.next as u64 * EPISODE_SPAN_NS;
         let mark = |event: &str| EpisodeMark {
             format_version: FORMAT_VERSION,
@@ -286,14 +340,28 @@ impl DemosWriter {
         Ok(())
     }
 
-    /// Write the summary and close the file.
+    /// Write the metadata record (with the episode count, the completeness
+    /// marker) and the summary, then replace the target with the finished file.
     pub fn finish(mut self) -> anyhow::Result<()> {
+        let mut meta = self.info.facts.clone();
+        meta.insert("format_version".into(), FORMAT_VERSION.to_string());
+        meta.insert("tick_seconds".into(), self.info.tick_seconds.to_string());
+        meta.insert("episodes".into(), self.next.to_string());
+        self.w.write_metadata(&mcap::records::Metadata {
+            name: METADATA_NAME.into(),
+            metadata: meta,
+        })?;
         self.w.finish()?;
-        Ok(())
+        let file = self
+            .w
+            .into_inner()
+            .into_inner()
+            .map_err(|e| anyhow!("flushing the recording: {}", e.error()))?;
+        file.commit()
     }
 }
 
-/// Write `episodes` to `path` in one go.
+/// Write `episodes` to `path` in one go (atomically).
 pub fn write_mcap(path: &Path, episodes: &[Episode], info: &DemosInfo) -> anyhow::Result<()> {
     let mut w = DemosWriter::create(path, info)?;
     for e in episodes {
@@ -318,15 +386,22 @@ fn joint_positions(m: &JointStates, names: &[&str]) -> anyhow::Result<Vec<f32>> 
                 "joint {:?} where {want:?} was expected",
                 j.name
             );
-            j.position
-                .map(|p| p as f32)
-                .ok_or_else(|| anyhow!("joint {want} has no position"))
+            let p = j
+                .position
+                .ok_or_else(|| anyhow!("joint {want} has no position"))?;
+            // An f64 beyond f32's range would become ±inf: say so with the value.
+            ensure!(
+                p.is_finite() && p.abs() <= f32::MAX as f64,
+                "joint {want} = {p} is not a finite number"
+            );
+            Ok(p as f32)
         })
         .collect()
 }
 
 impl Dataset {
-    /// Read a `demos.mcap` written by `a3 collect`; bounds come from its episodes.
+    /// Read a `demos.mcap` written by `a3 collect` (or any MCAP writer following
+    /// the same layout); bounds come from its episodes.
     pub fn load_mcap(path: impl AsRef<Path>) -> anyhow::Result<Dataset> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
@@ -336,123 +411,382 @@ impl Dataset {
     }
 }
 
-/// Episodes of a `demos.mcap` held in memory.
+/// Episodes of a `demos.mcap` held in memory (see [`read_recording`]).
 pub fn read_episodes(bytes: &[u8]) -> anyhow::Result<Vec<Episode>> {
-    let mut episodes: Vec<Episode> = Vec::new();
-    let mut open: Option<(EpisodeMark, Episode)> = None;
+    read_recording(bytes).map(|r| r.episodes)
+}
+
+/// The channels the reader takes, in a fixed order.
+const TOPICS: [(&str, &str, &str); 6] = [
+    (TOPIC_EPISODE, "a3rnn.Episode", "json"),
+    (TOPIC_CAMERA, "foxglove.RawImage", "protobuf"),
+    (TOPIC_JOINTS, "foxglove.JointStates", "protobuf"),
+    (TOPIC_TARGETS, "foxglove.JointStates", "protobuf"),
+    (TOPIC_CUBE_POSE, "foxglove.PoseInFrame", "protobuf"),
+    (TOPIC_CUBE_PIXEL, "foxglove.ImageAnnotations", "protobuf"),
+];
+
+/// One message of a known topic: (log time, file position, payload).
+type Msg = (u64, usize, Vec<u8>);
+
+/// Every message of the known topics, per topic, in file order. Reads from the
+/// slice through the sans-io reader so every buffer is capped at [`MAX_RECORD_BYTES`].
+fn read_messages(bytes: &[u8]) -> anyhow::Result<[Vec<Msg>; 6]> {
+    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
+    let mut reader = MessageReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(MAX_RECORD_BYTES)
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true),
+    );
+    let mut out: [Vec<Msg>; 6] = Default::default();
+    let mut pos = 0usize;
+    let mut order = 0usize;
+    while let Some(event) = reader.next_event() {
+        match event.context("not a readable MCAP file (truncated or corrupt?)")? {
+            MessageReadEvent::ReadRequest(need) => {
+                let n = need.min(bytes.len() - pos);
+                reader.insert(n).copy_from_slice(&bytes[pos..pos + n]);
+                reader.notify_read(n);
+                pos += n;
+            }
+            MessageReadEvent::Message(m) => {
+                order += 1;
+                let topic = m.channel.topic.as_str();
+                let Some(k) = TOPICS.iter().position(|(t, _, _)| *t == topic) else {
+                    continue; // other channels are for people, not the trainer
+                };
+                let (_, schema, encoding) = TOPICS[k];
+                ensure!(
+                    m.channel.message_encoding == encoding,
+                    "channel {topic} is encoded as {:?}, this reader takes {encoding:?}",
+                    m.channel.message_encoding
+                );
+                if let Some(s) = &m.channel.schema {
+                    ensure!(
+                        s.name == schema,
+                        "channel {topic} carries schema {:?}, this reader takes {schema:?}",
+                        s.name
+                    );
+                }
+                out[k].push((m.log_time, order, m.data.into_owned()));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The `a3rnn.demos` metadata record (format version, tick length, episode count).
+fn read_info(bytes: &[u8]) -> anyhow::Result<(DemosInfo, u64)> {
+    let mut found: Option<BTreeMap<String, String>> = None;
+    let unreadable = "not a readable MCAP file (truncated or corrupt?)";
+    for rec in mcap::read::LinearReader::new(bytes).context(unreadable)? {
+        match rec.context(unreadable)? {
+            mcap::records::Record::Chunk { header, data } if header.compression.is_empty() => {
+                check_chunk_records(&data)?;
+            }
+            mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
+                ensure!(
+                    found.is_none(),
+                    "two `{METADATA_NAME}` metadata records (two recordings joined?)"
+                );
+                found = Some(m.metadata);
+            }
+            mcap::records::Record::DataEnd(_) => break,
+            _ => {}
+        }
+    }
+    let mut meta = found.ok_or_else(|| {
+        anyhow!(
+            "no `{METADATA_NAME}` metadata record: not a demos.mcap, or its recording did not \
+             finish (a3 collect writes the record, with the episode count, last)"
+        )
+    })?;
+    let version = meta
+        .remove("format_version")
+        .ok_or_else(|| anyhow!("metadata `{METADATA_NAME}` has no `format_version`"))?;
+    ensure!(
+        version == FORMAT_VERSION.to_string(),
+        "demos.mcap format_version {version:?} (this reader knows {FORMAT_VERSION})"
+    );
+    let tick_seconds: f64 = meta
+        .remove("tick_seconds")
+        .ok_or_else(|| anyhow!("metadata `{METADATA_NAME}` has no `tick_seconds`"))?
+        .parse()
+        .context("metadata `tick_seconds`")?;
+    ensure!(
+        tick_seconds.is_finite() && tick_seconds > 0.0,
+        "metadata `tick_seconds` = {tick_seconds}, expected a positive number of seconds"
+    );
+    let episodes: u64 = meta
+        .remove("episodes")
+        .ok_or_else(|| {
+            anyhow!(
+                "metadata `{METADATA_NAME}` has no `episodes` count: the recording was not \
+                 finished (or was written before a3 collect marked finished recordings); \
+                 record it again with `a3 collect`"
+            )
+        })?
+        .parse()
+        .context("metadata `episodes`")?;
+    Ok((
+        DemosInfo {
+            tick_seconds,
+            facts: meta,
+        },
+        episodes,
+    ))
+}
+
+/// The records of an uncompressed chunk must tile it exactly: the `mcap`
+/// crate's streaming reader (0.26) overflows on an inner record longer than
+/// what is left of its chunk, so such a file is refused here, before it runs.
+fn check_chunk_records(data: &[u8]) -> anyhow::Result<()> {
+    let mut pos = 0usize;
+    while pos < data.len() {
+        ensure!(
+            data.len() - pos >= 9,
+            "not a readable MCAP file: a chunk ends inside a record header (corrupt?)"
+        );
+        let len = u64::from_le_bytes(data[pos + 1..pos + 9].try_into().expect("8 bytes"));
+        ensure!(
+            len <= (data.len() - pos - 9) as u64,
+            "not a readable MCAP file: a record of {len} bytes runs past the end of its chunk \
+             (corrupt?)"
+        );
+        pos += 9 + len as usize;
+    }
+    Ok(())
+}
+
+/// Sort by log time, file order among equal times.
+fn by_log_time(v: &mut [Msg]) {
+    v.sort_by_key(|(t, order, _)| (*t, *order));
+}
+
+/// Read a `demos.mcap` held in memory: zstd, lz4 or uncompressed chunks,
+/// messages in any file order (they are put in log-time order), validated.
+///
+/// Refused, each with its reason: a file that is not MCAP or is cut off; no
+/// `a3rnn.demos` metadata record, another `format_version`, or an episode count
+/// other than the episodes found (an unfinished recording); `/episode` markers
+/// that do not pair up as begin/end of episodes 0, 1, … in log-time order; a
+/// message outside every episode; a channel whose tick count or log times
+/// differ from the camera's; and any tick whose values fail
+/// [`super::validate_tick`] (named by episode and tick).
+pub fn read_recording(bytes: &[u8]) -> anyhow::Result<Recording> {
+    let (info, count) = read_info(bytes)?;
+    let [mut marks, mut camera, mut joints, mut targets, mut poses, mut pixels] =
+        read_messages(bytes)?;
+    by_log_time(&mut marks);
+
+    // Episode boundaries: begin/end pairs of episodes 0, 1, … in log-time order.
+    let mut spans: Vec<(u64, u64, EpisodeMark)> = Vec::new();
+    let mut open: Option<(u64, EpisodeMark)> = None;
+    for (t, _, data) in &marks {
+        let mark: EpisodeMark =
+            serde_json::from_slice(data).context("parsing an /episode message")?;
+        ensure!(
+            mark.format_version == FORMAT_VERSION,
+            "demos.mcap format v{} in the /episode marker of episode {} (this reader knows v{FORMAT_VERSION})",
+            mark.format_version,
+            mark.episode
+        );
+        match (mark.event.as_str(), open.take()) {
+            ("begin", None) => {
+                let want = spans.len() as u32;
+                ensure!(
+                    mark.episode == want,
+                    "episode {} begins where episode {want} was expected",
+                    mark.episode
+                );
+                ensure!(mark.ticks > 0, "episode {} has no ticks", mark.episode);
+                ensure!(
+                    mark.cube_xy.iter().all(|v| v.is_finite()),
+                    "episode {}: cube place {:?} is not finite",
+                    mark.episode,
+                    mark.cube_xy
+                );
+                open = Some((*t, mark));
+            }
+            ("end", Some((t0, begin))) => {
+                ensure!(
+                    begin.episode == mark.episode
+                        && begin.ticks == mark.ticks
+                        && begin.place == mark.place
+                        && begin.seed == mark.seed,
+                    "episode {}'s end marker does not match its begin marker",
+                    begin.episode
+                );
+                spans.push((t0, *t, begin));
+            }
+            (ev, _) => bail!(
+                "unexpected /episode {ev:?} marker of episode {} (begin/end out of order)",
+                mark.episode
+            ),
+        }
+    }
+    if let Some((_, m)) = open {
+        bail!("episode {} has no end marker (truncated file?)", m.episode);
+    }
+    ensure!(
+        spans.len() as u64 == count,
+        "the recording holds {} episodes, its metadata says {count}: it did not finish",
+        spans.len()
+    );
+
+    // Put every message into the episode whose [begin, end] log times hold it.
+    let n_ep = spans.len();
+    let split = |msgs: &mut Vec<Msg>, topic: &str| -> anyhow::Result<Vec<Vec<Msg>>> {
+        let mut per: Vec<Vec<Msg>> = vec![Vec::new(); n_ep];
+        for m in msgs.drain(..) {
+            let i = spans.partition_point(|(t0, _, _)| *t0 <= m.0);
+            ensure!(
+                i > 0 && m.0 <= spans[i - 1].1,
+                "a message on {topic} at log time {} ns lies outside every episode",
+                m.0
+            );
+            per[i - 1].push(m);
+        }
+        for v in &mut per {
+            by_log_time(v);
+        }
+        Ok(per)
+    };
+    let camera = split(&mut camera, TOPIC_CAMERA)?;
+    let joints = split(&mut joints, TOPIC_JOINTS)?;
+    let targets = split(&mut targets, TOPIC_TARGETS)?;
+    let poses = split(&mut poses, TOPIC_CUBE_POSE)?;
+    let pixels = split(&mut pixels, TOPIC_CUBE_PIXEL)?;
+
     let names_state: Vec<&str> = ARM_JOINT_NAMES
         .iter()
         .copied()
         .chain(["gripper", "finger_1", "finger_2"])
         .collect();
     let names_target: Vec<&str> = ARM_JOINT_NAMES.iter().copied().chain(["gripper"]).collect();
-    for msg in mcap::MessageStream::new(bytes)? {
-        let msg = msg?;
-        let topic = msg.channel.topic.as_str();
-        if topic == TOPIC_EPISODE {
-            let mark: EpisodeMark =
-                serde_json::from_slice(&msg.data).context("parsing an /episode message")?;
+    let mut episodes = Vec::with_capacity(n_ep);
+    for (k, (_, _, mark)) in spans.iter().enumerate() {
+        let n = mark.ticks as usize;
+        let chans = [
+            (TOPIC_CAMERA, &camera[k]),
+            (TOPIC_JOINTS, &joints[k]),
+            (TOPIC_TARGETS, &targets[k]),
+            (TOPIC_CUBE_POSE, &poses[k]),
+            (TOPIC_CUBE_PIXEL, &pixels[k]),
+        ];
+        for (topic, msgs) in chans {
             ensure!(
-                mark.format_version == FORMAT_VERSION,
-                "demos.mcap format v{} (this reader knows v{FORMAT_VERSION})",
-                mark.format_version
+                msgs.len() == n,
+                "episode {k}: {n} ticks, but {} messages on {topic} (truncated or merged recording?)",
+                msgs.len()
             );
-            match (mark.event.as_str(), open.take()) {
-                ("begin", None) => {
-                    let e = Episode {
-                        cube_xy: mark.cube_xy,
-                        place: mark.place,
-                        seed: mark.seed,
-                        ..Episode::default()
-                    };
-                    open = Some((mark, e));
-                }
-                ("end", Some((begin, e))) => {
-                    ensure!(
-                        begin.episode == mark.episode,
-                        "episode end without its begin"
-                    );
-                    let n = begin.ticks as usize;
-                    ensure!(
-                        e.joints.len() == n
-                            && e.images.len() == n * FRAME_BYTES
-                            && e.targets.len() == n
-                            && e.cube_px.len() == n
-                            && e.cube_pose.len() == n,
-                        "episode {}: expected {n} ticks on every channel (joints {}, images {}, targets {}, pixels {}, poses {})",
-                        begin.episode,
-                        e.joints.len(),
-                        e.images.len() / FRAME_BYTES,
-                        e.targets.len(),
-                        e.cube_px.len(),
-                        e.cube_pose.len()
-                    );
-                    episodes.push(e);
-                }
-                (ev, _) => bail!("unexpected /episode {ev:?} (begin/end out of order)"),
-            }
-            continue;
-        }
-        let Some((_, e)) = open.as_mut() else {
-            bail!("message on {topic} outside an episode");
-        };
-        let data = &msg.data[..];
-        match topic {
-            TOPIC_CAMERA => {
-                let m = RawImage::decode(data)?;
+            for t in 0..n {
                 ensure!(
-                    m.width as usize == cap::IMG
-                        && m.height as usize == cap::IMG
-                        && m.encoding == "rgb8"
-                        && m.data.len() == FRAME_BYTES,
-                    "camera frame is {}×{} {} ({} bytes); expected 64×64 rgb8",
-                    m.width,
-                    m.height,
-                    m.encoding,
-                    m.data.len()
+                    msgs[t].0 == camera[k][t].0,
+                    "episode {k}, tick {t}: {topic} is logged at {} ns, the camera frame at {} ns",
+                    msgs[t].0,
+                    camera[k][t].0
                 );
-                e.images.extend_from_slice(&m.data);
-            }
-            TOPIC_JOINTS => {
-                let v = joint_positions(&JointStates::decode(data)?, &names_state)?;
-                let mut j = [0f32; cap::JOINTS];
-                j.copy_from_slice(&v[..cap::JOINTS]);
-                e.joints.push(j);
-                e.fingers.push([v[8], v[9]]);
-            }
-            TOPIC_TARGETS => {
-                let v = joint_positions(&JointStates::decode(data)?, &names_target)?;
-                let mut j = [0f32; cap::JOINTS];
-                j.copy_from_slice(&v);
-                e.targets.push(j);
-            }
-            TOPIC_CUBE_POSE => {
-                let m = PoseInFrame::decode(data)?;
-                let p = m.pose.unwrap_or_default();
-                let (a, q) = (
-                    p.position.unwrap_or_default(),
-                    p.orientation.unwrap_or_default(),
+                ensure!(
+                    t == 0 || msgs[t].0 > msgs[t - 1].0,
+                    "episode {k}, ticks {} and {t}: two {topic} messages at log time {} ns",
+                    t - 1,
+                    msgs[t].0
                 );
-                e.cube_pose.push([
-                    a.x as f32, a.y as f32, a.z as f32, q.x as f32, q.y as f32, q.z as f32,
-                    q.w as f32,
-                ]);
             }
-            TOPIC_CUBE_PIXEL => {
-                let m = ImageAnnotations::decode(data)?;
-                let pt = m
-                    .points
-                    .first()
-                    .and_then(|p| p.points.first())
-                    .ok_or_else(|| anyhow!("/cube/pixel message without a point"))?;
-                e.cube_px.push([(pt.x - 0.5) as f32, (pt.y - 0.5) as f32]);
-            }
-            _ => {} // other channels are for people, not the trainer
         }
+        let mut e = Episode {
+            cube_xy: mark.cube_xy,
+            place: mark.place,
+            seed: mark.seed,
+            images: Vec::with_capacity(n * FRAME_BYTES),
+            ..Episode::default()
+        };
+        for t in 0..n {
+            let at = || format!("episode {k}, tick {t}");
+            decode_tick(
+                &mut e,
+                [
+                    &camera[k][t].2,
+                    &joints[k][t].2,
+                    &targets[k][t].2,
+                    &poses[k][t].2,
+                    &pixels[k][t].2,
+                ],
+                &names_state,
+                &names_target,
+            )
+            .with_context(at)?;
+            validate_tick(&e, t).with_context(at)?;
+        }
+        episodes.push(e);
     }
+    Ok(Recording { episodes, info })
+}
+
+/// Decode one tick's five messages (camera, joints, targets, pose, pixel) onto `e`.
+fn decode_tick(
+    e: &mut Episode,
+    [camera, joints, targets, pose, pixel]: [&[u8]; 5],
+    names_state: &[&str],
+    names_target: &[&str],
+) -> anyhow::Result<()> {
+    let m = RawImage::decode(camera).map_err(|x| anyhow!("{TOPIC_CAMERA}: {x}"))?;
+    let row = cap::IMG * cap::IMG_C;
+    let step = m.step as usize;
     ensure!(
-        open.is_none(),
-        "the last episode has no end marker (truncated file?)"
+        m.width as usize == cap::IMG && m.height as usize == cap::IMG && m.encoding == "rgb8",
+        "camera frame is {}×{} {:?}; expected 64×64 rgb8",
+        m.width,
+        m.height,
+        m.encoding
     );
-    Ok(episodes)
+    ensure!(
+        step >= row && m.data.len() >= step * (cap::IMG - 1) + row,
+        "camera frame has row stride {step} and {} bytes; 64×64 rgb8 needs a stride of at \
+         least {row} and {} bytes",
+        m.data.len(),
+        step.max(row) * (cap::IMG - 1) + row
+    );
+    for r in 0..cap::IMG {
+        e.images
+            .extend_from_slice(&m.data[r * step..r * step + row]);
+    }
+    let v = joint_positions(
+        &JointStates::decode(joints).map_err(|x| anyhow!("{TOPIC_JOINTS}: {x}"))?,
+        names_state,
+    )
+    .with_context(|| TOPIC_JOINTS.to_string())?;
+    let mut j = [0f32; cap::JOINTS];
+    j.copy_from_slice(&v[..cap::JOINTS]);
+    e.joints.push(j);
+    e.fingers.push([v[8], v[9]]);
+    let v = joint_positions(
+        &JointStates::decode(targets).map_err(|x| anyhow!("{TOPIC_TARGETS}: {x}"))?,
+        names_target,
+    )
+    .with_context(|| TOPIC_TARGETS.to_string())?;
+    let mut j = [0f32; cap::JOINTS];
+    j.copy_from_slice(&v);
+    e.targets.push(j);
+    let m = PoseInFrame::decode(pose).map_err(|x| anyhow!("{TOPIC_CUBE_POSE}: {x}"))?;
+    let p = m
+        .pose
+        .ok_or_else(|| anyhow!("{TOPIC_CUBE_POSE} message without a pose"))?;
+    let (a, q) = (
+        p.position.unwrap_or_default(),
+        p.orientation.unwrap_or_default(),
+    );
+    e.cube_pose.push([
+        a.x as f32, a.y as f32, a.z as f32, q.x as f32, q.y as f32, q.z as f32, q.w as f32,
+    ]);
+    let m = ImageAnnotations::decode(pixel).map_err(|x| anyhow!("{TOPIC_CUBE_PIXEL}: {x}"))?;
+    let pt = m
+        .points
+        .first()
+        .and_then(|p| p.points.first())
+        .ok_or_else(|| anyhow!("{TOPIC_CUBE_PIXEL} message without a point"))?;
+    e.cube_px.push([(pt.x - 0.5) as f32, (pt.y - 0.5) as f32]);
+    Ok(())
 }

@@ -6,7 +6,8 @@
 use a3rnn_runtime::config::{cap, JointBounds};
 
 pub mod mcap_io;
-pub use mcap_io::{write_mcap, DemosInfo};
+use anyhow::ensure;
+pub use mcap_io::{read_recording, write_mcap, DemosInfo, Recording};
 
 /// Bytes of one camera frame: 64×64 RGB, row 0 = top, u8.
 pub const FRAME_BYTES: usize = cap::IMG * cap::IMG * cap::IMG_C;
@@ -54,6 +55,78 @@ impl Episode {
     pub fn frame(&self, t: usize) -> &[u8] {
         &self.images[t * FRAME_BYTES..(t + 1) * FRAME_BYTES]
     }
+}
+
+/// The Panda's arm joint ranges, radians (`panda_joint1..7`, Franka's datasheet,
+/// the limits robosuite's model uses).
+pub const PANDA_JOINT_LIMITS: [[f32; 2]; 7] = [
+    [-2.8973, 2.8973],
+    [-1.7628, 1.7628],
+    [-2.8973, 2.8973],
+    [-3.0718, -0.0698],
+    [-2.8973, 2.8973],
+    [-0.0175, 3.7525],
+    [-2.8973, 2.8973],
+];
+/// How far past [`PANDA_JOINT_LIMITS`] a measured joint may be (rad): the
+/// simulator's joint limits are soft, so a pushed joint overshoots slightly.
+pub const JOINT_LIMIT_SLACK: f32 = 0.05;
+/// Largest magnitude of an arm joint target (rad): targets are not clamped to
+/// the joint ranges (the controller is), but a real one is within a turn.
+pub const MAX_TARGET_RAD: f32 = std::f32::consts::TAU;
+/// Panda finger joint range, metres (each finger, either sign), with slack.
+pub const MAX_FINGER_M: f32 = 0.05;
+
+/// Check the values of tick `t` of `e` (fields already `len` long): every
+/// number finite; measured arm joints within [`PANDA_JOINT_LIMITS`] (±
+/// [`JOINT_LIMIT_SLACK`]); the recorded gripper value and the gripper command in
+/// `[0, 1]`; targets within ±[`MAX_TARGET_RAD`]; fingers within ±[`MAX_FINGER_M`].
+/// The reader and the writer both apply it; the error names the field and value.
+pub fn validate_tick(e: &Episode, t: usize) -> anyhow::Result<()> {
+    let j = &e.joints[t];
+    for (i, (&v, [lo, hi])) in j.iter().zip(PANDA_JOINT_LIMITS).enumerate() {
+        ensure!(
+            v.is_finite() && v >= lo - JOINT_LIMIT_SLACK && v <= hi + JOINT_LIMIT_SLACK,
+            "joint panda_joint{} = {v:?} rad is outside the Panda's range [{lo}, {hi}]",
+            i + 1
+        );
+    }
+    let g = j[cap::JOINTS - 1];
+    ensure!(
+        (0.0..=1.0).contains(&g),
+        "gripper value = {g:?}, expected 0 (open) … 1 (closed)"
+    );
+    let tg = &e.targets[t];
+    for (i, &v) in tg[..cap::JOINTS - 1].iter().enumerate() {
+        ensure!(
+            v.is_finite() && v.abs() <= MAX_TARGET_RAD,
+            "target panda_joint{} = {v:?} rad is not a joint angle",
+            i + 1
+        );
+    }
+    let g = tg[cap::JOINTS - 1];
+    ensure!(
+        (0.0..=1.0).contains(&g),
+        "gripper command = {g:?}, expected 0 (open) … 1 (closed)"
+    );
+    for (i, &v) in e.fingers[t].iter().enumerate() {
+        ensure!(
+            v.is_finite() && v.abs() <= MAX_FINGER_M,
+            "finger_{} = {v:?} m is outside ±{MAX_FINGER_M} m",
+            i + 1
+        );
+    }
+    ensure!(
+        e.cube_pose[t].iter().all(|v| v.is_finite()),
+        "cube pose {:?} is not finite",
+        e.cube_pose[t]
+    );
+    ensure!(
+        e.cube_px[t].iter().all(|v| v.is_finite()),
+        "cube pixel {:?} is not finite",
+        e.cube_px[t]
+    );
+    Ok(())
 }
 
 /// Training sequences and the bounds computed from them.

@@ -109,6 +109,62 @@ impl TrainConfig {
         }
     }
 
+    /// Check every number of the recipe, naming the flag that sets it: weights
+    /// and noise finite and ≥ 0 (weights ≤ [`MAX_LOSS_WEIGHT`], noise ≤ 1), σ² finite
+    /// in (0, [`MAX_HEATMAP_SIGMA2`]], the model's dimensions and temperatures
+    /// (`ModelConfig::validate`, τ ≤ [`MAX_TEMPERATURE`]), the TD schedule either off
+    /// (warm 0, 0 epochs) or a positive warm τ over ≥ 1 epoch, `blind_frames` only
+    /// with blind ticks. `a3 train` runs it before anything starts; checkpoints
+    /// run it when written and read.
+    pub fn check(&self) -> anyhow::Result<()> {
+        use anyhow::ensure;
+        let m = &self.model;
+        for (flag, t) in [("--tau-td", m.tau_td), ("--tau-bu", m.tau_bu)] {
+            ensure!(
+                t.is_finite() && t > 0.0 && t <= MAX_TEMPERATURE,
+                "{flag} {t}: a temperature must be a number in (0, {MAX_TEMPERATURE}]"
+            );
+        }
+        m.validate()
+            .map_err(|e| anyhow::anyhow!("model config: {e:?}"))?;
+        for (flag, w) in [("--alpha", self.alpha), ("--beta", self.beta)] {
+            ensure!(
+                w.is_finite() && (0.0..=MAX_LOSS_WEIGHT).contains(&w),
+                "{flag} {w}: a loss weight must be a number in [0, {MAX_LOSS_WEIGHT}]"
+            );
+        }
+        for (flag, v) in [
+            ("--joint-noise", self.joint_noise),
+            ("--image-noise", self.image_noise),
+        ] {
+            ensure!(
+                v.is_finite() && (0.0..=1.0).contains(&v),
+                "{flag} {v}: a noise std must be a number in [0, 1]"
+            );
+        }
+        let s2 = self.heatmap_sigma2;
+        ensure!(
+            s2.is_finite() && s2 > 0.0 && s2 <= MAX_HEATMAP_SIGMA2,
+            "--heatmap-sigma2 {s2}: must be a number in (0, {MAX_HEATMAP_SIGMA2}]"
+        );
+        let (w, n) = (self.tau_td_warm, self.tau_td_warm_epochs);
+        if w != 0.0 || n != 0 {
+            ensure!(
+                w.is_finite() && w > 0.0 && w <= MAX_TEMPERATURE,
+                "--tau-td-warm {w}: must be a positive temperature, at most {MAX_TEMPERATURE}"
+            );
+            ensure!(
+                n >= 1,
+                "--tau-td-warm-epochs must be at least 1 for the schedule to run"
+            );
+        }
+        ensure!(
+            !self.blind_frames || self.blind_ticks > 0,
+            "--blind-frames holds the first frame during the blind ticks: it needs --blind-ticks ≥ 1"
+        );
+        Ok(())
+    }
+
     /// The recipe in force during `epoch` (1-based): the loss-weight and TD
     /// temperature schedules applied. Measured on this task: the reconstruction and regularisation
     /// terms move a BU map off the cube within 10 epochs, while with `L_body`
@@ -128,6 +184,13 @@ impl TrainConfig {
         c
     }
 }
+
+/// Largest loss weight `--alpha`/`--beta` take.
+pub const MAX_LOSS_WEIGHT: f32 = 1e3;
+/// Largest temperature (`--tau-td`, `--tau-bu`, `--tau-td-warm`): far flatter than any map needs.
+pub const MAX_TEMPERATURE: f32 = 1e3;
+/// Largest `--heatmap-sigma2`, in `[0,1]²` units (a σ of 3 images is flat).
+pub const MAX_HEATMAP_SIGMA2: f32 = 10.0;
 
 /// One mini-batch: whole sequences, already normalised.
 #[derive(Clone, Debug)]

@@ -147,6 +147,21 @@ fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
     }
 }
 
+/// The path (`key.field[i]…`) of the first `null` in `v`, if any.
+fn find_null(v: &serde_json::Value, at: &str) -> Option<String> {
+    match v {
+        serde_json::Value::Null => Some(at.to_string()),
+        serde_json::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| find_null(x, &format!("{at}[{i}]"))),
+        serde_json::Value::Object(o) => o
+            .iter()
+            .find_map(|(k, x)| find_null(x, &format!("{at}.{k}"))),
+        _ => None,
+    }
+}
+
 fn le_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
@@ -173,8 +188,10 @@ fn tensor_f32(st: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>>
 }
 
 impl Checkpoint {
-    /// Write the checkpoint (to a sibling temp file, then renamed: a crash
-    /// mid-write never leaves a torn checkpoint behind).
+    /// Write the checkpoint (through [`crate::fsutil::atomic_write_bytes`]: a
+    /// crash or a full disk mid-write leaves the previous file as it was).
+    /// Refuses, writing nothing, a checkpoint that fails [`Checkpoint::validate`]
+    /// or whose metadata would hold a `null` (serde_json's non-finite float).
     pub fn save(&self, path: &Path) -> Result<()> {
         let p = &self.params;
         ensure!(
@@ -183,6 +200,20 @@ impl Checkpoint {
             self.adam.m.len(),
             p.values.len()
         );
+        self.validate()
+            .with_context(|| format!("refusing to write checkpoint {}", path.display()))?;
+        let bytes = self
+            .encode()
+            .with_context(|| format!("encoding checkpoint {}", path.display()))?;
+        crate::fsutil::atomic_write_bytes(path, &bytes)
+            .with_context(|| format!("writing checkpoint {}", path.display()))
+    }
+
+    /// The safetensors bytes of the checkpoint, without [`Checkpoint::validate`]
+    /// (only the `null` check): for [`Checkpoint::save`], and for tests that need
+    /// a file the reader must refuse.
+    pub fn encode(&self) -> Result<Vec<u8>> {
+        let p = &self.params;
         let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for i in 0..p.names.len() {
             ensure!(
@@ -229,8 +260,71 @@ impl Checkpoint {
         meta.insert("bounds".into(), serde_json::to_string(&self.bounds)?);
         meta.insert("run".into(), serde_json::to_string(&self.run)?);
         meta.insert("places".into(), serde_json::to_string(&self.places)?);
-        safetensors::serialize_to_file(views, Some(meta), path)
-            .with_context(|| format!("writing checkpoint {}", path.display()))?;
+        // serde_json writes a non-finite float as `null`: refuse rather than store
+        // a number no reader can load.
+        for (k, v) in &meta {
+            if let Ok(json) = serde_json::from_str::<serde_json::Value>(v) {
+                if let Some(at) = find_null(&json, k) {
+                    bail!("metadata `{at}` is not a finite number");
+                }
+            }
+        }
+        Ok(safetensors::serialize(views, Some(meta))?)
+    }
+
+    /// The checks [`Checkpoint::save`] and [`Checkpoint::from_bytes`] both apply:
+    /// every parameter and Adam moment finite, bounds finite with min ≤ max,
+    /// places finite, the recipe's numbers in range, Adam's settings valid.
+    pub fn validate(&self) -> Result<()> {
+        let p = &self.params;
+        for (i, name) in p.names.iter().enumerate() {
+            let tensors = [
+                (name.clone(), &p.values[i]),
+                (format!("{ADAM_M}{name}"), &self.adam.m[i]),
+                (format!("{ADAM_V}{name}"), &self.adam.v[i]),
+            ];
+            for (n, v) in tensors {
+                if let Some((k, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+                    bail!(
+                        "tensor `{n}` element {k} is {x}: a checkpoint holds finite numbers only"
+                    );
+                }
+            }
+        }
+        let b = &self.bounds;
+        for d in 0..b.min.len() {
+            ensure!(
+                b.min[d].is_finite() && b.max[d].is_finite() && b.min[d] <= b.max[d],
+                "joint bounds of dimension {d}: min {} max {} (need finite, min ≤ max)",
+                b.min[d],
+                b.max[d]
+            );
+        }
+        ensure!(
+            self.places.iter().flatten().all(|v| v.is_finite()),
+            "cube places {:?} are not finite",
+            self.places
+        );
+        self.train
+            .check()
+            .context("recipe (`train_config`, `model_config`)")?;
+        let a = self.adam.cfg;
+        ensure!(
+            a.lr.is_finite() && a.lr > 0.0,
+            "Adam lr {} is not a positive number",
+            a.lr
+        );
+        ensure!(
+            (0.0..1.0).contains(&a.beta1) && (0.0..1.0).contains(&a.beta2),
+            "Adam betas {} {} are not in [0, 1)",
+            a.beta1,
+            a.beta2
+        );
+        ensure!(
+            a.eps.is_finite() && a.eps > 0.0,
+            "Adam eps {} is not a positive number",
+            a.eps
+        );
         Ok(())
     }
 
@@ -256,7 +350,14 @@ impl Checkpoint {
         if format != FORMAT {
             bail!("checkpoint format `{format}`, this build reads `{FORMAT}`");
         }
-        let names: Vec<String> = serde_json::from_str(get("param_names")?)?;
+        let names: Vec<String> =
+            serde_json::from_str(get("param_names")?).context("metadata `param_names`")?;
+        for (i, n) in names.iter().enumerate() {
+            ensure!(
+                !names[..i].contains(n),
+                "metadata `param_names` names `{n}` twice"
+            );
+        }
         let epoch: u64 = get("epoch")?.parse().context("metadata `epoch`")?;
         let adam: AdamRepr = serde_json::from_str(get("adam")?).context("metadata `adam`")?;
         let model: ModelConfig =
@@ -288,7 +389,7 @@ impl Checkpoint {
             "checkpoint has {} tensors, its metadata names {expected}",
             st.len()
         );
-        Ok(Checkpoint {
+        let c = Checkpoint {
             params,
             adam: Adam {
                 cfg: adam.config,
@@ -301,7 +402,9 @@ impl Checkpoint {
             bounds,
             run,
             places,
-        })
+        };
+        c.validate()?;
+        Ok(c)
     }
 
     /// Copy the stored values into a freshly initialised store of the same
@@ -432,6 +535,136 @@ mod tests {
         let bytes = safetensors::serialize([("w", view)], None).unwrap();
         let err = Checkpoint::from_bytes(&bytes).unwrap_err();
         assert!(format!("{err:#}").contains("no metadata"), "{err:#}");
+    }
+
+    #[test]
+    fn a_non_finite_checkpoint_is_refused_with_its_reason_on_write_and_on_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ckpt.safetensors");
+        sample().save(&path).unwrap();
+        let good = std::fs::read(&path).unwrap();
+        let mut bad = sample();
+        bad.params.values[0][3] = f32::NAN;
+        let err = format!("{:#}", bad.save(&path).unwrap_err());
+        assert!(
+            err.contains("tensor `cnn.trunk1.weight` element 3 is NaN"),
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            good,
+            "the old file is intact"
+        );
+        let err = format!(
+            "{:#}",
+            Checkpoint::from_bytes(&bad.encode().unwrap()).unwrap_err()
+        );
+        assert!(err.contains("element 3 is NaN"), "{err}");
+
+        let mut bad = sample();
+        bad.adam.v[1][0] = f32::INFINITY;
+        let err = format!(
+            "{:#}",
+            Checkpoint::from_bytes(&bad.encode().unwrap()).unwrap_err()
+        );
+        assert!(
+            err.contains("`adam.v.rec.per.bias` element 0 is inf"),
+            "{err}"
+        );
+
+        let mut bad = sample();
+        bad.bounds.min[2] = 3.0;
+        let err = format!(
+            "{:#}",
+            Checkpoint::from_bytes(&bad.encode().unwrap()).unwrap_err()
+        );
+        assert!(err.contains("dimension 2: min 3 max 2"), "{err}");
+
+        // A non-finite recipe number would be `null` in the metadata: refused.
+        let mut bad = sample();
+        bad.train.image_noise = f32::NAN;
+        let err = format!("{:#}", bad.save(&path).unwrap_err());
+        assert!(err.contains("--image-noise NaN"), "{err}");
+        assert!(bad
+            .encode()
+            .unwrap_err()
+            .to_string()
+            .contains("train_config.image_noise"));
+        let mut bad = sample();
+        bad.adam.cfg.lr = f32::INFINITY;
+        assert!(format!("{:#}", bad.save(&path).unwrap_err()).contains("Adam lr inf"));
+        assert_eq!(std::fs::read(&path).unwrap(), good);
+    }
+
+    /// ARCHITECTURE.md lists these keys as always present, stored exactly so.
+    #[test]
+    fn metadata_holds_the_documented_keys_in_the_documented_form() {
+        let bytes = sample().encode().unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let meta = header.metadata().clone().unwrap();
+        let mut keys: Vec<&str> = meta.keys().map(String::as_str).collect();
+        keys.sort();
+        assert_eq!(
+            keys,
+            [
+                "adam",
+                "bounds",
+                "epoch",
+                "format",
+                "model_config",
+                "param_names",
+                "places",
+                "run",
+                "train_config"
+            ]
+        );
+        // `format` is the bare string, not JSON; `epoch` a bare integer.
+        assert_eq!(meta["format"], "a3rnn-ckpt/1");
+        assert_eq!(meta["epoch"], "42");
+        let tc: serde_json::Value = serde_json::from_str(&meta["train_config"]).unwrap();
+        let mut tk: Vec<&str> = tc.as_object().unwrap().keys().map(String::as_str).collect();
+        tk.sort();
+        assert_eq!(
+            tk,
+            [
+                "alpha",
+                "beta",
+                "blind_frames",
+                "blind_ticks",
+                "heatmap_sigma2",
+                "image_noise",
+                "joint_noise",
+                "joint_only_epochs",
+                "learn_tau_td",
+                "losses",
+                "tau_td_warm",
+                "tau_td_warm_epochs"
+            ]
+        );
+        let adam: serde_json::Value = serde_json::from_str(&meta["adam"]).unwrap();
+        assert_eq!(adam["step"], 1);
+        assert!(adam["config"]["lr"].is_number());
+        let mc: serde_json::Value = serde_json::from_str(&meta["model_config"]).unwrap();
+        assert_eq!(mc["variant"], "V3");
+        assert!(find_null(&mc, "model_config").is_none());
+        // Older checkpoints without the named options still load (as off).
+        let mut old = meta.clone();
+        let mut t = tc.as_object().unwrap().clone();
+        for k in [
+            "blind_ticks",
+            "blind_frames",
+            "joint_only_epochs",
+            "tau_td_warm",
+            "tau_td_warm_epochs",
+        ] {
+            t.remove(k);
+        }
+        old.insert("train_config".into(), serde_json::to_string(&t).unwrap());
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let views: Vec<(String, TensorView)> = st.tensors();
+        let again = safetensors::serialize(views, Some(old)).unwrap();
+        let back = Checkpoint::from_bytes(&again).unwrap();
+        assert_eq!((back.train.blind_ticks, back.train.tau_td_warm), (0, 0.0));
     }
 
     #[test]

@@ -125,29 +125,30 @@ pub fn read_csv(path: &Path) -> Result<Vec<EpochRow>> {
     Ok(rows)
 }
 
-/// Appends one row per epoch, flushed each time so a killed run keeps its log.
+/// The epoch log. Every [`LossLog::append`] rewrites the whole file through
+/// [`crate::fsutil::atomic_write`], so a killed run keeps every epoch it logged and
+/// the file is never torn (a few thousand rows take well under a millisecond).
 pub struct LossLog {
     path: PathBuf,
-    file: std::fs::File,
+    rows: Vec<EpochRow>,
 }
 
 impl LossLog {
-    /// Start a fresh log (truncates an existing file).
+    /// Start a fresh log (replaces an existing file with the header alone).
     pub fn create(path: &Path) -> Result<LossLog> {
-        let mut file =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        writeln!(file, "{}", header())?;
-        Ok(LossLog {
+        let log = LossLog {
             path: path.to_path_buf(),
-            file,
-        })
+            rows: Vec::new(),
+        };
+        log.write()?;
+        Ok(log)
     }
 
     /// Continue a log after `--resume` from epoch `done`: rows past `done` (from
     /// the interrupted run, after its last checkpoint) are dropped so every
     /// epoch appears once. A missing log starts fresh.
     pub fn resume(path: &Path, done: u64) -> Result<LossLog> {
-        let kept: Vec<EpochRow> = if path.exists() {
+        let rows: Vec<EpochRow> = if path.exists() {
             read_csv(path)?
                 .into_iter()
                 .filter(|r| r.epoch <= done)
@@ -155,23 +156,39 @@ impl LossLog {
         } else {
             Vec::new()
         };
-        let mut log = LossLog::create(path)?;
-        for r in &kept {
-            log.append(r)?;
-        }
+        let log = LossLog {
+            path: path.to_path_buf(),
+            rows,
+        };
+        log.write()?;
         Ok(log)
     }
 
-    /// Write one epoch's row.
-    pub fn append(&mut self, row: &EpochRow) -> Result<()> {
-        writeln!(self.file, "{}", format_row(row))
-            .and_then(|_| self.file.flush())
+    fn write(&self) -> Result<()> {
+        let mut text = header();
+        text.push('\n');
+        for r in &self.rows {
+            text.push_str(&format_row(r));
+            text.push('\n');
+        }
+        crate::fsutil::atomic_write(&self.path, |f| Ok(f.write_all(text.as_bytes())?))
             .with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    /// Add one epoch's row and rewrite the file.
+    pub fn append(&mut self, row: &EpochRow) -> Result<()> {
+        self.rows.push(*row);
+        self.write()
     }
 
     /// Where the log is.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The rows logged so far.
+    pub fn rows(&self) -> &[EpochRow] {
+        &self.rows
     }
 }
 

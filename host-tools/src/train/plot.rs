@@ -31,15 +31,24 @@ pub enum Text {
     Omitted,
 }
 
-/// Draw `panels` in a grid of `cols` columns into a PNG at `path`.
+/// Draw `panels` in a grid of `cols` columns into a PNG at `path` (drawn in
+/// memory, written with [`crate::fsutil::atomic_write_bytes`]: a failed plot
+/// leaves the previous PNG as it was).
 pub fn plot_panels(path: &Path, panels: &[Panel], cols: usize) -> Result<Text> {
-    match draw(path, panels, cols, true) {
-        Ok(()) => Ok(Text::Rendered),
-        Err(_) => {
-            draw(path, panels, cols, false)?;
-            Ok(Text::Omitted)
-        }
-    }
+    let (png, text) = match draw(path, panels, cols, true) {
+        Ok(png) => (png, Text::Rendered),
+        Err(_) => (draw(path, panels, cols, false)?, Text::Omitted),
+    };
+    crate::fsutil::atomic_write_bytes(path, &png)?;
+    Ok(text)
+}
+
+/// Encode an RGB image as PNG bytes.
+pub fn png_bytes(img: &image::RgbImage) -> Result<Vec<u8>> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| anyhow!("encoding a PNG: {e}"))?;
+    Ok(out.into_inner())
 }
 
 /// `losses.png`: one panel per loss term and attention metric of `losses.csv`.
@@ -85,11 +94,28 @@ fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-fn draw(path: &Path, panels: &[Panel], cols: usize, text: bool) -> Result<()> {
+/// Draw into memory; the PNG's bytes (`path` only names it in errors).
+fn draw(path: &Path, panels: &[Panel], cols: usize, text: bool) -> Result<Vec<u8>> {
     let cols = cols.clamp(1, panels.len().max(1));
     let rows = panels.len().div_ceil(cols).max(1);
     let size = (PANEL.0 * cols as u32, PANEL.1 * rows as u32);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
+    let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    draw_into(&mut buf, size, path, panels, cols, rows, text)?;
+    let img = image::RgbImage::from_raw(size.0, size.1, buf)
+        .ok_or_else(|| anyhow!("plot {}: buffer size", path.display()))?;
+    png_bytes(&img)
+}
+
+fn draw_into(
+    buf: &mut [u8],
+    size: (u32, u32),
+    path: &Path,
+    panels: &[Panel],
+    cols: usize,
+    rows: usize,
+    text: bool,
+) -> Result<()> {
+    let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
     let e = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let areas = root.split_evenly((rows, cols));

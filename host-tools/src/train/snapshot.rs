@@ -258,11 +258,10 @@ pub fn take<M: Trainable>(
         );
     }
     let png = dir.join(format!("epoch_{epoch:05}.png"));
-    sheet
-        .save(&png)
+    crate::fsutil::atomic_write_bytes(&png, &super::plot::png_bytes(&sheet)?)
         .with_context(|| format!("writing {}", png.display()))?;
     let json = dir.join(format!("epoch_{epoch:05}.json"));
-    std::fs::write(&json, serde_json::to_string_pretty(&points)?)
+    crate::fsutil::atomic_write_bytes(&json, serde_json::to_string_pretty(&points)?.as_bytes())
         .with_context(|| format!("writing {}", json.display()))?;
 
     let per_query: Vec<f64> = cos_sum.iter().map(|s| s / episode.len() as f64).collect();
@@ -336,7 +335,7 @@ impl CosLog {
             }
             text.push('\n');
         }
-        std::fs::write(&self.csv, text)
+        crate::fsutil::atomic_write_bytes(&self.csv, text.as_bytes())
             .with_context(|| format!("writing {}", self.csv.display()))?;
         let panel = Panel {
             title: "mean cos(q_A, q_BU) (Fig. 3)".into(),

@@ -49,6 +49,9 @@ pub struct TrainOptions {
     pub init_from: Option<PathBuf>,
     /// Draw the progress bar on stderr.
     pub progress: bool,
+    /// Start a new run in `out_dir` even if it already holds one (`--force`);
+    /// without it only `resume` may write into an existing run folder.
+    pub force: bool,
 }
 
 /// What a run reports at the end (`--json` prints it).
@@ -171,7 +174,92 @@ pub fn cube_places(data: &Dataset) -> Vec<[f32; 2]> {
     sums.iter().map(|(s, n)| [s[0] / n, s[1] / n]).collect()
 }
 
-/// Check the data can be batched as whole sequences of one length.
+/// True when `dir` holds a run: a checkpoint or a `losses.csv`.
+pub fn is_run_folder(dir: &std::path::Path) -> bool {
+    dir.join(CKPT_NAME).exists() || dir.join("losses.csv").exists()
+}
+
+/// Every way a run's recipe and driving options can differ from a checkpoint's,
+/// one line per differing field, named by its flag: what `--resume` refuses.
+/// (`threads` is not here: it only moves the last bits, and is warned about.)
+pub fn resume_differences(c: &Checkpoint, cfg: &TrainConfig, opts: &TrainOptions) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut cmp = |flag: &str, was: String, now: String| {
+        if was != now {
+            out.push(format!("{flag}: the checkpoint has {was}, this run {now}"));
+        }
+    };
+    let (a, b) = (&c.train, cfg);
+    cmp(
+        "--variant",
+        a.model.variant.name().into(),
+        b.model.variant.name().into(),
+    );
+    cmp(
+        "model dimensions",
+        format!("{:?}", a.model.dims()),
+        format!("{:?}", b.model.dims()),
+    );
+    let f = |v: f32| format!("{v:?}");
+    cmp("--tau-td", f(a.model.tau_td), f(b.model.tau_td));
+    cmp("--tau-bu", f(a.model.tau_bu), f(b.model.tau_bu));
+    cmp(
+        "loss terms",
+        format!("{:?}", a.losses),
+        format!("{:?}", b.losses),
+    );
+    cmp("--alpha", f(a.alpha), f(b.alpha));
+    cmp("--beta", f(a.beta), f(b.beta));
+    cmp("--joint-noise", f(a.joint_noise), f(b.joint_noise));
+    cmp("--image-noise", f(a.image_noise), f(b.image_noise));
+    cmp("--heatmap-sigma2", f(a.heatmap_sigma2), f(b.heatmap_sigma2));
+    cmp(
+        "--learn-tau-td",
+        a.learn_tau_td.to_string(),
+        b.learn_tau_td.to_string(),
+    );
+    cmp(
+        "--blind-ticks",
+        a.blind_ticks.to_string(),
+        b.blind_ticks.to_string(),
+    );
+    cmp(
+        "--blind-frames",
+        a.blind_frames.to_string(),
+        b.blind_frames.to_string(),
+    );
+    cmp(
+        "--joint-only-epochs",
+        a.joint_only_epochs.to_string(),
+        b.joint_only_epochs.to_string(),
+    );
+    cmp("--tau-td-warm", f(a.tau_td_warm), f(b.tau_td_warm));
+    cmp(
+        "--tau-td-warm-epochs",
+        a.tau_td_warm_epochs.to_string(),
+        b.tau_td_warm_epochs.to_string(),
+    );
+    let (x, y) = (c.adam.cfg, opts.adam);
+    cmp("--lr", f(x.lr), f(y.lr));
+    cmp("Adam beta1", f(x.beta1), f(y.beta1));
+    cmp("Adam beta2", f(x.beta2), f(y.beta2));
+    cmp("Adam eps", f(x.eps), f(y.eps));
+    cmp("--seed", c.run.seed.to_string(), opts.seed.to_string());
+    cmp("--batch", c.run.batch.to_string(), opts.batch.to_string());
+    out
+}
+
+/// The first non-finite parameter value: (name, element, value).
+fn first_non_finite(p: &ParamStore) -> Option<(&str, usize, f32)> {
+    p.names.iter().zip(&p.values).find_map(|(n, v)| {
+        v.iter()
+            .position(|x| !x.is_finite())
+            .map(|i| (n.as_str(), i, v[i]))
+    })
+}
+
+/// Check the data can be batched as whole sequences of one length, and that
+/// the options that index into it fit.
 fn check_dataset(data: &Dataset, batch: usize) -> Result<usize> {
     ensure!(!data.episodes.is_empty(), "the dataset has no episodes");
     ensure!(batch > 0, "--batch must be at least 1");
@@ -226,7 +314,73 @@ fn train_in_pool<M: Trainable>(
     opts: &TrainOptions,
     threads: usize,
 ) -> Result<TrainOutcome> {
+    // Everything is checked before the run folder is touched.
     let len = check_dataset(data, opts.batch)?;
+    cfg.check()?;
+    ensure!(
+        cfg.blind_ticks < len,
+        "--blind-ticks {} but the episodes have {len} ticks",
+        cfg.blind_ticks
+    );
+    ensure!(
+        opts.adam.lr.is_finite() && opts.adam.lr > 0.0 && opts.adam.lr <= 1.0,
+        "--lr {}: a learning rate must be a number in (0, 1]",
+        opts.adam.lr
+    );
+    if let Some(plan) = &opts.snapshots {
+        ensure!(
+            plan.episode < data.episodes.len(),
+            "--snapshot-episode {} but the dataset has {} episodes",
+            plan.episode,
+            data.episodes.len()
+        );
+        let ep_len = data.episodes[plan.episode].len();
+        if let Some(f) = plan.frames.iter().find(|&&f| f >= ep_len) {
+            bail!(
+                "--snapshot-frames {f} is past the episode's last tick {}",
+                ep_len - 1
+            );
+        }
+    }
+    if opts.resume.is_none() && !opts.force && is_run_folder(&opts.out_dir) {
+        bail!(
+            "{} already holds a run (a checkpoint or losses.csv): pass --resume {} to continue \
+             it, --force to start over in it, or another --out",
+            opts.out_dir.display(),
+            opts.out_dir.join(CKPT_NAME).display()
+        );
+    }
+    let init = match &opts.init_from {
+        Some(path) => {
+            ensure!(
+                opts.resume.is_none(),
+                "--init-from starts a new run; --resume continues one: pass one of them"
+            );
+            Some(Checkpoint::load(path)?)
+        }
+        None => None,
+    };
+    let resumed = match &opts.resume {
+        Some(path) => {
+            let c = Checkpoint::load(path)?;
+            let diff = resume_differences(&c, cfg, opts);
+            if !diff.is_empty() {
+                bail!(
+                    "{} was trained with another recipe; resume with the same flags:\n  {}",
+                    path.display(),
+                    diff.join("\n  ")
+                );
+            }
+            ensure!(
+                opts.epochs >= c.epoch,
+                "the checkpoint has {} epochs done, more than --epochs {}",
+                c.epoch,
+                opts.epochs
+            );
+            Some(c)
+        }
+        None => None,
+    };
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating run folder {}", opts.out_dir.display()))?;
     let run = RunInfo {
@@ -238,12 +392,7 @@ fn train_in_pool<M: Trainable>(
     let places = cube_places(data);
 
     let mut params = model.init(opts.seed);
-    if let Some(path) = &opts.init_from {
-        ensure!(
-            opts.resume.is_none(),
-            "--init-from starts a new run; --resume continues one: pass one of them"
-        );
-        let c = Checkpoint::load(path)?;
+    if let (Some(c), Some(path)) = (&init, &opts.init_from) {
         ensure!(
             c.train.model.dims() == cfg.model.dims() && c.train.model.variant == cfg.model.variant,
             "{} holds a {:?} model with dimensions {:?}, this run builds {:?} with {:?}",
@@ -256,23 +405,9 @@ fn train_in_pool<M: Trainable>(
         c.load_values_into(&mut params)
             .with_context(|| format!("{} does not fit this model", path.display()))?;
     }
-    let (mut adam, done) = match &opts.resume {
+    let (mut adam, done) = match resumed {
         None => (Adam::new(opts.adam, &params), 0),
-        Some(path) => {
-            let c = Checkpoint::load(path)?;
-            ensure!(
-                c.train == *cfg,
-                "the checkpoint was trained with {:?}, this run asks for {:?}: resume with the \
-                 same --variant and loss/recipe flags",
-                c.train,
-                cfg
-            );
-            ensure!(
-                c.run.seed == opts.seed && c.run.batch == opts.batch,
-                "the checkpoint ran with --seed {} --batch {}; pass the same to resume it",
-                c.run.seed,
-                c.run.batch
-            );
+        Some(c) => {
             if c.run.threads != threads {
                 eprintln!(
                     "warning: the checkpoint ran on {} threads, this run on {threads}; the result \
@@ -282,16 +417,9 @@ fn train_in_pool<M: Trainable>(
             }
             c.load_values_into(&mut params)
                 .context("the checkpoint does not fit this model")?;
-            let mut adam = c.adam;
-            adam.cfg = opts.adam;
-            (adam, c.epoch)
+            (c.adam, c.epoch)
         }
     };
-    ensure!(
-        opts.epochs >= done,
-        "the checkpoint has {done} epochs done, more than --epochs {}",
-        opts.epochs
-    );
 
     let csv = opts.out_dir.join("losses.csv");
     let mut log = if opts.resume.is_some() {
@@ -299,21 +427,13 @@ fn train_in_pool<M: Trainable>(
     } else {
         LossLog::create(&csv)?
     };
-    let mut all_rows = super::metrics_log::read_csv(log.path())?;
+    let mut all_rows = log.rows().to_vec();
     let snap_dir = opts.out_dir.join("snapshots");
     let mut cos_log = match &opts.snapshots {
-        Some(plan) => {
-            ensure!(
-                plan.episode < data.episodes.len(),
-                "--snapshot-episode {} but the dataset has {} episodes",
-                plan.episode,
-                data.episodes.len()
-            );
-            Some(CosLog::open(
-                &opts.out_dir,
-                opts.resume.is_some().then_some(done),
-            )?)
-        }
+        Some(_) => Some(CosLog::open(
+            &opts.out_dir,
+            opts.resume.is_some().then_some(done),
+        )?),
         None => None,
     };
     let mut snapshot_at = |epoch: u64, params: &ParamStore| -> Result<()> {
@@ -389,6 +509,12 @@ fn train_in_pool<M: Trainable>(
                 l.total
             );
             adam.update(&mut params);
+            if let Some((name, i, v)) = first_non_finite(&params) {
+                bail!(
+                    "epoch {epoch} batch {b}: parameter `{name}` element {i} became {v} after \
+                     the Adam step — lower --lr; the last checkpoint written is untouched"
+                );
+            }
             add_scaled(&mut acc, &l, &a, idx.len() as f32 / n as f32);
         }
         let row = EpochRow {
@@ -613,6 +739,7 @@ pub(crate) mod tests {
             resume: None,
             init_from: None,
             progress: false,
+            force: false,
         }
     }
 
@@ -792,7 +919,171 @@ pub(crate) mod tests {
         o.seed = 4;
         o.resume = Some(dir.path().join(CKPT_NAME));
         let err = train(&LinearJoints, &data, &tiny_cfg(), &o).err().unwrap();
-        assert!(format!("{err:#}").contains("--seed 3"), "{err:#}");
+        assert!(
+            format!("{err:#}").contains("\n  --seed: the checkpoint has 3, this run 4"),
+            "{err:#}"
+        );
+    }
+
+    /// [`LinearJoints`] whose gradients turn NaN from call `after` on (a diverging run).
+    struct NanAfter(std::sync::atomic::AtomicUsize, usize);
+
+    impl Trainable for NanAfter {
+        type State = usize;
+        fn init(&self, seed: u64) -> ParamStore {
+            LinearJoints.init(seed)
+        }
+        fn forward_backward(
+            &self,
+            params: &mut ParamStore,
+            batch: &Batch,
+            cfg: &TrainConfig,
+            noise_seed: u64,
+        ) -> (LossTerms, AttnMetrics) {
+            let out = LinearJoints.forward_backward(params, batch, cfg, noise_seed);
+            let n = self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            if n >= self.1 {
+                params.grads[1][5] = f32::NAN;
+            }
+            out
+        }
+        fn zero_state(&self) -> usize {
+            0
+        }
+        fn step(&self, p: &ParamStore, s: &mut usize, i: &[u8], j: &[f32]) -> TickView {
+            LinearJoints.step(p, s, i, j)
+        }
+    }
+
+    #[test]
+    fn a_run_that_diverges_stops_without_writing_and_leaves_the_old_files_intact() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = opts(dir.path(), 2);
+        o.ckpt_every = 1;
+        train(&LinearJoints, &data, &tiny_cfg(), &o).unwrap();
+        let ckpt = std::fs::read(dir.path().join(CKPT_NAME)).unwrap();
+        let png = std::fs::read(dir.path().join("losses.png")).unwrap();
+        // Resume to epoch 6; the gradients go NaN in epoch 5 (two batches per epoch).
+        let mut o = opts(dir.path(), 6);
+        o.ckpt_every = 10;
+        o.resume = Some(dir.path().join(CKPT_NAME));
+        let model = NanAfter(Default::default(), 2 * 2);
+        let err = format!("{:#}", train(&model, &data, &tiny_cfg(), &o).err().unwrap());
+        assert!(
+            err.contains("epoch 5 batch 0: parameter `lin.bias` element 5 became NaN"),
+            "{err}"
+        );
+        assert_eq!(std::fs::read(dir.path().join(CKPT_NAME)).unwrap(), ckpt);
+        assert_eq!(std::fs::read(dir.path().join("losses.png")).unwrap(), png);
+        assert_eq!(
+            Checkpoint::load(&dir.path().join(CKPT_NAME)).unwrap().epoch,
+            2
+        );
+        let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .contains(".tmp-")
+            })
+            .collect();
+        assert!(leftovers.is_empty(), "{leftovers:?}");
+    }
+
+    #[test]
+    fn an_existing_run_folder_is_refused_unless_resumed_or_forced() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        train(&LinearJoints, &data, &tiny_cfg(), &opts(dir.path(), 1)).unwrap();
+        let before = std::fs::read(dir.path().join(CKPT_NAME)).unwrap();
+        let err = format!(
+            "{:#}",
+            train(&LinearJoints, &data, &tiny_cfg(), &opts(dir.path(), 2))
+                .err()
+                .unwrap()
+        );
+        assert!(err.contains("already holds a run"), "{err}");
+        assert_eq!(std::fs::read(dir.path().join(CKPT_NAME)).unwrap(), before);
+        let mut o = opts(dir.path(), 2);
+        o.force = true;
+        let out = train(&LinearJoints, &data, &tiny_cfg(), &o).unwrap();
+        assert_eq!(out.summary.epochs_this_run, 2);
+    }
+
+    #[test]
+    fn resume_names_every_differing_field_on_its_own_line() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        train(&LinearJoints, &data, &tiny_cfg(), &opts(dir.path(), 1)).unwrap();
+        let before = std::fs::read(dir.path().join("losses.csv")).unwrap();
+        let mut o = opts(dir.path(), 3);
+        o.resume = Some(dir.path().join(CKPT_NAME));
+        o.adam.lr = 3e-3;
+        o.batch = 2;
+        let cfg = TrainConfig {
+            alpha: 0.5,
+            blind_ticks: 3,
+            ..tiny_cfg()
+        };
+        let err = format!("{:#}", train(&LinearJoints, &data, &cfg, &o).err().unwrap());
+        let lines: Vec<&str> = err.lines().skip(1).map(str::trim).collect();
+        assert_eq!(
+            lines,
+            [
+                "--alpha: the checkpoint has 0.1, this run 0.5",
+                "--blind-ticks: the checkpoint has 0, this run 3",
+                "--lr: the checkpoint has 0.01, this run 0.003",
+                "--batch: the checkpoint has 4, this run 2",
+            ],
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read(dir.path().join("losses.csv")).unwrap(),
+            before
+        );
+    }
+
+    #[test]
+    fn bad_options_are_refused_before_the_run_folder_is_created() {
+        let data = tiny_dataset();
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("run");
+        type Edit = Box<dyn Fn(&mut TrainOptions, &mut TrainConfig)>;
+        let cases: Vec<(Edit, &str)> = vec![
+            (Box::new(|o, _| o.adam.lr = f32::NAN), "--lr NaN"),
+            (Box::new(|o, _| o.adam.lr = -1.0), "--lr -1"),
+            (Box::new(|o, _| o.batch = 0), "--batch"),
+            (
+                Box::new(|_, c| c.heatmap_sigma2 = f32::INFINITY),
+                "--heatmap-sigma2 inf",
+            ),
+            (
+                Box::new(|_, c| c.image_noise = f32::NAN),
+                "--image-noise NaN",
+            ),
+            (Box::new(|_, c| c.blind_ticks = 16), "--blind-ticks 16"),
+            (
+                Box::new(|o, _| {
+                    o.snapshots = Some(SnapshotPlan {
+                        epochs: vec![0],
+                        episode: 0,
+                        frames: vec![16],
+                    })
+                }),
+                "--snapshot-frames 16",
+            ),
+        ];
+        for (edit, want) in cases {
+            let mut o = opts(&out, 1);
+            let mut cfg = tiny_cfg();
+            edit(&mut o, &mut cfg);
+            let err = format!("{:#}", train(&LinearJoints, &data, &cfg, &o).err().unwrap());
+            assert!(err.contains(want), "{want}: {err}");
+            assert!(!out.exists(), "{want}: the run folder was created");
+        }
     }
 
     #[test]
