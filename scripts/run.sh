@@ -32,7 +32,18 @@ RUN="runs/${VARIANT}-${RECIPE}-s${SEED}"
 cargo build --release -p a3rnn-host-tools --bin a3
 A3=target/release/a3
 mkdir -p runs
-[ -f runs/demos.mcap ] || $A3 collect --out runs/demos.mcap --frames runs/demo-frames --json
+# Record the demonstrations unless runs/demos.mcap is a finished, valid recording (`collect --check` says
+# why not); collect replaces the file only with a finished recording of every demonstration asked for.
+if [ -f runs/demos.mcap ] && ! $A3 collect --check --out runs/demos.mcap; then
+    echo "run.sh: runs/demos.mcap is refused (reason above); recording the demonstrations again" >&2
+    $A3 collect --out runs/demos.mcap --frames runs/demo-frames --json
+elif [ ! -f runs/demos.mcap ]; then
+    $A3 collect --out runs/demos.mcap --frames runs/demo-frames --json
+fi
+# RUN may already hold an earlier run: continue it if its checkpoint exists (same recipe, or the trainer refuses
+# and names what differs), else start it.
+RESUME=()
+[ -f "$RUN/ckpt.safetensors" ] && RESUME=(--resume "$RUN/ckpt.safetensors")
 $A3 train --data runs/demos.mcap --variant "$VARIANT" --epochs "$EPOCHS" --seed "$SEED" --out "$RUN" \
-    "${FLAGS[@]}" --ckpt-every 25 --snapshot-epochs "0,10,50,100,200,$EPOCHS" --json
+    "${FLAGS[@]}" "${RESUME[@]}" --ckpt-every 25 --snapshot-epochs "0,10,50,100,200,$EPOCHS" --json
 $A3 eval --checkpoint "$RUN/ckpt.safetensors" --episodes 9 --held-out-episodes 4 --json
