@@ -25,6 +25,8 @@ pub enum Command {
     Quantize(crate::cmd::quantize::QuantizeArgs),
     /// Run a checkpoint in closed loop in the simulator at trained and held-out cube places.
     Eval(crate::cmd::eval::EvalArgs),
+    /// Write a model blob into a flash image (boot header + blob), read back and verify.
+    Flash(crate::cmd::flash::FlashArgs),
 }
 
 /// Run one parsed command line.
@@ -40,5 +42,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => crate::cmd::train::run(&args),
         Command::Eval(args) => crate::cmd::eval::run(&args),
         Command::Quantize(args) => crate::cmd::quantize::run(&args),
+        Command::Flash(args) => crate::cmd::flash::run(&args),
     }
 }

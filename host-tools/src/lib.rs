@@ -13,6 +13,7 @@ pub mod control;
 pub mod dataset;
 pub mod demo;
 pub mod fsutil;
+pub mod link;
 pub mod plant;
 pub mod quantize;
 pub mod train;

@@ -1,0 +1,467 @@
+//! The host end of the firmware link: spawn `firmware-sim FLASH_IMAGE`, send
+//! frames on its stdin, read its answers from its stdout with a deadline on
+//! every read.
+//!
+//! The frame format is the firmware's own (`a3rnn_firmware_sim::link`, the
+//! one home); this module only moves bytes. Like the plant bridge
+//! (`crate::plant::bridge`), a reader thread turns the child's stdout into
+//! decoded messages on a channel (so reads time out with `recv_timeout`), and
+//! another keeps the tail of its stderr, which every error carries with the
+//! exit status.
+use a3rnn_firmware_sim::link::{
+    self, Command, Dir, Event, FrameReader, FwMsg, HelloReport, HostMsg, Status, FW_FRAME_MAX,
+    HOST_FRAME_MAX, HOST_PAYLOAD_MAX, IMAGE_BYTES, JOINTS,
+};
+use std::collections::VecDeque;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Stdio};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use thiserror::Error;
+
+/// How much of the firmware's stderr an error carries.
+const STDERR_KEEP: usize = 6000;
+/// Name of the firmware binary.
+pub const BINARY: &str = "firmware-sim";
+/// Environment variable naming the firmware binary explicitly.
+pub const BINARY_ENV: &str = "A3_FIRMWARE_SIM";
+/// Default deadline for each answer.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// What can go wrong talking to the firmware.
+#[derive(Debug, Error)]
+pub enum LinkError {
+    /// No firmware binary was found.
+    #[error("cannot find the {BINARY} binary (looked at: {looked}); build it with `cargo build -p a3rnn-firmware-sim --bin {BINARY}` or set ${BINARY_ENV}")]
+    NotFound {
+        /// Where we looked.
+        looked: String,
+    },
+    /// The process could not be started.
+    #[error("could not start the firmware ({program}): {source}")]
+    Spawn {
+        /// Program that was run.
+        program: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// No answer within the deadline; the process was killed.
+    #[error("the firmware did not answer {what} within {secs:.1} s (killed it). Its stderr ends with:\n{stderr}")]
+    Timeout {
+        /// What we were waiting for.
+        what: String,
+        /// The deadline.
+        secs: f64,
+        /// Tail of its stderr.
+        stderr: String,
+    },
+    /// The process ended (or closed stdout) while we needed it.
+    #[error("the firmware died while {what} ({status}). Its stderr ends with:\n{stderr}")]
+    Died {
+        /// What we were doing.
+        what: String,
+        /// Exit status as text.
+        status: String,
+        /// Tail of its stderr.
+        stderr: String,
+    },
+    /// The firmware sent a frame the host could not read.
+    #[error("the firmware sent an unreadable frame ({0})")]
+    Corrupt(link::Reject),
+    /// The firmware answered with something else than expected.
+    #[error("the firmware answered {what} with {got}")]
+    Unexpected {
+        /// The request.
+        what: String,
+        /// What came back.
+        got: String,
+    },
+    /// The caller broke the protocol (bad image size, tick not newer).
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// Where to find `firmware-sim`: `$A3_FIRMWARE_SIM`, else beside the current
+/// executable, else one folder up (test binaries live in `target/*/deps/`).
+pub fn locate_binary() -> Result<PathBuf, LinkError> {
+    let mut looked = Vec::new();
+    if let Some(p) = std::env::var_os(BINARY_ENV) {
+        let p = PathBuf::from(p);
+        if p.is_file() {
+            return Ok(p);
+        }
+        looked.push(format!("${BINARY_ENV}={}", p.display()));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        let name = format!("{BINARY}{}", std::env::consts::EXE_SUFFIX);
+        let mut dir = exe.parent();
+        for _ in 0..2 {
+            let Some(d) = dir else { break };
+            let p = d.join(&name);
+            if p.is_file() {
+                return Ok(p);
+            }
+            looked.push(p.display().to_string());
+            dir = d.parent();
+        }
+    }
+    Err(LinkError::NotFound {
+        looked: looked.join(", "),
+    })
+}
+
+/// How to start the firmware.
+#[derive(Clone, Debug)]
+pub struct LinkOptions {
+    /// The binary; `None` = [`locate_binary`].
+    pub program: Option<PathBuf>,
+    /// Deadline for each answer.
+    pub timeout: Duration,
+}
+
+impl Default for LinkOptions {
+    fn default() -> Self {
+        LinkOptions {
+            program: None,
+            timeout: DEFAULT_TIMEOUT,
+        }
+    }
+}
+
+type Incoming = Result<(u32, FwMsg), link::Reject>;
+
+/// A live `firmware-sim` process.
+pub struct FirmwareLink {
+    child: Child,
+    stdin: Option<ChildStdin>,
+    frames: Receiver<std::io::Result<Incoming>>,
+    stderr: Arc<Mutex<VecDeque<u8>>>,
+    timeout: Duration,
+    scratch: Vec<u8>,
+    out: Vec<u8>,
+    last_tick: Option<u32>,
+}
+
+impl FirmwareLink {
+    /// Start the firmware on `image` (a flash image file). Does not talk to
+    /// it yet: call [`FirmwareLink::hello`].
+    pub fn spawn(image: &Path, opts: &LinkOptions) -> Result<FirmwareLink, LinkError> {
+        let program = match &opts.program {
+            Some(p) => p.clone(),
+            None => locate_binary()?,
+        };
+        let mut cmd = std::process::Command::new(&program);
+        cmd.arg(image);
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|source| LinkError::Spawn {
+                program: program.display().to_string(),
+                source,
+            })?;
+        let stdin = child.stdin.take();
+        let mut stdout = child.stdout.take().expect("stdout was piped");
+        let mut err_pipe = child.stderr.take().expect("stderr was piped");
+        let (tx, frames) = mpsc::sync_channel(64);
+        std::thread::spawn(move || {
+            let mut reader = Box::new(FrameReader::<FW_FRAME_MAX>::new(Dir::FwToHost));
+            let mut buf = vec![0u8; 16 * 1024];
+            loop {
+                let n = match stdout.read(&mut buf) {
+                    Ok(0) => {
+                        let _ = tx.send(Err(std::io::ErrorKind::UnexpectedEof.into()));
+                        return;
+                    }
+                    Ok(n) => n,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                };
+                let mut rest = &buf[..n];
+                while !rest.is_empty() {
+                    let (ev, r) = reader.next(rest);
+                    rest = r;
+                    let msg = match ev {
+                        None => continue,
+                        Some(Event::Rejected(j)) => Err(j),
+                        Some(Event::Frame(f)) => link::decode_fw(f.payload).map(|m| (f.tick, m)),
+                    };
+                    if tx.send(Ok(msg)).is_err() {
+                        return;
+                    }
+                }
+            }
+        });
+        let stderr = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_KEEP)));
+        let keep = Arc::clone(&stderr);
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = err_pipe.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                let mut q = keep.lock().unwrap_or_else(|p| p.into_inner());
+                q.extend(&buf[..n]);
+                let over = q.len().saturating_sub(STDERR_KEEP);
+                q.drain(..over);
+            }
+        });
+        Ok(FirmwareLink {
+            child,
+            stdin,
+            frames,
+            stderr,
+            timeout: opts.timeout,
+            scratch: vec![0; HOST_PAYLOAD_MAX],
+            out: vec![0; HOST_FRAME_MAX],
+            last_tick: None,
+        })
+    }
+
+    /// Ask for the hello: the boot report or the safe-mode reason.
+    pub fn hello(&mut self) -> Result<HelloReport, LinkError> {
+        self.send(0, &HostMsg::Hello, "hello")?;
+        self.expect_hello("hello")
+    }
+
+    /// Start a new episode; the firmware answers with its hello.
+    pub fn reset(&mut self) -> Result<HelloReport, LinkError> {
+        self.send(0, &HostMsg::Reset, "reset")?;
+        self.last_tick = None;
+        self.expect_hello("reset")
+    }
+
+    /// One tick: send the observation, return the firmware's command for it.
+    /// `tick` must be newer than the last one since reset (the firmware drops
+    /// the others), `image` [`IMAGE_BYTES`] long, joints 7 × µrad + gripper Q15.
+    pub fn observe(
+        &mut self,
+        tick: u32,
+        image: &[u8],
+        joints: &[i32; JOINTS],
+    ) -> Result<Command, LinkError> {
+        if image.len() != IMAGE_BYTES {
+            return Err(LinkError::Usage(format!(
+                "an observation image is {IMAGE_BYTES} bytes (64×64 RGB), this one {}",
+                image.len()
+            )));
+        }
+        if let Some(last) = self.last_tick {
+            if tick <= last {
+                return Err(LinkError::Usage(format!(
+                    "observation tick {tick} is not newer than the last one ({last}); the firmware would drop it"
+                )));
+            }
+        }
+        let msg = HostMsg::Observation {
+            image,
+            joints: *joints,
+        };
+        let what = format!("observation {tick}");
+        self.send(tick, &msg, &what)?;
+        self.last_tick = Some(tick);
+        loop {
+            match self.recv(&what)? {
+                (_, FwMsg::Command(c))
+                    if c.tick == tick && !c.status.contains(Status::POLL_REPLY) =>
+                {
+                    return Ok(c)
+                }
+                // A late answer to an earlier poll: not this tick's.
+                (_, FwMsg::Command(c)) if c.status.contains(Status::POLL_REPLY) => continue,
+                (_, other) => {
+                    return Err(LinkError::Unexpected {
+                        what,
+                        got: describe(&other),
+                    })
+                }
+            }
+        }
+    }
+
+    /// "Nothing came in time": the firmware answers with its current command
+    /// (`POLL_REPLY`, `WATCHDOG_HOLD` once it holds) or, before any, its hello.
+    pub fn poll(&mut self) -> Result<FwMsg, LinkError> {
+        self.send(0, &HostMsg::Poll, "poll")?;
+        Ok(self.recv("poll")?.1)
+    }
+
+    /// Write raw bytes to the link (fault injection: corrupted, truncated or
+    /// garbage frames). Answers, if any, are read with [`FirmwareLink::try_recv`].
+    pub fn send_raw(&mut self, bytes: &[u8], what: &str) -> Result<(), LinkError> {
+        let wrote = match self.stdin.as_mut() {
+            Some(s) => s.write_all(bytes).and_then(|_| s.flush()),
+            None => Err(std::io::ErrorKind::BrokenPipe.into()),
+        };
+        if wrote.is_err() {
+            return Err(self.died(&format!("sending {what}")));
+        }
+        Ok(())
+    }
+
+    /// One frame's bytes for `msg` at `tick` (what [`FirmwareLink::observe`] sends).
+    pub fn encode(&mut self, tick: u32, msg: &HostMsg<'_>) -> Vec<u8> {
+        link::encode(Dir::HostToFw, tick, msg, &mut self.scratch, &mut self.out)
+            .expect("host messages fit the compiled frame size")
+            .to_vec()
+    }
+
+    /// Wait up to `wait` for an answer; `None` if none came (the process is
+    /// left running, unlike a missed deadline in the typed calls).
+    pub fn try_recv(&mut self, wait: Duration) -> Result<Option<(u32, FwMsg)>, LinkError> {
+        match self.frames.recv_timeout(wait) {
+            Ok(Ok(Ok(m))) => Ok(Some(m)),
+            Ok(Ok(Err(j))) => Err(LinkError::Corrupt(j)),
+            Ok(Err(_)) | Err(RecvTimeoutError::Disconnected) => {
+                Err(self.died("waiting for an answer"))
+            }
+            Err(RecvTimeoutError::Timeout) => Ok(None),
+        }
+    }
+
+    /// Close stdin and wait for the firmware to exit; its exit status.
+    pub fn close(mut self) -> Result<std::process::ExitStatus, LinkError> {
+        self.stdin.take();
+        self.child.wait().map_err(|e| LinkError::Died {
+            what: "closing".into(),
+            status: e.to_string(),
+            stderr: self.stderr_tail(),
+        })
+    }
+
+    fn send(&mut self, tick: u32, msg: &HostMsg<'_>, what: &str) -> Result<(), LinkError> {
+        let frame = link::encode(Dir::HostToFw, tick, msg, &mut self.scratch, &mut self.out)
+            .map_err(|e| LinkError::Usage(e.to_string()))?
+            .to_vec();
+        self.send_raw(&frame, what)
+    }
+
+    fn expect_hello(&mut self, what: &str) -> Result<HelloReport, LinkError> {
+        loop {
+            match self.recv(what)? {
+                (_, FwMsg::HelloReport(h)) => return Ok(h),
+                (_, FwMsg::Command(c)) if c.status.contains(Status::POLL_REPLY) => continue,
+                (_, other) => {
+                    return Err(LinkError::Unexpected {
+                        what: what.to_string(),
+                        got: describe(&other),
+                    })
+                }
+            }
+        }
+    }
+
+    fn recv(&mut self, what: &str) -> Result<(u32, FwMsg), LinkError> {
+        match self.frames.recv_timeout(self.timeout) {
+            Ok(Ok(Ok(m))) => Ok(m),
+            Ok(Ok(Err(j))) => Err(LinkError::Corrupt(j)),
+            Ok(Err(_)) | Err(RecvTimeoutError::Disconnected) => {
+                Err(self.died(&format!("waiting for the answer to {what}")))
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                Err(LinkError::Timeout {
+                    what: what.to_string(),
+                    secs: self.timeout.as_secs_f64(),
+                    stderr: self.stderr_tail(),
+                })
+            }
+        }
+    }
+
+    fn died(&mut self, what: &str) -> LinkError {
+        let mut status = None;
+        for _ in 0..50 {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                status = Some(s);
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let status = match status {
+            Some(s) => describe_status(s),
+            None => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                "closed its stdout but kept running; killed it".to_string()
+            }
+        };
+        std::thread::sleep(Duration::from_millis(50));
+        LinkError::Died {
+            what: what.to_string(),
+            status,
+            stderr: self.stderr_tail(),
+        }
+    }
+
+    fn stderr_tail(&self) -> String {
+        let q = self.stderr.lock().unwrap_or_else(|p| p.into_inner());
+        let (a, b) = q.as_slices();
+        let s = String::from_utf8_lossy(&[a, b].concat()).into_owned();
+        if s.trim().is_empty() {
+            "(nothing)".to_string()
+        } else {
+            s
+        }
+    }
+}
+
+fn describe(m: &FwMsg) -> String {
+    match m {
+        FwMsg::HelloReport(_) => "a hello report".to_string(),
+        FwMsg::Command(c) => format!("a command for tick {} ({:?})", c.tick, c.status),
+    }
+}
+
+fn describe_status(s: std::process::ExitStatus) -> String {
+    if let Some(c) = s.code() {
+        return format!("exit code {c}");
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::ExitStatusExt;
+        if let Some(sig) = s.signal() {
+            return format!("killed by signal {sig}");
+        }
+    }
+    s.to_string()
+}
+
+impl Drop for FirmwareLink {
+    fn drop(&mut self) {
+        // Closing stdin ends firmware-sim's loop; kill it if it lingers.
+        self.stdin.take();
+        if let Ok(None) = self.child.try_wait() {
+            std::thread::sleep(Duration::from_millis(20));
+            if let Ok(None) = self.child.try_wait() {
+                let _ = self.child.kill();
+            }
+        }
+        let _ = self.child.wait();
+    }
+}
+
+/// One line describing a hello: `ready: blob N bytes, crc X, T tensors, variant V`
+/// or `safe mode: REASON`.
+pub fn boot_line(h: &HelloReport) -> String {
+    match &h.boot {
+        link::BootStatus::Ready {
+            blob_len,
+            blob_crc,
+            tensors,
+            config,
+        } => {
+            let variant = a3rnn_runtime::config::Variant::from_u8(config.variant)
+                .map_or("unknown", |v| v.name());
+            format!("ready: blob {blob_len} bytes, crc {blob_crc:08x}, {tensors} tensors, variant {variant}")
+        }
+        link::BootStatus::Safe { reason } => format!("safe mode: {reason}"),
+    }
+}
