@@ -15,8 +15,9 @@
 //! - Every buffer is an array sized here at compile time: [`HOST_FRAME_MAX`]
 //!   (an observation: 64×64×3 image + 8 joints) and [`FW_FRAME_MAX`].
 //!
-//! Joint units (the controller's raw integers): arm joints in micro-radians,
-//! the gripper (index 7) in Q15 (0 open … [`GRIPPER_ONE`] = 32768 closed).
+//! Joint units are the runtime's raw integers (`a3rnn_runtime::units`): arm
+//! joints in micro-radians, the gripper (index 7) in Q15 (0 open …
+//! [`GRIPPER_ONE`] = 32768 closed).
 //! Attention points are Q15 `(x, y)` in `[0, 1]²` (`a3rnn_runtime::coords`).
 //!
 //! [`FrameReader`] wraps the accumulator with what a firmware needs beyond it:
@@ -32,14 +33,11 @@ use serde::{Deserialize, Serialize};
 
 /// Link protocol version carried by every envelope.
 pub const LINK_VERSION: u16 = 1;
-/// Arm joints (micro-radians).
-pub const ARM_JOINTS: usize = 7;
+/// Arm joints (micro-radians), the gripper's index and its closed value
+/// (Q15): the runtime's raw joint units, re-exported.
+pub use a3rnn_runtime::units::{ARM_JOINTS, GRIPPER_DIM, GRIPPER_ONE};
 /// Joint-state width: 7 arm joints + the gripper.
 pub const JOINTS: usize = cap::JOINTS;
-/// Index of the gripper value in the joint state.
-pub const GRIPPER_DIM: usize = ARM_JOINTS;
-/// Q15 value of a fully closed gripper (1.0).
-pub const GRIPPER_ONE: i32 = 32768;
 /// Bytes of an observation's image: 64×64 RGB, row 0 = top.
 pub const IMAGE_BYTES: usize = cap::IMG * cap::IMG * cap::IMG_C;
 /// Most TD points a command carries.
@@ -49,7 +47,7 @@ pub const MAX_BU: usize = cap::MAX_N_BU;
 /// Longest safe-mode reason carried in a [`HelloReport`] (longer ones are cut).
 pub const REASON_LEN: usize = 200;
 
-const _: () = assert!(JOINTS == ARM_JOINTS + 1);
+const _: () = assert!(JOINTS == ARM_JOINTS + 1 && GRIPPER_DIM == ARM_JOINTS);
 
 /// Which way a frame travels (salts its CRC).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -624,6 +622,13 @@ mod tests {
     }
 
     #[test]
+    fn the_documented_frame_sizes_hold() {
+        // ARCHITECTURE.md, "Link protocol v1".
+        assert_eq!(HOST_FRAME_MAX, 12_398);
+        assert_eq!(FW_FRAME_MAX, 533);
+    }
+
+    #[test]
     fn frames_round_trip_whatever_the_chunking() {
         let mut a = [0u8; HOST_FRAME_MAX];
         let mut b = [0u8; HOST_FRAME_MAX];
@@ -708,6 +713,29 @@ mod tests {
         assert_eq!(k, 2);
         assert_eq!(got[0], Some(Err(Reject::Decode)));
         assert_eq!(got[1], Some(Ok(3)));
+    }
+
+    #[test]
+    fn another_link_version_is_rejected_as_such() {
+        let payload = [0u8]; // HostMsg::Hello
+        let env = Envelope {
+            version: LINK_VERSION + 1,
+            tick: 3,
+            payload: &payload,
+            crc: frame_crc(Dir::HostToFw, LINK_VERSION + 1, 3, &payload),
+        };
+        let mut out = [0u8; 64];
+        out[0] = 0;
+        let n = postcard::to_slice_cobs(&env, &mut out[1..]).unwrap().len();
+        let mut r = HostReader::new(Dir::HostToFw);
+        let (got, k) = read_all(&mut r, &out[..1 + n], 64);
+        assert_eq!(k, 1);
+        assert_eq!(
+            got[0],
+            Some(Err(Reject::Version {
+                found: LINK_VERSION + 1
+            }))
+        );
     }
 
     #[test]
