@@ -21,8 +21,9 @@ if ! rustup target list --installed | grep -q '^thumbv7em-none-eabihf$'; then
     rustup target add thumbv7em-none-eabihf
 fi
 
-# GL for the simulator; QEMU for the Cortex-M7 firmware; fontconfig/freetype + a font for plot text.
-APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm pkg-config libfontconfig-dev libfreetype-dev fonts-dejavu-core"
+# GL for the simulator; QEMU for the Cortex-M7 firmware; fontconfig/freetype + a font for plot text;
+# llvm-objdump + ar to check the Cortex-M7 step has no floating point.
+APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm pkg-config libfontconfig-dev libfreetype-dev fonts-dejavu-core llvm binutils"
 missing=""
 for p in $APT_PKGS; do
     dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"

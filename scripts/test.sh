@@ -16,6 +16,12 @@ echo "== runtime for Cortex-M7 (own invocation, so host features cannot leak in)
 cargo build -p a3rnn-runtime --target thumbv7em-none-eabihf --release
 cargo build -p a3rnn-firmware-sim --lib --target thumbv7em-none-eabihf --release
 bash scripts/check-no-std.sh
+echo "== no floating point in the fixed-point step on Cortex-M7 (and the check can fail)"
+python3 scripts/check-no-float.py target/thumbv7em-none-eabihf/release/liba3rnn_runtime.rlib
+if python3 scripts/check-no-float.py target/thumbv7em-none-eabihf/release/liba3rnn_runtime.rlib 'JointIo11from_bounds' >/dev/null; then
+    echo "check-no-float passed a function that uses floats: the check is broken" >&2
+    exit 1
+fi
 echo "== docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 echo "== all tests passed"

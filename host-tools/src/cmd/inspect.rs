@@ -133,9 +133,45 @@ pub fn to_json(blob: &Blob<'_>) -> Value {
         "config": blob.config(),
         "bounds": blob.bounds(),
         "joint_io": joint_io_json(blob),
+        "recipe": {
+            "blind_ticks": blob.recipe().blind_ticks,
+            "blind_frames": blob.recipe().blind_frames,
+        },
+        "step": step_json(blob),
         "tensors": tensors,
         "acts": acts,
     })
+}
+
+/// What the fixed-point step needs to run this blob: MACs per tick and RAM
+/// (`State` + `Scratch`), or why it cannot plan it.
+fn step_json(blob: &Blob<'_>) -> Value {
+    use a3rnn_runtime::step::{Plan, SCRATCH_BYTES, STATE_BYTES};
+    match Plan::new(blob) {
+        Ok(plan) => json!({
+            "plannable": true,
+            "macs_per_tick": plan.macs(),
+            "ram_bytes": STATE_BYTES + SCRATCH_BYTES,
+            "state_bytes": STATE_BYTES,
+            "scratch_bytes": SCRATCH_BYTES,
+        }),
+        Err(e) => json!({"plannable": false, "plan_error": e.to_string()}),
+    }
+}
+
+fn step_text(blob: &Blob<'_>) -> String {
+    let v = step_json(blob);
+    if v["plannable"] == json!(true) {
+        format!(
+            "step: {} MAC per tick; RAM {} B (State {} + Scratch {})",
+            v["macs_per_tick"], v["ram_bytes"], v["state_bytes"], v["scratch_bytes"]
+        )
+    } else {
+        format!(
+            "step: this runtime cannot plan the blob: {}",
+            v["plan_error"]
+        )
+    }
 }
 
 /// The blob as human-readable text.
@@ -155,6 +191,13 @@ pub fn to_text(blob: &Blob<'_>) -> String {
         let _ = write!(s, "  {name} {v}");
     }
     let _ = writeln!(s, "  tau_bu {}  tau_td {}", c.tau_bu, c.tau_td);
+    let r = blob.recipe();
+    let _ = writeln!(
+        s,
+        "recipe: blind ticks {}, first frame held {}",
+        r.blind_ticks, r.blind_frames
+    );
+    let _ = writeln!(s, "{}", step_text(blob));
     let b = blob.bounds();
     let _ = writeln!(s, "joint bounds:");
     for j in 0..b.min.len() {

@@ -108,23 +108,6 @@ fn print_table(formats: &BTreeMap<Act, Format>, fid: &Fidelity) {
     }
 }
 
-/// Write `bytes` to a temporary file beside `path`, then rename it over
-/// `path`: a failed or interrupted run leaves the previous file as it was.
-fn write_beside_and_rename(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    let res = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res
-}
-
 /// `a3 quantize`.
 pub fn run(args: &QuantizeArgs) -> Result<()> {
     let ckpt = Checkpoint::load(&args.checkpoint)?;
@@ -163,7 +146,7 @@ pub fn run(args: &QuantizeArgs) -> Result<()> {
     let pb = bar(ticks(eval_eps), "fidelity", args.json);
     let fid = fidelity(&model, &params, &bounds, &parsed, eval_eps, || pb.inc(1))?;
     pb.finish_and_clear();
-    write_beside_and_rename(&args.out, &bytes)
+    crate::fsutil::atomic_write_bytes(&args.out, &bytes)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let summary = QuantizeSummary {
         flash_bytes: bytes.len(),

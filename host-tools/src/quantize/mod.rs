@@ -48,8 +48,6 @@ pub const Q15: f64 = 1.0 / 32768.0;
 pub const Q14: f64 = 1.0 / 16384.0;
 /// Scale of the LSTM gate pre-activations (Q3.12).
 pub const Q12: f64 = 1.0 / 4096.0;
-/// Scale of the (unused by the step) predicted TD/BU point heads.
-const PRED_POINTS_SCALE: f64 = Q14;
 
 /// Observed range of one activation point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -348,6 +346,29 @@ impl Builder<'_> {
         );
         Ok(())
     }
+    /// A layer the step does not run (the next-point prediction heads, which
+    /// only the training losses read): int8 rows and an int32 bias, no
+    /// multipliers (saves flash; the blob format requires the tensors).
+    fn unused(&mut self, w: Param, b: Param, s_in: f64) -> Result<()> {
+        let rows = self.w(b)?.len();
+        let (q, sw) = quant_rows(self.w(w)?, rows);
+        let qb: Vec<i32> = self
+            .w(b)?
+            .iter()
+            .zip(&sw)
+            .map(|(&v, s)| (v as f64 / (s_in * s)).round() as i32)
+            .collect();
+        let smax = sw.iter().cloned().fold(0.0, f64::max);
+        self.push(w, Kind::Values, smax, Requant::default(), TensorData::I8(q));
+        self.push(
+            b,
+            Kind::Values,
+            0.0,
+            Requant::default(),
+            TensorData::I32(qb),
+        );
+        Ok(())
+    }
     fn dense(&mut self, w: Param, b: Param, s_in: f64, s_out: f64) -> Result<()> {
         let v = self.w(w)?.to_vec();
         let rows = self.w(b)?.len();
@@ -631,11 +652,11 @@ pub fn build_spec(
     bl.cell([LstmTdWih, LstmTdWhh, LstmTdB], Q15, h)?;
     if cfg.variant.has_bu() {
         bl.cell([LstmBuWih, LstmBuWhh, LstmBuB], Q15, h)?;
-        bl.dense(HeadBuW, HeadBuB, Q15, PRED_POINTS_SCALE)?;
+        bl.unused(HeadBuW, HeadBuB, Q15)?;
     }
     bl.cell([LstmJWih, LstmJWhh, LstmJB], Q14, h)?;
     bl.cell([LstmSWih, LstmSWhh, LstmSB], Q15, hs)?;
-    bl.dense(HeadTdW, HeadTdB, Q15, PRED_POINTS_SCALE)?;
+    bl.unused(HeadTdW, HeadTdB, Q15)?;
     let s_pj = s(Act::PredJoints)?;
     bl.dense(HeadJW, HeadJB, Q15, s_pj)?;
     act_rq.insert(Act::PredJoints, rq(s_pj / Q14, "head.j feedback")?);

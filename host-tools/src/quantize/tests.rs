@@ -225,3 +225,21 @@ proptest! {
         })?;
     }
 }
+
+#[test]
+fn inspect_reports_the_steps_macs_and_ram_for_a_quantized_blob() {
+    let t = trained(Variant::V1, 0);
+    let bytes = quantize(&t);
+    let blob = AlignedBlob::from_bytes(&bytes);
+    let v: serde_json::Value =
+        serde_json::from_str(&crate::cmd::inspect::render(blob.bytes(), true).unwrap()).unwrap();
+    let plan = Plan::new(&blob.parse().unwrap()).unwrap();
+    assert_eq!(v["step"]["plannable"], serde_json::json!(true));
+    assert_eq!(v["step"]["macs_per_tick"], serde_json::json!(plan.macs()));
+    assert_eq!(
+        v["step"]["ram_bytes"],
+        serde_json::json!(step::STATE_BYTES + step::SCRATCH_BYTES)
+    );
+    let text = crate::cmd::inspect::render(blob.bytes(), false).unwrap();
+    assert!(text.contains("MAC per tick"), "{text}");
+}

@@ -4,11 +4,11 @@
 pub mod adam;
 pub mod api;
 pub mod checkpoint;
+pub mod fstep;
 #[cfg(test)]
 mod gradcheck;
 pub mod init;
 pub mod metrics_log;
-pub mod fstep;
 pub mod model;
 pub mod ops;
 pub mod plot;
