@@ -19,6 +19,7 @@ extern crate std;
 pub mod firmware;
 pub mod flash;
 pub mod link;
+pub mod model;
 pub mod safety;
 
 use a3rnn_runtime::blob::{Blob, BlobError};
@@ -35,6 +36,8 @@ pub enum BootError {
     Flash(FlashError),
     /// The blob in flash failed validation; the runtime says why.
     Blob(BlobError),
+    /// The blob parsed, but the fixed-point step cannot run it.
+    Plan(a3rnn_runtime::step::PlanError),
 }
 
 impl fmt::Display for BootError {
@@ -43,6 +46,9 @@ impl fmt::Display for BootError {
             BootError::EmptyFlash => write!(f, "flash is empty: flash a model blob first"),
             BootError::Flash(e) => write!(f, "flash image refused at boot: {e}"),
             BootError::Blob(e) => write!(f, "model blob refused at boot: {e}"),
+            BootError::Plan(e) => {
+                write!(f, "model blob refused at boot: the step cannot run it: {e}")
+            }
         }
     }
 }

@@ -709,6 +709,8 @@ fn the_firmware_process_survives_every_injected_fault_and_counts_it() {
     let opts = LinkOptions {
         program: Some(firmware_binary()),
         timeout: Duration::from_secs(20),
+        // The link's rules against a policy that holds the observation.
+        args: vec!["--hold".into()],
     };
     let mut link = FirmwareLink::spawn(&img, &opts).unwrap();
     let h = link.hello().unwrap();
@@ -768,6 +770,7 @@ fn every_header_bit_and_sampled_blob_bits_flipped_in_flash_are_refused_with_a_re
             BootError::Flash(f) => format!("flash {}", variant_name(&format!("{f:?}"))),
             BootError::Blob(b) => format!("blob {}", variant_name(&format!("{b:?}"))),
             BootError::EmptyFlash => "empty".into(),
+            BootError::Plan(p) => format!("plan {p:?}"),
         };
         *reasons.entry(kind).or_default() += 1;
     }
@@ -793,6 +796,8 @@ fn a_flipped_flash_image_boots_the_process_into_safe_mode_which_answers_with_the
     let opts = LinkOptions {
         program: Some(firmware_binary()),
         timeout: Duration::from_secs(20),
+        // The link's rules against a policy that holds the observation.
+        args: vec!["--hold".into()],
     };
     let mut rng = Rng(0xBAD_F1A5);
     let mut refused = 0;

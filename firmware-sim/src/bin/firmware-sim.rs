@@ -3,12 +3,16 @@
 //! (exit 0). A refused image does not stop it: it serves in safe mode and
 //! answers every hello with the reason. The boot line goes to stderr.
 //!
+//! The firmware runs the fixed-point A³RNN step on the blob in flash;
+//! `firmware-sim --hold FLASH_IMAGE` runs `HoldPolicy` instead (holds the
+//! observed joints: the link's own tests, independent of any model).
+//!
 //! `firmware-sim --check FLASH_IMAGE` only boots and prints the boot line on
 //! stdout: exit 0 = ready, 2 = refused (the reason is printed).
 //!
 //! The tick cost is measured here, outside the control logic: a wall-clock
 //! meter (ns since start) the firmware reads around each policy call.
-use a3rnn_firmware_sim::firmware::{boot_firmware, CostMeter, Firmware, HoldPolicy, Policy};
+use a3rnn_firmware_sim::firmware::{CostMeter, Firmware, Policy};
 use a3rnn_firmware_sim::{boot_image_or_safe, Mode};
 use std::io::{Read, Write};
 use std::process::ExitCode;
@@ -24,11 +28,12 @@ impl CostMeter for WallMeter {
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let (check, path) = match args.as_slice() {
-        [p] if p != "--check" => (false, p.clone()),
-        [c, p] if c == "--check" => (true, p.clone()),
+    let (check, hold, path) = match args.as_slice() {
+        [p] if !p.starts_with("--") => (false, false, p.clone()),
+        [c, p] if c == "--check" => (true, false, p.clone()),
+        [c, p] if c == "--hold" => (false, true, p.clone()),
         _ => {
-            eprintln!("usage: firmware-sim [--check] FLASH_IMAGE");
+            eprintln!("usage: firmware-sim [--check | --hold] FLASH_IMAGE");
             return ExitCode::from(64);
         }
     };
@@ -64,9 +69,16 @@ fn main() -> ExitCode {
             (Mode::Safe, Ok(_)) => unreachable!("boot_image_or_safe pairs Safe with Err"),
         };
     }
-    // The policy the firmware runs: the one line to change when the
-    // fixed-point model step lands (it will borrow the blob from `_boot`).
-    let fw = boot_firmware(image, |_boot| HoldPolicy);
+    // The policy the firmware runs: the fixed-point A³RNN step on the blob in
+    // flash (state and arena boxed here; statics on the MCU).
+    if hold {
+        return serve(a3rnn_firmware_sim::firmware::boot_firmware(image, |_| {
+            a3rnn_firmware_sim::firmware::HoldPolicy
+        }));
+    }
+    let mut state = Box::<a3rnn_runtime::step::State>::default();
+    let mut scratch = Box::<a3rnn_runtime::step::Scratch>::default();
+    let fw = a3rnn_firmware_sim::model::boot_model(image, &mut state, &mut scratch);
     serve(fw)
 }
 

@@ -119,6 +119,8 @@ pub struct LinkOptions {
     pub program: Option<PathBuf>,
     /// Deadline for each answer.
     pub timeout: Duration,
+    /// Extra arguments before the image (e.g. `--hold`).
+    pub args: Vec<String>,
 }
 
 impl Default for LinkOptions {
@@ -126,6 +128,7 @@ impl Default for LinkOptions {
         LinkOptions {
             program: None,
             timeout: DEFAULT_TIMEOUT,
+            args: Vec::new(),
         }
     }
 }
@@ -153,7 +156,7 @@ impl FirmwareLink {
             None => locate_binary()?,
         };
         let mut cmd = std::process::Command::new(&program);
-        cmd.arg(image);
+        cmd.args(&opts.args).arg(image);
         let mut child = cmd
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

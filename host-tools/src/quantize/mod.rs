@@ -288,6 +288,7 @@ impl Builder<'_> {
     }
     /// A weight quantized per row, its bias at `s_in(row)·s_w[row]`, and the
     /// per-row multipliers `s_in(row)·s_w[row]·gain(row)`.
+    #[allow(clippy::too_many_arguments)]
     fn layer(
         &mut self,
         w: Param,
@@ -316,8 +317,8 @@ impl Builder<'_> {
             .collect();
         let mut mults = Vec::with_capacity(rows);
         let mut shifts = Vec::with_capacity(rows);
-        for r in 0..rows {
-            let m = rq(s_in(r) * sw[r] * gain(r), w.name())?;
+        for (r, s) in sw.iter().enumerate() {
+            let m = rq(s_in(r) * s * gain(r), w.name())?;
             mults.push(m.mult);
             shifts.push(m.shift);
         }
@@ -550,7 +551,9 @@ pub fn build_spec(
                 rq(s(Act::BuQueries)? / s(Act::EncIn)?, "fusion.enc.in")?,
             );
             bl.embed(BuEmbed, Act::EncIn)?;
-            let blocks: [([Param; 6], [Act; 6], Act, Option<Act>); 3] = [
+            // (params, [ln, qkv, probs, ctx, res, residual input], Q source, K/V source)
+            type Block = ([Param; 6], [Act; 6], Act, Option<Act>);
+            let blocks: [Block; 3] = [
                 (
                     [EncLn1W, EncLn1B, EncSaInW, EncSaInB, EncSaOutW, EncSaOutB],
                     [
@@ -704,3 +707,23 @@ pub fn build_spec(
 
 #[cfg(test)]
 mod tests;
+
+/// A blob of a freshly initialised model of `cfg` (seed `seed`), calibrated
+/// on `episodes` by the same code as `a3 quantize`: for tests and benchmarks
+/// that need a runnable blob of a given shape without training one.
+pub fn quantize_initialised(
+    cfg: a3rnn_runtime::config::ModelConfig,
+    seed: u64,
+    episodes: &[&Episode],
+) -> Result<Vec<u8>> {
+    use crate::train::api::Trainable;
+    let model = A3Model::new(cfg, false);
+    let params = model.init(seed);
+    let bounds =
+        crate::dataset::compute_bounds(&episodes.iter().map(|e| (*e).clone()).collect::<Vec<_>>());
+    let cal = calibrate(&model, &params, &bounds, episodes, || {});
+    let fmt = choose_formats(&model, &cal)?;
+    Ok(crate::blob_writer::write_blob(&build_spec(
+        &model, &params, &bounds, &fmt,
+    )?)?)
+}

@@ -459,7 +459,6 @@ mod tests {
             joints: 8,
             tau_bu: 0.05,
             tau_td: 0.1,
-            ..ModelConfig::default()
         }
     }
 

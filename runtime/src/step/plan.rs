@@ -178,6 +178,9 @@ pub struct FuseMlp<'a> {
 }
 
 /// How the amalgamated queries are made.
+// The Transformer variant is large, but the plan is built once and there is
+// no allocator to box it: the size is the price of a plan that is plain data.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug)]
 pub enum FusionPlan<'a> {
     /// A²RNN: `q_A = q_TD`.
