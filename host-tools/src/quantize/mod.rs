@@ -42,6 +42,9 @@ use std::collections::BTreeMap;
 /// visits states a little beyond the demonstrations, and int16 has bits to
 /// spare (a 25 % margin costs 0.3 bit).
 pub const HEADROOM_I16: f64 = 1.25;
+/// How far below a channel's peak (in units of τ_BU) the BU logits' int8
+/// range reaches: `e^-40` ≈ 4e-18, far below a Q15 map entry.
+pub const BU_WINDOW_TAUS: f64 = 40.0;
 /// Q15 scale (probabilities, maps, hidden states).
 pub const Q15: f64 = 1.0 / 32768.0;
 /// Scale of the normalised joints (Q14, `units::JOINT_NORM_FRAC`).
@@ -56,6 +59,9 @@ pub struct Range {
     pub min: f64,
     /// Largest value.
     pub max: f64,
+    /// For the BU logits: the lowest per-channel, per-frame maximum (a
+    /// small-temperature softmax only sees values near its channel's peak).
+    pub min_peak: f64,
 }
 
 impl Range {
@@ -63,6 +69,18 @@ impl Range {
         Range {
             min: f64::INFINITY,
             max: f64::NEG_INFINITY,
+            min_peak: f64::INFINITY,
+        }
+    }
+    /// Record the per-channel maxima of an HWC map of `c` channels.
+    fn add_peaks(&mut self, x: &[f32], c: usize) {
+        for ch in 0..c {
+            let m = x
+                .iter()
+                .skip(ch)
+                .step_by(c)
+                .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            self.min_peak = self.min_peak.min(m as f64);
         }
     }
     fn add(&mut self, x: &[f32]) {
@@ -105,13 +123,15 @@ pub fn calibrate(
         let mut st = StepState::default();
         for t in 0..e.len() {
             let j = model_joints(bounds, e, t);
-            model.forward_step(
-                params,
-                &mut st,
-                frame(e, t, model.cfg.img as usize),
-                &j,
-                &mut |a, x| cal.entry(a).or_insert_with(Range::empty).add(x),
-            );
+            let nbu = model.cfg.n_bu as usize;
+            let img = frame(e, t, model.cfg.img as usize);
+            model.forward_step(params, &mut st, img, &j, &mut |a, x| {
+                let r = cal.entry(a).or_insert_with(Range::empty);
+                r.add(x);
+                if a == Act::BuFeat {
+                    r.add_peaks(x, nbu);
+                }
+            });
             progress();
         }
     }
@@ -148,7 +168,8 @@ pub fn why(act: Act) -> &'static str {
     use Act::*;
     match act {
         Image => "int8: the camera's 8 bits, exact",
-        Trunk1 | Trunk2 | BuFeat | TdFeat => "int8 affine: CNN maps, min/max calibrated",
+        Trunk1 | Trunk2 | TdFeat => "int8 affine: CNN maps, min/max calibrated",
+        BuFeat => "int8 affine, 40 tau_BU below the lowest channel peak to the max (lower values clip on purpose)",
         BuMap | TdMap => "Q15: softmax maps",
         BuPoints | TdPoints => "Q15: coordinates in [0,1]",
         Joints => "Q14: normalised joints (room to leave [0,1])",
@@ -183,7 +204,15 @@ pub fn choose_formats(model: &A3Model, cal: &Calibration) -> Result<BTreeMap<Act
                 zero_point: -128,
             },
             Trunk1 | Trunk2 | BuFeat | TdFeat => {
-                let (lo, hi) = (r.min.min(0.0), r.max.max(0.0));
+                let (mut lo, hi) = (r.min.min(0.0), r.max.max(0.0));
+                if a == BuFeat {
+                    // The BU softmax (τ_BU) sees only values within a few tens of
+                    // τ of each channel's peak; anything lower contributes below
+                    // e^-BU_WINDOW_TAUS and may clip. The int8 steps then resolve
+                    // the peaks, which is what moves the BU points.
+                    let floor = r.min_peak - BU_WINDOW_TAUS * model.cfg.tau_bu as f64;
+                    lo = lo.max(floor.min(hi - 1e-6));
+                }
                 let scale = ((hi - lo) / 255.0).max(1e-8);
                 let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
                 Format {
