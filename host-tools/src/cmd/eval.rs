@@ -1,16 +1,10 @@
-//! `a3 eval`: the f32 model drives the simulated Panda in closed loop, one
-//! [`Trainable::step`] per tick with the recurrent state carried, at the cube
-//! places it was trained on and at held-out places between them.
-//!
-//! Per tick, as in the demonstrations (`demo`): observe (image, 7 arm joints)
-//! → normalise with the checkpoint's bounds; the gripper input is the issued
-//! gripper commands smoothed exactly as the dataset records them
-//! (`s ← s + GRIPPER_SMOOTH·(g − s)`, 0 at the first tick) → step →
-//! de-normalise the predicted joints into absolute targets; the gripper command
-//! closes above 0.7 and opens below 0.3 (EIPL's thresholds, model.md), applied
-//! to the command implied by the predicted smoothed value ([`Gripper`]) → the
-//! plant holds the command for `STEPS_PER_TICK` control steps. An episode
-//! succeeds if the task's success flag (cube lifted) is up at any tick.
+//! `a3 eval`: a policy drives the simulated Panda in closed loop at the cube
+//! places the checkpoint was trained on and at held-out places between them:
+//! the checkpoint's f32 model, or with `--blob` the fixed-point step of that
+//! blob (in process). The loop itself is [`crate::control::run_episode`]; its
+//! per-tick rules (normalisation, the gripper rule, the held command) are in
+//! `control`'s docs. An episode succeeds if the task's success flag (cube
+//! lifted) is up at any tick.
 use crate::blob_writer::AlignedBlob;
 pub use crate::control::{run_episode, Approach, ClosedLoopPlant, Gripper, Outcome};
 use crate::control::{FixedPolicy, Policy, TrainablePolicy};

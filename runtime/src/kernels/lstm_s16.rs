@@ -101,7 +101,7 @@ impl LstmS16Weights<'_> {
 
 /// Q15 × Q15 → Q15 with the runtime's rounding (round half up), saturated.
 /// Used for `o·tanh(c)`; it is a fixed power-of-two shift, not a scale, so it
-/// is not a [`Requant`].
+/// is not a [`Requant`](crate::fixed::Requant).
 #[inline(always)]
 pub fn mul_q15(a: i16, b: i16) -> i16 {
     sat_i16(round_shift_i64(a as i64 * b as i64, 15) as i32)

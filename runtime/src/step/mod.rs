@@ -29,7 +29,7 @@
 //! | BU pseudo-queries | pool → i16 | `act(BuQueries)`: `bu_pool_requant(s_TdFeat, s_BuQueries)` |
 //! | query MLP | i16 (h_shared, Q15) → i16 → i16 | rows of `QueryW1` (LeakyReLU on the accumulator), `QueryW2` |
 //! | token + slot embedding | i16 | `act(EncIn)`/`act(DecIn)`: `s_queries/s_in`; the embedding is stored at `s_in` |
-//! | LayerNorm | i16 → i16 | gain tensor's `requant`: `s_γ·2^−12/s_out`; ε folded to 0 (see [`fusion`]) |
+//! | LayerNorm | i16 → i16 | gain tensor's `requant`: `s_γ·2^−12/s_out`; ε folded to 0 (see `fusion.rs`) |
 //! | Q,K,V | i16 → i16 | rows of `*InW` (cross-attention: Q rows from the decoder tokens, K/V rows from the encoder output) |
 //! | attention | i16 → i16 | `act(*Probs)`: score exponent requant; `act(*Ctx)`: value requant ([`MhaParams::requants`](crate::kernels::mha_s16::MhaParams::requants)) |
 //! | out proj / FFN2 + residual | i16 → i16 | rows of `*OutW`/`*FfnW2`: `s_in·s_w[r]/s_res`; residual: `act(*Res*)`: `s_prev/s_res` |
