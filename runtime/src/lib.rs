@@ -14,7 +14,10 @@
 //! - [`blob`]: model blob format v2: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: `kernels::dsp` alone is allowed unsafe code, for the
+// Cortex-M DSP instructions (`asm!`; the `core::arch::arm` intrinsics are
+// unstable), each block with its safety argument. Nothing else may use it.
+#![deny(unsafe_code)]
 
 pub mod blob;
 pub mod config;

@@ -109,12 +109,45 @@ fn dot_zp(x: &[i8], w: &[i8], zp: i32) -> i32 {
         .sum()
 }
 
+/// The epilogue both paths share: saturating bias, fused LeakyReLU, requant.
+#[inline(always)]
+fn finish(sum: i32, bias: i32, leaky: Option<Requant>, rq: Requant, zp: i32) -> i8 {
+    let mut acc = sum.saturating_add(bias);
+    if let Some(slope) = leaky {
+        acc = leaky_relu_acc(acc, slope);
+    }
+    requant_to_i8(acc, rq, zp)
+}
+
 /// 3×3 convolution, padding 1, stride 1 or 2, HWC int8 activations, OHWI int8
 /// weights with per-output-channel requantization (see the module docs for
 /// layouts, quantization and the error bound: exact, or ≤ 1 LSB with LeakyReLU).
 ///
+/// On Armv7E-M (Cortex-M4/M7) this runs the DSP path (SMLAD, register-blocked
+/// two output channels × two pixels), bit-identical to
+/// [`conv2d_3x3_s8_portable`]; elsewhere, and for shapes beyond the DSP path's
+/// stack buffers (more than 32 input channels, rows wider than 64 pixels at
+/// 16 channels), it runs the portable kernel.
+///
 /// Shapes must satisfy [`Conv2dS8Params::shapes_ok`] (debug-asserted).
 pub fn conv2d_3x3_s8(
+    p: &Conv2dS8Params,
+    input: &[i8],
+    weights: &[i8],
+    bias: &[i32],
+    requant: RequantRows,
+    output: &mut [i8],
+) {
+    #[cfg(a3_dsp)]
+    if blocked::conv(p, input, weights, bias, requant, output) {
+        return;
+    }
+    conv2d_3x3_s8_portable(p, input, weights, bias, requant, output)
+}
+
+/// The portable kernel: the reference the DSP path is tested against, and the
+/// host's path. Same contract as [`conv2d_3x3_s8`].
+pub fn conv2d_3x3_s8_portable(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
@@ -149,13 +182,197 @@ pub fn conv2d_3x3_s8(
                     let wr = &weights[((o * 3 + ky) * 3 + kx0) * c..][..run];
                     acc += dot_zp(xr, wr, p.input_zp);
                 }
-                let mut acc = acc.saturating_add(bias[o]);
-                if let Some(slope) = p.leaky {
-                    acc = leaky_relu_acc(acc, slope);
-                }
-                *out = requant_to_i8(acc, requant.at(o), p.output_zp);
+                *out = finish(acc, bias[o], p.leaky, requant.at(o), p.output_zp);
             }
         }
+    }
+}
+
+/// The register-blocked path over [`dsp::conv3x3_2x2`](super::dsp): built on
+/// the host too (with the primitives' plain-Rust twins) so its packing is
+/// tested there; dispatched to only on Armv7E-M.
+///
+/// Input rows are widened once per layer call into a ring of three zero-padded
+/// int16 rows (`x − z_x`, so padding is a true 0 and borders need no branch),
+/// channels padded to a multiple of 4 (`cp`); weights are widened once per
+/// chunk of [`CHUNK`] output channels, channel pairs interleaved as the
+/// assembly reads them. A window row is then `3·cp` contiguous values for any
+/// pixel, and pixel 1 of a pair lies `stride·cp` values after pixel 0.
+/// The sums are the exact integer sums of the portable kernel (padding and the
+/// padded channels contribute exact zeros), and the epilogue is the same
+/// [`finish`], so the outputs are bit-identical.
+#[cfg_attr(not(a3_dsp), allow(dead_code))]
+pub(crate) mod blocked {
+    use super::{finish, Conv2dS8Params, RequantRows};
+    use crate::config::cap;
+    use crate::kernels::dsp::{conv3x3_2x2, neg_zp_pair, sxtab16, sxtab16_ror8};
+
+    /// Widest padded channel count the buffers hold.
+    const MAX_CP: usize = cap::MAX_CH;
+    /// Words of one padded row: `(in_w + 2)·cp / 2` (34·32/2 for the model's
+    /// 32-wide layers; trunk 1, 66·4/2, fits too).
+    const ROW_WORDS: usize = (cap::FEAT + 2) * MAX_CP / 2;
+    /// Output channels whose widened weights are held at once.
+    const CHUNK: usize = 8;
+    /// Words of one channel's widened weights at most: `9·cp / 2`.
+    const K_WORDS: usize = 9 * MAX_CP / 2;
+
+    /// Halfword position of value `e` of a row in the pairs-by-four layout.
+    #[inline(always)]
+    fn slot(e: usize) -> (usize, u32) {
+        let word = (e & !3) / 2 + (e & 1);
+        (word, if e & 2 == 0 { 0 } else { 16 })
+    }
+
+    #[inline(always)]
+    fn set_half(buf: &mut [u32], e: usize, v: i32) {
+        let (word, sh) = slot(e);
+        if let Some(wd) = buf.get_mut(word) {
+            *wd = (*wd & !(0xffff << sh)) | ((v as u16 as u32) << sh);
+        }
+    }
+
+    /// Widen input row `iy` into `row` (interior pixels only: the borders and
+    /// padded channels stay the zeros they were made with).
+    fn widen_row(p: &Conv2dS8Params, input: &[i8], iy: usize, cp: usize, row: &mut [u32]) {
+        let (w, c) = (p.in_w, p.in_c);
+        let Some(src) = input.get(iy * w * c..(iy + 1) * w * c) else {
+            return;
+        };
+        if c == cp {
+            // Four bytes → two words; pixel x starts at value (x + 1)·cp.
+            let nz = neg_zp_pair(p.input_zp);
+            let dst = row.get_mut(cp / 2..).unwrap_or(&mut []);
+            for (d, s) in dst.chunks_exact_mut(2).zip(src.chunks_exact(4)) {
+                let b = u32::from_le_bytes([s[0] as u8, s[1] as u8, s[2] as u8, s[3] as u8]);
+                d[0] = sxtab16(nz, b);
+                d[1] = sxtab16_ror8(nz, b);
+            }
+        } else {
+            for (x, px) in src.chunks_exact(c).enumerate() {
+                for (i, &v) in px.iter().enumerate() {
+                    set_half(row, (x + 1) * cp + i, v as i32 - p.input_zp);
+                }
+            }
+        }
+    }
+
+    /// Widen output channels `o0..o0 + n` into `wbuf`: per channel pair and
+    /// group of four values `[c0.lo, c0.hi, c1.lo, c1.hi]`; a missing odd
+    /// channel and the padded input channels are zeros.
+    fn pack_weights(
+        p: &Conv2dS8Params,
+        weights: &[i8],
+        cp: usize,
+        o0: usize,
+        n: usize,
+        wbuf: &mut [u32],
+    ) {
+        let c = p.in_c;
+        let kw = 9 * cp / 2;
+        wbuf.iter_mut().for_each(|v| *v = 0);
+        for j in 0..n {
+            let (pair, second) = (j / 2, j % 2);
+            let base = pair * 2 * kw;
+            let src = weights
+                .get((o0 + j) * 9 * c..(o0 + j + 1) * 9 * c)
+                .unwrap_or(&[]);
+            for (t, px) in src.chunks_exact(c).enumerate() {
+                for (i, &v) in px.iter().enumerate() {
+                    // Value e of this channel's window (tap t = ky·3 + kx).
+                    let e = t * cp + i;
+                    let (word, sh) = slot(e);
+                    // Group g's two words sit at 4g + {0,1} for c0, 4g + {2,3} for c1.
+                    let idx = base + (word / 2) * 4 + second * 2 + word % 2;
+                    if let Some(wd) = wbuf.get_mut(idx) {
+                        *wd |= (v as i16 as u16 as u32) << sh;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
+    /// or the slices do not fit it, so the caller runs the portable kernel.
+    pub(crate) fn conv(
+        p: &Conv2dS8Params,
+        input: &[i8],
+        weights: &[i8],
+        bias: &[i32],
+        requant: RequantRows,
+        output: &mut [i8],
+    ) -> bool {
+        let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
+        let cp = (c + 3) & !3;
+        let row_words = (w + 2) * cp / 2;
+        if cp > MAX_CP
+            || row_words > ROW_WORDS
+            || !p.shapes_ok(
+                input.len(),
+                weights.len(),
+                bias.len(),
+                requant.len(),
+                output.len(),
+            )
+        {
+            return false;
+        }
+        let (oh, ow, oc) = (p.out_h(), p.out_w(), p.out_c);
+        let groups = 3 * cp / 4;
+        let kw = 9 * cp / 2;
+        let mut rows = [[0u32; ROW_WORDS]; 3];
+        // Padded input row (iy + 1) held by each ring slot; slot = that mod 3.
+        let mut held = [usize::MAX; 3];
+        let mut wbuf = [0u32; CHUNK * K_WORDS];
+        for o0 in (0..oc).step_by(CHUNK) {
+            let n = (oc - o0).min(CHUNK);
+            pack_weights(p, weights, cp, o0, n, &mut wbuf);
+            for oy in 0..oh {
+                for ky in 0..3 {
+                    let r = oy * s + ky; // padded row index: input row r − 1
+                    let k = r % 3;
+                    if held[k] != r {
+                        let row = &mut rows[k][..row_words];
+                        // A real row overwrites every real value (borders and
+                        // padded channels stay zero); a padding row is all zero.
+                        if r >= 1 && r <= h {
+                            widen_row(p, input, r - 1, cp, row);
+                        } else {
+                            row.iter_mut().for_each(|v| *v = 0);
+                        }
+                        held[k] = r;
+                    }
+                }
+                let rk = [(oy * s) % 3, (oy * s + 1) % 3, (oy * s + 2) % 3];
+                for ox in (0..ow).step_by(2) {
+                    let two = ox + 1 < ow;
+                    let p1 = if two { s * cp / 2 } else { 0 };
+                    let start = ox * s * cp / 2;
+                    let win = [
+                        rows[rk[0]].get(start..row_words).unwrap_or(&[]),
+                        rows[rk[1]].get(start..row_words).unwrap_or(&[]),
+                        rows[rk[2]].get(start..row_words).unwrap_or(&[]),
+                    ];
+                    for pair in 0..n.div_ceil(2) {
+                        let wp = wbuf.get(pair * 2 * kw..).unwrap_or(&[]);
+                        let acc = conv3x3_2x2(win, p1, wp, groups);
+                        for (k, &sum) in acc.iter().enumerate() {
+                            let o = o0 + 2 * pair + k % 2;
+                            let px = oy * ow + ox + k / 2;
+                            if o >= o0 + n || (k >= 2 && !two) {
+                                continue;
+                            }
+                            if let (Some(out), Some(&b)) =
+                                (output.get_mut(px * oc + o), bias.get(o))
+                            {
+                                *out = finish(sum, b, p.leaky, requant.at(o), p.output_zp);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        true
     }
 }
 
@@ -374,6 +591,42 @@ pub(crate) mod tests {
                     "output {k}: got {got} want {y} bound {bound}"
                 );
             }
+        }
+    }
+
+    /// The blocked (DSP) path's packing and epilogue, with the primitives'
+    /// plain-Rust twins on the host: bit-identical to the portable kernel on
+    /// random shapes (odd channel counts, odd widths, both strides), extreme
+    /// biases and multipliers, LeakyReLU on and off. The same comparison runs
+    /// with the real SMLAD path under QEMU (`kernel-check-m7`).
+    #[test]
+    fn blocked_path_is_bit_identical_to_portable_kernel() {
+        let mut rng = SmallRng::seed_from_u64(14);
+        for case in 0..400 {
+            let (mut p, mut x, mut w, mut b, mut rq) =
+                random_case(&mut rng, 1 + case % 2, case % 3 == 0);
+            p.in_c = rng.gen_range(1..=32);
+            p.out_c = rng.gen_range(1..=20);
+            x = (0..p.input_len()).map(|_| rng.gen()).collect();
+            w = (0..p.weight_len()).map(|_| rng.gen()).collect();
+            b = (0..p.out_c)
+                .map(|_| match rng.gen_range(0..4) {
+                    0 => i32::MAX - rng.gen_range(0..1000),
+                    1 => i32::MIN + rng.gen_range(0..1000),
+                    _ => rng.gen_range(-2_000_000..2_000_000),
+                })
+                .collect();
+            rq = (0..p.out_c)
+                .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..1.0))).unwrap())
+                .collect();
+            let mut want = std::vec![0i8; p.output_len()];
+            let mut got = std::vec![0x55i8; p.output_len()];
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            assert!(
+                blocked::conv(&p, &x, &w, &b, rq[..].into(), &mut got),
+                "case {case} {p:?}"
+            );
+            assert_eq!(got, want, "case {case} {p:?}");
         }
     }
 

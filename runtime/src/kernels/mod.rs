@@ -5,6 +5,9 @@ pub mod attention_pool_s16;
 pub mod conv2d_s8;
 pub mod dense_s16;
 pub mod dense_s8;
+// The one module with unsafe code: the DSP instructions (see lib.rs).
+#[allow(unsafe_code)]
+pub(crate) mod dsp;
 pub mod exp_s16;
 pub mod layernorm_s16;
 pub mod lstm_s16;

@@ -1,0 +1,261 @@
+//! The runtime's Cortex-M DSP kernels against its portable kernels, under QEMU
+//! (`mps2-an500`, Cortex-M7), bit for bit; then instructions per MAC of both
+//! on the model's real shapes.
+//!
+//! `conv2d_3x3_s8` dispatches to the DSP path on this target; it is compared
+//! with `conv2d_3x3_s8_portable` on random shapes (input channels 1..32, odd
+//! and even; output channels that are not multiples of the 2-channel block;
+//! odd widths; both strides; random zero points; LeakyReLU on and off; weights,
+//! biases and multipliers including the extremes) and on the model's shapes.
+//! The first mismatch prints its case and exits non-zero through semihosting.
+//!
+//! Cost: run under `-icount shift=0`, one guest instruction is 1 ns of virtual
+//! time, and SysTick (on the 25 MHz core clock) counts one tick per 40
+//! instructions; the binary checks that factor against a loop of known length.
+//! Run by `scripts/test.sh`; by hand:
+//! `cargo build --release --target thumbv7em-none-eabihf --manifest-path kernel-check-m7/Cargo.toml`, then
+//! `qemu-system-arm -M mps2-an500 -nographic -icount shift=0 -semihosting-config enable=on,target=native -kernel <elf>`.
+#![no_std]
+#![no_main]
+
+use a3rnn_runtime::fixed::{Requant, LEAKY_SLOPE};
+use a3rnn_runtime::kernels::conv2d_s8::{conv2d_3x3_s8, conv2d_3x3_s8_portable, Conv2dS8Params};
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+
+/// Largest buffers of any case: the model's 32×32×32 maps and 32×9×32 weights.
+/// (The 64×64×3 image, 12 288, fits in it too.)
+const MAX_X: usize = MAX_ACT;
+const MAX_ACT: usize = 32 * 32 * 32;
+const MAX_W: usize = 32 * 9 * 32;
+/// Random cases per run (small shapes: the whole run stays a few seconds).
+const RANDOM_CASES: u32 = 300;
+
+/// xorshift64*: deterministic, dependency-free.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u32 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 32) as u32
+    }
+    /// Uniform in `lo..=hi`.
+    fn range(&mut self, lo: i32, hi: i32) -> i32 {
+        lo + (self.next() % (hi - lo + 1) as u32) as i32
+    }
+    /// An int8 value, a quarter of them at the extremes.
+    fn i8(&mut self) -> i8 {
+        match self.next() % 8 {
+            0 => -128,
+            1 => 127,
+            _ => self.next() as i8,
+        }
+    }
+    fn requant(&mut self) -> Requant {
+        let mult = (1 << 30) + (self.next() >> 2) as i32;
+        // Mostly the model's range; sometimes the extremes (all-saturating, all-zero).
+        let shift = match self.next() % 8 {
+            0 => Requant::MAX_SHIFT,
+            1 => Requant::MIN_SHIFT,
+            _ => self.range(-20, -4) as i8,
+        };
+        Requant::new_checked(mult, shift).unwrap_or_default()
+    }
+}
+
+struct Bufs {
+    x: [i8; MAX_X],
+    w: [i8; MAX_W],
+    b: [i32; 32],
+    rq: [Requant; 32],
+    want: [i8; MAX_ACT],
+    got: [i8; MAX_ACT],
+}
+
+fn fill(rng: &mut Rng, p: &Conv2dS8Params, k: &mut Bufs) {
+    for v in &mut k.x[..p.input_len()] {
+        *v = rng.i8();
+    }
+    for v in &mut k.w[..p.weight_len()] {
+        *v = rng.i8();
+    }
+    for o in 0..p.out_c {
+        k.b[o] = match rng.next() % 8 {
+            0 => i32::MAX - rng.range(0, 1000),
+            1 => i32::MIN + rng.range(0, 1000),
+            _ => rng.range(-3_000_000, 3_000_000),
+        };
+        k.rq[o] = rng.requant();
+    }
+}
+
+/// SysTick counts of `f`: SysTick runs free at its 24-bit reload (started
+/// once in `main`), and one call here is far below its 2^24-count wrap.
+fn ticks(f: impl FnOnce()) -> u32 {
+    let t0 = SYST::get_current();
+    f();
+    let t1 = SYST::get_current();
+    t0.wrapping_sub(t1) & 0x00ff_ffff
+}
+
+/// Run both kernels on the case in `k`; on a mismatch print it and exit 1.
+fn check(name: &str, p: &Conv2dS8Params, k: &mut Bufs) -> (u32, u32) {
+    let n = p.output_len();
+    k.want[..n].fill(0x5a);
+    k.got[..n].fill(-0x5b);
+    let (x, w, b, rq) = (
+        &k.x[..p.input_len()],
+        &k.w[..p.weight_len()],
+        &k.b[..p.out_c],
+        &k.rq[..p.out_c],
+    );
+    let want = &mut k.want[..n];
+    let t_portable = ticks(|| conv2d_3x3_s8_portable(p, x, w, b, rq.into(), want));
+    let got = &mut k.got[..n];
+    let t_dsp = ticks(|| conv2d_3x3_s8(p, x, w, b, rq.into(), got));
+    if let Some(i) = (0..n).find(|&i| k.want[i] != k.got[i]) {
+        let (px, o) = (i / p.out_c, i % p.out_c);
+        hprintln!(
+            "MISMATCH {}: {:?}\n  output {} (pixel ({}, {}), channel {}): dsp {} portable {}; bias {} requant {:?}",
+            name,
+            p,
+            i,
+            px / p.out_w(),
+            px % p.out_w(),
+            o,
+            k.got[i],
+            k.want[i],
+            k.b[o],
+            k.rq[o]
+        );
+        debug::exit(debug::EXIT_FAILURE);
+    }
+    (t_portable, t_dsp)
+}
+
+/// Instructions per SysTick tick, measured on a loop of known length.
+fn calibrate() -> u32 {
+    const N: u32 = 100_000;
+    let t = ticks(|| {
+        // 2 instructions per iteration (subs, bne): 2·N in all.
+        let mut n = N;
+        // SAFETY: a register-only countdown loop.
+        unsafe {
+            core::arch::asm!("1:", "subs {0}, {0}, #1", "bne 1b", inout(reg) n, options(nomem, nostack));
+        }
+        let _ = n;
+    });
+    (2 * N + t / 2) / t.max(1)
+}
+
+#[entry]
+fn main() -> ! {
+    let mut cp = cortex_m::Peripherals::take().unwrap();
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00ff_ffff);
+    cp.SYST.clear_current();
+    cp.SYST.disable_interrupt();
+    cp.SYST.enable_counter();
+    let per_tick = calibrate();
+    hprintln!(
+        "kernel-check-m7: SysTick = {} instructions per tick (under -icount shift=0)",
+        per_tick
+    );
+
+    // Stack, not statics: no `static mut`, and mps2-an500's 4 MiB RAM holds it.
+    let mut k = Bufs {
+        x: [0; MAX_X],
+        w: [0; MAX_W],
+        b: [0; 32],
+        rq: [Requant::default(); 32],
+        want: [0; MAX_ACT],
+        got: [0; MAX_ACT],
+    };
+    let mut rng = Rng(0x0a3f_00d5_eed5_1234);
+    for case in 0..RANDOM_CASES {
+        let p = Conv2dS8Params {
+            in_h: rng.range(1, 11) as usize,
+            in_w: rng.range(1, 13) as usize,
+            in_c: rng.range(1, 32) as usize,
+            out_c: rng.range(1, 19) as usize,
+            stride: 1 + (case % 2) as usize,
+            input_zp: rng.range(-128, 127),
+            output_zp: rng.range(-128, 127),
+            leaky: (rng.next() % 2 == 0).then_some(LEAKY_SLOPE),
+        };
+        fill(&mut rng, &p, &mut k);
+        check("random", &p, &mut k);
+    }
+    hprintln!("{} random shapes: DSP == portable", RANDOM_CASES);
+
+    let shape = |in_h, in_c, out_c, stride, leaky: bool| Conv2dS8Params {
+        in_h,
+        in_w: in_h,
+        in_c,
+        out_c,
+        stride,
+        input_zp: -128,
+        output_zp: -5,
+        leaky: leaky.then_some(LEAKY_SLOPE),
+    };
+    let real = [
+        ("trunk 1: 64x64x3 -> 32x32x16 s2", shape(64, 3, 16, 2, true)),
+        ("trunk 2: 32x32x16 -> 32x32x32", shape(32, 16, 32, 1, true)),
+        ("BU head: 32x32x32 -> 32x32x16", shape(32, 32, 16, 1, false)),
+        (
+            "BU group: 32x32x32 -> 32x32x4 (the step's call)",
+            shape(32, 32, 4, 1, false),
+        ),
+        ("TD head: 32x32x32 -> 32x32x32", shape(32, 32, 32, 1, true)),
+    ];
+    hprintln!("| conv | MACs | portable insn/MAC | DSP insn/MAC |");
+    hprintln!("|---|---:|---:|---:|");
+    let (mut all_portable, mut all_dsp) = (0u64, 0u64);
+    for (i, (name, p)) in real.iter().enumerate() {
+        let mut p = *p;
+        p.input_zp = rng.range(-128, 127);
+        fill(&mut rng, &p, &mut k);
+        // Realistic multipliers, so the outputs are not all saturated.
+        for o in 0..p.out_c {
+            k.b[o] = rng.range(-20_000, 20_000);
+            k.rq[o] =
+                Requant::new_checked((1 << 30) + (rng.next() >> 2) as i32, -12).unwrap_or_default();
+        }
+        let (tp, td) = check(name, &p, &mut k);
+        let (ip, id) = (tp as u64 * per_tick as u64, td as u64 * per_tick as u64);
+        // The BU group is the BU head's own call, so it is not added twice.
+        if i != 3 {
+            all_portable += ip;
+            all_dsp += id;
+        }
+        let macs = p.macs() as u64;
+        hprintln!(
+            "| {} | {} | {}.{:02} | {}.{:02} |",
+            name,
+            macs,
+            ip / macs,
+            (ip * 100 / macs) % 100,
+            id / macs,
+            (id * 100 / macs) % 100
+        );
+    }
+    hprintln!(
+        "| the four convs together | 19.3 M | {}.{} M insns | {}.{} M insns |",
+        all_portable / 1_000_000,
+        (all_portable / 100_000) % 10,
+        all_dsp / 1_000_000,
+        (all_dsp / 100_000) % 10
+    );
+    hprintln!("kernel-check-m7: all DSP kernels bit-identical to the portable kernels");
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {}
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    hprintln!("kernel-check-m7 panicked: {}", info);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}

@@ -1,0 +1,242 @@
+//! Cortex-M DSP primitives (Armv7E-M: `SMLAD`, `SXTAB16`): the only unsafe
+//! code of the runtime.
+//!
+//! Each primitive has a safe signature, checks the slice lengths it relies on,
+//! and has a plain-Rust twin with the same arithmetic, compiled when the target
+//! has no DSP extension (the host), so the blocked kernels that call them are
+//! tested on the host too. The DSP versions are tested against the portable
+//! kernels under QEMU (`kernel-check-m7/`).
+//!
+//! # Packed int16 layout ("pairs by four")
+//! `SXTAB16` sign-extends bytes 0 and 2 of a word into one register and, with
+//! `ROR #8`, bytes 1 and 3 into another. So four consecutive int8 values
+//! `v0 v1 v2 v3` become two words `lo = (v0, v2)`, `hi = (v1, v3)` (low half
+//! first). Activations and weights are both widened this way; `SMLAD` of the
+//! `lo` words plus `SMLAD` of the `hi` words is the dot product of the four.
+
+/// `(lo, hi)` halfwords of one `SXTAB16` result.
+#[cfg_attr(a3_dsp, allow(dead_code))]
+#[inline(always)]
+const fn halves(a: u32) -> (i32, i32) {
+    (a as u16 as i16 as i32, (a >> 16) as u16 as i16 as i32)
+}
+
+#[inline(always)]
+const fn pack(lo: i32, hi: i32) -> u32 {
+    (lo as u16 as u32) | ((hi as u16 as u32) << 16)
+}
+
+/// `(-zp, -zp)` as the `SXTAB16` addend that subtracts the zero point while
+/// widening: `x − zp ∈ [−255, 255]` fits a halfword, so the add never wraps.
+pub(crate) const fn neg_zp_pair(zp: i32) -> u32 {
+    pack(-zp, -zp)
+}
+
+/// `SXTAB16 d, a, b`: `(a.lo + sext(b.byte0), a.hi + sext(b.byte2))`.
+#[inline(always)]
+pub(crate) fn sxtab16(a: u32, b: u32) -> u32 {
+    #[cfg(a3_dsp)]
+    {
+        let d: u32;
+        // SAFETY: one register-to-register instruction of Armv7E-M (which
+        // `cfg(a3_dsp)` guarantees); no memory, stack or flags touched.
+        unsafe {
+            core::arch::asm!(
+                "sxtab16 {d}, {a}, {b}",
+                d = lateout(reg) d, a = in(reg) a, b = in(reg) b,
+                options(pure, nomem, nostack, preserves_flags)
+            );
+        }
+        d
+    }
+    #[cfg(not(a3_dsp))]
+    {
+        let (al, ah) = halves(a);
+        pack(
+            al + (b as u8 as i8 as i32),
+            ah + ((b >> 16) as u8 as i8 as i32),
+        )
+    }
+}
+
+/// `SXTAB16 d, a, b, ROR #8`: the same for bytes 1 and 3 of `b`.
+#[inline(always)]
+pub(crate) fn sxtab16_ror8(a: u32, b: u32) -> u32 {
+    #[cfg(a3_dsp)]
+    {
+        let d: u32;
+        // SAFETY: as in `sxtab16`.
+        unsafe {
+            core::arch::asm!(
+                "sxtab16 {d}, {a}, {b}, ror #8",
+                d = lateout(reg) d, a = in(reg) a, b = in(reg) b,
+                options(pure, nomem, nostack, preserves_flags)
+            );
+        }
+        d
+    }
+    #[cfg(not(a3_dsp))]
+    {
+        sxtab16(a, b >> 8)
+    }
+}
+
+/// Arguments of the assembly routine, laid out as it reads them (offsets in
+/// the comments are the ones the assembly uses).
+#[repr(C)]
+struct Conv2x2Args {
+    /// Per kernel row `ky`: the first word of pixel 0's window. (0, 4, 8)
+    rows: [*const u32; 3],
+    /// Bytes from pixel 0's window to pixel 1's (0 when there is no pixel 1). (12)
+    p1_off: usize,
+    /// Weight words, per group `[c0.lo, c0.hi, c1.lo, c1.hi]`, all three rows. (16)
+    w: *const u32,
+    /// Groups of four values per kernel row, ≥ 1. (20)
+    groups: usize,
+    /// Out: `[c0·p0, c1·p0, c0·p1, c1·p1]`. (24)
+    acc: [i32; 4],
+}
+
+#[cfg(a3_dsp)]
+extern "C" {
+    fn a3rnn_dsp_conv3x3_2x2(args: *mut Conv2x2Args);
+}
+
+// Two output channels × two pixels: four accumulators, and per group of four
+// values 4 LDRD + 8 SMLAD for 16 MACs. All 14 usable registers are taken
+// (r0/r2 the two pixels' windows, r1 the weights, r3 the count, r4–r7 the
+// sums, r8–r11 activations, r12/lr weights), which inline `asm!` cannot have
+// (r6, r7 are reserved there), hence a whole AAPCS function. The arguments
+// pointer is kept on the stack and reread once per kernel row.
+#[cfg(a3_dsp)]
+core::arch::global_asm!(
+    ".pushsection .text.a3rnn_dsp_conv3x3_2x2,\"ax\",%progbits",
+    ".syntax unified",
+    ".thumb",
+    ".macro a3rnn_conv_group",
+    "ldrd r8, r9, [r0], #8",
+    "ldrd r10, r11, [r2], #8",
+    "ldrd r12, lr, [r1], #8",
+    "smlad r4, r8, r12, r4",
+    "smlad r4, r9, lr, r4",
+    "smlad r6, r10, r12, r6",
+    "smlad r6, r11, lr, r6",
+    "ldrd r12, lr, [r1], #8",
+    "smlad r5, r8, r12, r5",
+    "smlad r5, r9, lr, r5",
+    "smlad r7, r10, r12, r7",
+    "smlad r7, r11, lr, r7",
+    ".endm",
+    ".global a3rnn_dsp_conv3x3_2x2",
+    ".type a3rnn_dsp_conv3x3_2x2, %function",
+    ".p2align 2",
+    ".thumb_func",
+    "a3rnn_dsp_conv3x3_2x2:",
+    "push {{r0, r4-r11, lr}}",
+    "ldr r1, [r0, #16]",
+    "movs r4, #0",
+    "movs r5, #0",
+    "movs r6, #0",
+    "movs r7, #0",
+    ".irp ky, 0, 4, 8",
+    "ldr r12, [sp]",
+    "ldr r0, [r12, #\\ky]",
+    "ldr r2, [r12, #12]",
+    "add r2, r2, r0",
+    "ldr r3, [r12, #20]",
+    // An odd group first, then two per iteration (half the loop overhead).
+    "lsrs r3, r3, #1",
+    "bcc 2f",
+    "a3rnn_conv_group",
+    "2:",
+    "cbz r3, 3f",
+    "1:",
+    "a3rnn_conv_group",
+    "a3rnn_conv_group",
+    "subs r3, r3, #1",
+    "bne 1b",
+    "3:",
+    ".endr",
+    "ldr r0, [sp]",
+    "adds r0, r0, #24",
+    "stm r0, {{r4-r7}}",
+    "pop {{r0, r4-r11, pc}}",
+    ".size a3rnn_dsp_conv3x3_2x2, . - a3rnn_dsp_conv3x3_2x2",
+    ".purgem a3rnn_conv_group",
+    ".popsection",
+);
+
+/// Sums of a 3×3 window for two output channels × two pixels, over int16
+/// values packed pairs-by-four (module docs).
+///
+/// `rows[ky]` starts at pixel 0's window in kernel row `ky`; pixel 1's window
+/// starts `p1_off` words later (0 = the same pixel again). `w` holds both
+/// channels' weights, per group `[c0.lo, c0.hi, c1.lo, c1.hi]`, kernel row
+/// after kernel row. Each product is at most `255·128` in magnitude, so for
+/// windows of up to `2^31 / 32 640` values (far more than any 3×3 layer) the
+/// i32 sums are exact and their order does not matter: the result equals the
+/// portable kernel's sum. Returns `[c0·p0, c1·p0, c0·p1, c1·p1]`; slices too
+/// short for `groups` give zeros (the caller sizes them, so this never happens).
+#[inline]
+pub(crate) fn conv3x3_2x2(rows: [&[u32]; 3], p1_off: usize, w: &[u32], groups: usize) -> [i32; 4] {
+    let win = 2 * groups;
+    if groups == 0 || w.len() < 12 * groups || rows.iter().any(|r| r.len() < p1_off + win) {
+        debug_assert!(false, "conv3x3_2x2: slices shorter than the window");
+        return [0; 4];
+    }
+    #[cfg(a3_dsp)]
+    {
+        let mut args = Conv2x2Args {
+            rows: [rows[0].as_ptr(), rows[1].as_ptr(), rows[2].as_ptr()],
+            p1_off: 4 * p1_off,
+            w: w.as_ptr(),
+            groups,
+            acc: [0; 4],
+        };
+        // SAFETY: the routine reads `2·groups` words from each `rows[ky]`
+        // and from `rows[ky] + p1_off` (checked above to lie inside each
+        // slice), `12·groups` words from `w` (checked), and writes only
+        // `args.acc`. All pointers come from `&[u32]`, so they are word
+        // aligned as LDRD needs. It saves and restores r4–r11 and returns
+        // through the saved lr (AAPCS); it leaves the stack as it found it.
+        unsafe { a3rnn_dsp_conv3x3_2x2(&mut args) };
+        args.acc
+    }
+    #[cfg(not(a3_dsp))]
+    {
+        let _ = core::mem::size_of::<Conv2x2Args>();
+        let mut acc = [0i32; 4];
+        for (ky, row) in rows.iter().enumerate() {
+            for g in 0..groups {
+                let wg = &w[(ky * groups + g) * 4..][..4];
+                for half in 0..2 {
+                    let x0 = halves(row[2 * g + half]);
+                    let x1 = halves(row[p1_off + 2 * g + half]);
+                    let c0 = halves(wg[half]);
+                    let c1 = halves(wg[2 + half]);
+                    acc[0] += x0.0 * c0.0 + x0.1 * c0.1;
+                    acc[1] += x0.0 * c1.0 + x0.1 * c1.1;
+                    acc[2] += x1.0 * c0.0 + x1.1 * c0.1;
+                    acc[3] += x1.0 * c1.0 + x1.1 * c1.1;
+                }
+            }
+        }
+        acc
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sxtab16_widens_bytes_0_2_and_1_3_with_the_zero_point_subtracted() {
+        let b = u32::from_le_bytes([0x80, 0x7f, 0xff, 0x01]); // -128, 127, -1, 1
+        let nz = neg_zp_pair(-128);
+        assert_eq!(halves(sxtab16(nz, b)), (0, 127));
+        assert_eq!(halves(sxtab16_ror8(nz, b)), (255, 129));
+        let nz = neg_zp_pair(127);
+        assert_eq!(halves(sxtab16(nz, b)), (-255, -128));
+        assert_eq!(halves(sxtab16_ror8(nz, b)), (0, -126));
+    }
+}
