@@ -203,7 +203,7 @@ pub fn conv2d_3x3_s8_portable(
 /// [`finish`], so the outputs are bit-identical.
 #[cfg_attr(not(a3_dsp), allow(dead_code))]
 pub(crate) mod blocked {
-    use super::{finish, Conv2dS8Params, RequantRows};
+    use super::{finish, Conv2dS8Params, Requant, RequantRows};
     use crate::config::cap;
     use crate::kernels::dsp::{conv3x3_2x2, neg_zp_pair, sxtab16, sxtab16_ror8};
 
@@ -224,34 +224,35 @@ pub(crate) mod blocked {
         (word, if e & 2 == 0 { 0 } else { 16 })
     }
 
-    #[inline(always)]
-    fn set_half(buf: &mut [u32], e: usize, v: i32) {
-        let (word, sh) = slot(e);
-        if let Some(wd) = buf.get_mut(word) {
-            *wd = (*wd & !(0xffff << sh)) | ((v as u16 as u32) << sh);
-        }
-    }
-
-    /// Widen input row `iy` into `row` (interior pixels only: the borders and
-    /// padded channels stay the zeros they were made with).
+    /// Widen input row `iy` into `row` (interior pixels only: the borders stay
+    /// the zeros they were made with). Four bytes → two words by `SXTAB16`
+    /// with `−z_x` as the addend; padded channels are read as the byte `z_x`,
+    /// so they widen to 0.
     fn widen_row(p: &Conv2dS8Params, input: &[i8], iy: usize, cp: usize, row: &mut [u32]) {
         let (w, c) = (p.in_w, p.in_c);
         let Some(src) = input.get(iy * w * c..(iy + 1) * w * c) else {
             return;
         };
+        let nz = neg_zp_pair(p.input_zp);
+        // Pixel x starts at value (x + 1)·cp, word (x + 1)·cp/2.
+        let dst = row.get_mut(cp / 2..).unwrap_or(&mut []);
         if c == cp {
-            // Four bytes → two words; pixel x starts at value (x + 1)·cp.
-            let nz = neg_zp_pair(p.input_zp);
-            let dst = row.get_mut(cp / 2..).unwrap_or(&mut []);
             for (d, s) in dst.chunks_exact_mut(2).zip(src.chunks_exact(4)) {
                 let b = u32::from_le_bytes([s[0] as u8, s[1] as u8, s[2] as u8, s[3] as u8]);
                 d[0] = sxtab16(nz, b);
                 d[1] = sxtab16_ror8(nz, b);
             }
         } else {
-            for (x, px) in src.chunks_exact(c).enumerate() {
-                for (i, &v) in px.iter().enumerate() {
-                    set_half(row, (x + 1) * cp + i, v as i32 - p.input_zp);
+            let zb = p.input_zp as i8 as u8;
+            for (d, px) in dst.chunks_exact_mut(cp / 2).zip(src.chunks_exact(c)) {
+                for (g, d) in d.chunks_exact_mut(2).enumerate() {
+                    let mut b = [zb; 4];
+                    for (bi, &v) in b.iter_mut().zip(px.iter().skip(4 * g)) {
+                        *bi = v as u8;
+                    }
+                    let b = u32::from_le_bytes(b);
+                    d[0] = sxtab16(nz, b);
+                    d[1] = sxtab16_ror8(nz, b);
                 }
             }
         }
@@ -307,6 +308,7 @@ pub(crate) mod blocked {
         let row_words = (w + 2) * cp / 2;
         if cp > MAX_CP
             || row_words > ROW_WORDS
+            || !(-128..=127).contains(&p.input_zp)
             || !p.shapes_ok(
                 input.len(),
                 weights.len(),
@@ -324,17 +326,26 @@ pub(crate) mod blocked {
         // Padded input row (iy + 1) held by each ring slot; slot = that mod 3.
         let mut held = [usize::MAX; 3];
         let mut wbuf = [0u32; CHUNK * K_WORDS];
+        let mut acc = [[0i32; 4]; CHUNK / 2];
         for o0 in (0..oc).step_by(CHUNK) {
             let n = (oc - o0).min(CHUNK);
+            let pairs = n.div_ceil(2);
             pack_weights(p, weights, cp, o0, n, &mut wbuf);
+            // The chunk's epilogue parameters, read once instead of per output.
+            let mut rq = [Requant::default(); CHUNK];
+            let mut b = [0i32; CHUNK];
+            for j in 0..n {
+                rq[j] = requant.at(o0 + j);
+                b[j] = bias.get(o0 + j).copied().unwrap_or(0);
+            }
             for oy in 0..oh {
                 for ky in 0..3 {
                     let r = oy * s + ky; // padded row index: input row r − 1
                     let k = r % 3;
                     if held[k] != r {
                         let row = &mut rows[k][..row_words];
-                        // A real row overwrites every real value (borders and
-                        // padded channels stay zero); a padding row is all zero.
+                        // A real row overwrites every interior value (the
+                        // borders stay zero); a padding row is all zero.
                         if r >= 1 && r <= h {
                             widen_row(p, input, r - 1, cp, row);
                         } else {
@@ -353,20 +364,17 @@ pub(crate) mod blocked {
                         rows[rk[1]].get(start..row_words).unwrap_or(&[]),
                         rows[rk[2]].get(start..row_words).unwrap_or(&[]),
                     ];
-                    for pair in 0..n.div_ceil(2) {
-                        let wp = wbuf.get(pair * 2 * kw..).unwrap_or(&[]);
-                        let acc = conv3x3_2x2(win, p1, wp, groups);
-                        for (k, &sum) in acc.iter().enumerate() {
-                            let o = o0 + 2 * pair + k % 2;
-                            let px = oy * ow + ox + k / 2;
-                            if o >= o0 + n || (k >= 2 && !two) {
-                                continue;
-                            }
-                            if let (Some(out), Some(&b)) =
-                                (output.get_mut(px * oc + o), bias.get(o))
-                            {
-                                *out = finish(sum, b, p.leaky, requant.at(o), p.output_zp);
-                            }
+                    let acc = &mut acc[..pairs];
+                    conv3x3_2x2(win, p1, &wbuf[..pairs * 2 * kw], groups, acc);
+                    let base = (oy * ow + ox) * oc + o0;
+                    let px0 = output.get_mut(base..base + n).unwrap_or(&mut []);
+                    for (j, out) in px0.iter_mut().enumerate() {
+                        *out = finish(acc[j / 2][j % 2], b[j], p.leaky, rq[j], p.output_zp);
+                    }
+                    if two {
+                        let px1 = output.get_mut(base + oc..base + oc + n).unwrap_or(&mut []);
+                        for (j, out) in px1.iter_mut().enumerate() {
+                            *out = finish(acc[j / 2][2 + j % 2], b[j], p.leaky, rq[j], p.output_zp);
                         }
                     }
                 }

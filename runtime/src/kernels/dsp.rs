@@ -89,12 +89,15 @@ struct Conv2x2Args {
     rows: [*const u32; 3],
     /// Bytes from pixel 0's window to pixel 1's (0 when there is no pixel 1). (12)
     p1_off: usize,
-    /// Weight words, per group `[c0.lo, c0.hi, c1.lo, c1.hi]`, all three rows. (16)
+    /// Weight words, channel pair after channel pair; per pair and group
+    /// `[c0.lo, c0.hi, c1.lo, c1.hi]`, kernel row after kernel row. (16)
     w: *const u32,
     /// Groups of four values per kernel row, ≥ 1. (20)
     groups: usize,
-    /// Out: `[c0·p0, c1·p0, c0·p1, c1·p1]`. (24)
-    acc: [i32; 4],
+    /// Out, advanced by the routine: per pair `[c0·p0, c1·p0, c0·p1, c1·p1]`. (24)
+    out: *mut [i32; 4],
+    /// Channel pairs still to do, ≥ 1; counted down by the routine. (28)
+    pairs: usize,
 }
 
 #[cfg(a3_dsp)]
@@ -134,6 +137,8 @@ core::arch::global_asm!(
     "a3rnn_dsp_conv3x3_2x2:",
     "push {{r0, r4-r11, lr}}",
     "ldr r1, [r0, #16]",
+    // One channel pair per iteration; its weights follow the previous pair's.
+    "4:",
     "movs r4, #0",
     "movs r5, #0",
     "movs r6, #0",
@@ -158,31 +163,48 @@ core::arch::global_asm!(
     "3:",
     ".endr",
     "ldr r0, [sp]",
-    "adds r0, r0, #24",
-    "stm r0, {{r4-r7}}",
+    "ldr r2, [r0, #24]",
+    "stm r2!, {{r4-r7}}",
+    "str r2, [r0, #24]",
+    "ldr r3, [r0, #28]",
+    "subs r3, r3, #1",
+    "str r3, [r0, #28]",
+    "bne 4b",
     "pop {{r0, r4-r11, pc}}",
     ".size a3rnn_dsp_conv3x3_2x2, . - a3rnn_dsp_conv3x3_2x2",
     ".purgem a3rnn_conv_group",
     ".popsection",
 );
 
-/// Sums of a 3×3 window for two output channels × two pixels, over int16
-/// values packed pairs-by-four (module docs).
+/// Sums of a 3×3 window for `out.len()` pairs of output channels × two
+/// pixels, over int16 values packed pairs-by-four (module docs).
 ///
 /// `rows[ky]` starts at pixel 0's window in kernel row `ky`; pixel 1's window
-/// starts `p1_off` words later (0 = the same pixel again). `w` holds both
-/// channels' weights, per group `[c0.lo, c0.hi, c1.lo, c1.hi]`, kernel row
-/// after kernel row. Each product is at most `255·128` in magnitude, so for
-/// windows of up to `2^31 / 32 640` values (far more than any 3×3 layer) the
-/// i32 sums are exact and their order does not matter: the result equals the
-/// portable kernel's sum. Returns `[c0·p0, c1·p0, c0·p1, c1·p1]`; slices too
-/// short for `groups` give zeros (the caller sizes them, so this never happens).
+/// starts `p1_off` words later (0 = the same pixel again). `w` holds the
+/// pairs' weights one pair after the other (`12·groups` words each), per group
+/// `[c0.lo, c0.hi, c1.lo, c1.hi]`, kernel row after kernel row. Each product is
+/// at most `255·128` in magnitude, so for windows of up to `2^31 / 32 640`
+/// values (far more than any 3×3 layer) the i32 sums are exact and their order
+/// does not matter: they equal the portable kernel's sums. Writes per pair
+/// `[c0·p0, c1·p0, c0·p1, c1·p1]`; slices too short for `groups` give zeros
+/// (the caller sizes them, so this never happens).
 #[inline]
-pub(crate) fn conv3x3_2x2(rows: [&[u32]; 3], p1_off: usize, w: &[u32], groups: usize) -> [i32; 4] {
+pub(crate) fn conv3x3_2x2(
+    rows: [&[u32]; 3],
+    p1_off: usize,
+    w: &[u32],
+    groups: usize,
+    out: &mut [[i32; 4]],
+) {
     let win = 2 * groups;
-    if groups == 0 || w.len() < 12 * groups || rows.iter().any(|r| r.len() < p1_off + win) {
+    if groups == 0
+        || out.is_empty()
+        || w.len() < 12 * groups * out.len()
+        || rows.iter().any(|r| r.len() < p1_off + win)
+    {
         debug_assert!(false, "conv3x3_2x2: slices shorter than the window");
-        return [0; 4];
+        out.iter_mut().for_each(|a| *a = [0; 4]);
+        return;
     }
     #[cfg(a3_dsp)]
     {
@@ -191,37 +213,40 @@ pub(crate) fn conv3x3_2x2(rows: [&[u32]; 3], p1_off: usize, w: &[u32], groups: u
             p1_off: 4 * p1_off,
             w: w.as_ptr(),
             groups,
-            acc: [0; 4],
+            out: out.as_mut_ptr(),
+            pairs: out.len(),
         };
-        // SAFETY: the routine reads `2·groups` words from each `rows[ky]`
-        // and from `rows[ky] + p1_off` (checked above to lie inside each
-        // slice), `12·groups` words from `w` (checked), and writes only
-        // `args.acc`. All pointers come from `&[u32]`, so they are word
-        // aligned as LDRD needs. It saves and restores r4–r11 and returns
-        // through the saved lr (AAPCS); it leaves the stack as it found it.
+        // SAFETY: per pair the routine reads `2·groups` words from each
+        // `rows[ky]` and from `rows[ky] + p1_off` (checked above to lie inside
+        // each slice) and `12·groups` words of `w` (all pairs: checked), and
+        // writes one `[i32; 4]` of `out` (`pairs = out.len()`) and the fields
+        // of `args`. All pointers come from slices of u32, so they are word
+        // aligned as LDRD/STM need. It saves and restores r4–r11 and returns
+        // through the saved lr (AAPCS) with the stack as it found it.
         unsafe { a3rnn_dsp_conv3x3_2x2(&mut args) };
-        args.acc
     }
     #[cfg(not(a3_dsp))]
     {
         let _ = core::mem::size_of::<Conv2x2Args>();
-        let mut acc = [0i32; 4];
-        for (ky, row) in rows.iter().enumerate() {
-            for g in 0..groups {
-                let wg = &w[(ky * groups + g) * 4..][..4];
-                for half in 0..2 {
-                    let x0 = halves(row[2 * g + half]);
-                    let x1 = halves(row[p1_off + 2 * g + half]);
-                    let c0 = halves(wg[half]);
-                    let c1 = halves(wg[2 + half]);
-                    acc[0] += x0.0 * c0.0 + x0.1 * c0.1;
-                    acc[1] += x0.0 * c1.0 + x0.1 * c1.1;
-                    acc[2] += x1.0 * c0.0 + x1.1 * c0.1;
-                    acc[3] += x1.0 * c1.0 + x1.1 * c1.1;
+        for (pair, acc) in out.iter_mut().enumerate() {
+            *acc = [0; 4];
+            let wp = &w[pair * 12 * groups..];
+            for (ky, row) in rows.iter().enumerate() {
+                for g in 0..groups {
+                    let wg = &wp[(ky * groups + g) * 4..][..4];
+                    for half in 0..2 {
+                        let x0 = halves(row[2 * g + half]);
+                        let x1 = halves(row[p1_off + 2 * g + half]);
+                        let c0 = halves(wg[half]);
+                        let c1 = halves(wg[2 + half]);
+                        acc[0] += x0.0 * c0.0 + x0.1 * c0.1;
+                        acc[1] += x0.0 * c1.0 + x0.1 * c1.1;
+                        acc[2] += x1.0 * c0.0 + x1.1 * c0.1;
+                        acc[3] += x1.0 * c1.0 + x1.1 * c1.1;
+                    }
                 }
             }
         }
-        acc
     }
 }
 
