@@ -10,31 +10,62 @@ use crate::firmware::{boot_firmware, Firmware, Policy, PolicyOut};
 use crate::BootError;
 use a3rnn_runtime::config::cap;
 use a3rnn_runtime::gripper::GripperRule;
-use a3rnn_runtime::step::{self, Observation, Plan, Scratch, State};
+use a3rnn_runtime::step::{self, Observation, Plan, Probe, Scratch, State};
 use a3rnn_runtime::units::ARM_JOINTS;
 
-/// The step with its state, arena and gripper rule.
-pub struct StepPolicy<'f, 's> {
+/// Observes the ticks of a [`StepPolicy`]: [`StepProbe::begin`] right before
+/// each step, then every activation ([`Probe`]). The unit type observes
+/// nothing and compiles away (the plain [`step::step`]); the Cortex-M7 build's
+/// per-layer instruction counts are the other one.
+pub trait StepProbe: Probe {
+    /// A tick's step is about to run.
+    fn begin(&mut self) {}
+}
+
+impl StepProbe for () {}
+
+/// The step with its state, arena and gripper rule (and a probe, `()` unless
+/// asked for: [`StepPolicy::with_probe`]).
+pub struct StepPolicy<'f, 's, P = ()> {
     plan: Plan<'f>,
     state: &'s mut State,
     scratch: &'s mut Scratch,
     gripper: GripperRule,
+    probe: P,
 }
 
 impl<'f, 's> StepPolicy<'f, 's> {
     /// A policy over a planned blob.
     pub fn new(plan: Plan<'f>, state: &'s mut State, scratch: &'s mut Scratch) -> Self {
+        Self::with_probe(plan, state, scratch, ())
+    }
+}
+
+impl<'f, 's, P: StepProbe> StepPolicy<'f, 's, P> {
+    /// A policy over a planned blob whose steps `probe` observes.
+    pub fn with_probe(
+        plan: Plan<'f>,
+        state: &'s mut State,
+        scratch: &'s mut Scratch,
+        probe: P,
+    ) -> Self {
         *state = State::default();
         StepPolicy {
             plan,
             state,
             scratch,
             gripper: GripperRule::default(),
+            probe,
         }
+    }
+
+    /// The probe.
+    pub fn probe(&self) -> &P {
+        &self.probe
     }
 }
 
-impl Policy for StepPolicy<'_, '_> {
+impl<P: StepProbe> Policy for StepPolicy<'_, '_, P> {
     fn reset(&mut self) {
         *self.state = State::default();
         self.gripper = GripperRule::default();
@@ -44,7 +75,8 @@ impl Policy for StepPolicy<'_, '_> {
         let mut j = *joints;
         j[ARM_JOINTS] = self.gripper.input();
         let obs = Observation { image, joints: j };
-        let c = step::step(&self.plan, self.state, self.scratch, &obs);
+        self.probe.begin();
+        let c = step::step_probed(&self.plan, self.state, self.scratch, &obs, &mut self.probe);
         let mut out = PolicyOut {
             saturations: c.saturations,
             ..PolicyOut::default()
@@ -75,9 +107,21 @@ pub fn boot_model<'f, 's>(
     state: &'s mut State,
     scratch: &'s mut Scratch,
 ) -> Firmware<StepPolicy<'f, 's>> {
+    boot_model_probed(image, state, scratch, ())
+}
+
+/// [`boot_model`] with a probe observing every step.
+pub fn boot_model_probed<'f, 's, P: StepProbe>(
+    image: &'f [u8],
+    state: &'s mut State,
+    scratch: &'s mut Scratch,
+    probe: P,
+) -> Firmware<StepPolicy<'f, 's, P>> {
     match crate::Controller::boot_image(image) {
         Ok(c) => match Plan::new(c.blob()) {
-            Ok(plan) => boot_firmware(image, |_| StepPolicy::new(plan, state, scratch)),
+            Ok(plan) => boot_firmware(image, |_| {
+                StepPolicy::with_probe(plan, state, scratch, probe)
+            }),
             Err(e) => Firmware::safe(&BootError::Plan(e)),
         },
         Err(e) => Firmware::safe(&e),
