@@ -149,10 +149,59 @@ impl Requant {
     /// Apply the rule: `floor(x·m / 2^(31−shift) + 1/2)`, saturated to i32.
     #[inline(always)]
     pub fn apply(self, x: i32) -> i32 {
-        let prod = x as i64 * self.mult as i64;
-        // shift ∈ [-31, 30] → k ∈ [1, 62]; |prod| < 2^62 so the add cannot overflow.
+        self.prepare().apply(x)
+    }
+
+    /// The rule with the shift decoded, for a kernel that applies one
+    /// multiplier to many accumulators (the decoding is then done once).
+    #[inline(always)]
+    pub const fn prepare(self) -> PreparedRequant {
+        // shift ∈ [-31, 30] → k ∈ [1, 62].
         let k = (31 - self.shift as i32) as u32;
-        sat_i32(round_shift_i64(prod, k))
+        PreparedRequant {
+            mult: self.mult,
+            // k = 0 only for a shift outside the documented range (pub fields):
+            // the old rule's "no rounding" there, rather than an overflow.
+            round: if k == 0 { 0 } else { 1i64 << (k - 1) },
+            k,
+        }
+    }
+}
+
+/// A [`Requant`] with its shift decoded ([`Requant::prepare`]). Its
+/// [`apply`](PreparedRequant::apply) *is* the rule ([`Requant::apply`] calls
+/// it), so every kernel still rounds one way.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct PreparedRequant {
+    mult: i32,
+    /// `2^(k−1)`, the rounding term.
+    round: i64,
+    /// `31 − shift` ∈ [1, 62].
+    k: u32,
+}
+
+impl PreparedRequant {
+    /// `floor((x·m + 2^(k−1)) / 2^k)`, saturated to i32: one product, one
+    /// rounding add, one shift.
+    #[inline(always)]
+    pub fn apply(self, x: i32) -> i32 {
+        // |x·m| ≤ 2^62 and round ≤ 2^61: the i64 sum cannot overflow (it is
+        // one SMLAL on Cortex-M).
+        let v = x as i64 * self.mult as i64 + self.round;
+        if self.k >= 32 {
+            // The usual case (scales below 1/2): floor shifts compose, and
+            // |v >> 32| < 2^31 so the result fits without saturation.
+            ((v >> 32) as i32) >> (self.k - 32)
+        } else {
+            sat_i32(v >> self.k)
+        }
+    }
+}
+
+impl From<Requant> for PreparedRequant {
+    #[inline(always)]
+    fn from(rq: Requant) -> Self {
+        rq.prepare()
     }
 }
 
@@ -253,8 +302,8 @@ fn pow2(e: i32) -> f64 {
 
 /// Requantize an i32 accumulator to affine int8: `sat(requant(acc) + zp)`.
 #[inline(always)]
-pub fn requant_to_i8(acc: i32, rq: Requant, zero_point: i32) -> i8 {
-    sat_i8(rq.apply(acc).saturating_add(zero_point))
+pub fn requant_to_i8(acc: i32, rq: impl Into<PreparedRequant>, zero_point: i32) -> i8 {
+    sat_i8(rq.into().apply(acc).saturating_add(zero_point))
 }
 
 /// Requantize an i32 accumulator to symmetric int16: `sat(requant(acc))`.
@@ -267,11 +316,11 @@ pub fn requant_to_i16(acc: i32, rq: Requant) -> i16 {
 /// `x ≥ 0 ? x : x·slope`, with `slope` a [`Requant`] of the negative slope
 /// (0.3 in model.md). Keeping the slope as its own multiplier keeps the rule single.
 #[inline(always)]
-pub fn leaky_relu_acc(acc: i32, neg_slope: Requant) -> i32 {
+pub fn leaky_relu_acc(acc: i32, neg_slope: impl Into<PreparedRequant>) -> i32 {
     if acc >= 0 {
         acc
     } else {
-        neg_slope.apply(acc)
+        neg_slope.into().apply(acc)
     }
 }
 

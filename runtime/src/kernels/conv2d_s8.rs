@@ -30,7 +30,7 @@
 //! slope is rounded once more, so the result is within **1 LSB** of
 //! `round(0.3·acc·rq)`.
 
-use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant, RequantRows};
+use crate::fixed::{leaky_relu_acc, requant_to_i8, PreparedRequant, Requant, RequantRows};
 
 /// Shape and quantization parameters of one 3×3, padding-1 convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -111,7 +111,7 @@ fn dot_zp(x: &[i8], w: &[i8], zp: i32) -> i32 {
 
 /// The epilogue both paths share: saturating bias, fused LeakyReLU, requant.
 #[inline(always)]
-fn finish(sum: i32, bias: i32, leaky: Option<Requant>, rq: Requant, zp: i32) -> i8 {
+fn finish(sum: i32, bias: i32, leaky: Option<PreparedRequant>, rq: PreparedRequant, zp: i32) -> i8 {
     let mut acc = sum.saturating_add(bias);
     if let Some(slope) = leaky {
         acc = leaky_relu_acc(acc, slope);
@@ -164,6 +164,7 @@ pub fn conv2d_3x3_s8_portable(
     ));
     let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
     let (oh, ow, oc) = (p.out_h(), p.out_w(), p.out_c);
+    let leaky = p.leaky.map(Requant::prepare);
     for oy in 0..oh {
         // Window rows iy = oy·s + ky − 1 that fall inside the image.
         let ky0 = if oy * s == 0 { 1 } else { 0 };
@@ -182,7 +183,7 @@ pub fn conv2d_3x3_s8_portable(
                     let wr = &weights[((o * 3 + ky) * 3 + kx0) * c..][..run];
                     acc += dot_zp(xr, wr, p.input_zp);
                 }
-                *out = finish(acc, bias[o], p.leaky, requant.at(o), p.output_zp);
+                *out = finish(acc, bias[o], leaky, requant.at(o).prepare(), p.output_zp);
             }
         }
     }
@@ -203,7 +204,7 @@ pub fn conv2d_3x3_s8_portable(
 /// [`finish`], so the outputs are bit-identical.
 #[cfg_attr(not(a3_dsp), allow(dead_code))]
 pub(crate) mod blocked {
-    use super::{finish, Conv2dS8Params, Requant, RequantRows};
+    use super::{finish, Conv2dS8Params, PreparedRequant, Requant, RequantRows};
     use crate::config::cap;
     use crate::kernels::dsp::{conv3x3_2x2, neg_zp_pair, sxtab16, sxtab16_ror8};
 
@@ -212,6 +213,8 @@ pub(crate) mod blocked {
     /// Words of one padded row: `(in_w + 2)·cp / 2` (34·32/2 for the model's
     /// 32-wide layers; trunk 1, 66·4/2, fits too).
     const ROW_WORDS: usize = (cap::FEAT + 2) * MAX_CP / 2;
+    /// Widest output row the DSP path takes (its sums are held for the epilogue).
+    const MAX_OW: usize = 2 * cap::FEAT;
     /// Output channels whose widened weights are held at once.
     const CHUNK: usize = 8;
     /// Words of one channel's widened weights at most: `9·cp / 2`.
@@ -246,11 +249,8 @@ pub(crate) mod blocked {
             let zb = p.input_zp as i8 as u8;
             for (d, px) in dst.chunks_exact_mut(cp / 2).zip(src.chunks_exact(c)) {
                 for (g, d) in d.chunks_exact_mut(2).enumerate() {
-                    let mut b = [zb; 4];
-                    for (bi, &v) in b.iter_mut().zip(px.iter().skip(4 * g)) {
-                        *bi = v as u8;
-                    }
-                    let b = u32::from_le_bytes(b);
+                    let at = |i: usize| px.get(4 * g + i).map_or(zb, |&v| v as u8);
+                    let b = u32::from_le_bytes([at(0), at(1), at(2), at(3)]);
                     d[0] = sxtab16(nz, b);
                     d[1] = sxtab16_ror8(nz, b);
                 }
@@ -293,6 +293,31 @@ pub(crate) mod blocked {
         }
     }
 
+    /// Channel `j` of the chunk (output channel `o`) for one output row: `f`
+    /// of each pixel's sum into `row_out` (pixels `oc` apart). A closure per
+    /// LeakyReLU case, so the per-output test is compiled out.
+    #[inline(always)]
+    fn epilogue_row(
+        sums: &[[i32; 4]],
+        pairs: usize,
+        j: usize,
+        row_out: &mut [i8],
+        oc: usize,
+        o: usize,
+        f: impl Fn(i32) -> i8,
+    ) {
+        let (pair, c) = (j / 2, j % 2);
+        for (pp, out) in sums.chunks_exact(pairs).zip(row_out.chunks_mut(2 * oc)) {
+            let Some(a) = pp.get(pair) else { return };
+            if let Some(v) = out.get_mut(o) {
+                *v = f(a[c]);
+            }
+            if let Some(v) = out.get_mut(oc + o) {
+                *v = f(a[2 + c]);
+            }
+        }
+    }
+
     /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
     /// or the slices do not fit it, so the caller runs the portable kernel.
     pub(crate) fn conv(
@@ -308,6 +333,7 @@ pub(crate) mod blocked {
         let row_words = (w + 2) * cp / 2;
         if cp > MAX_CP
             || row_words > ROW_WORDS
+            || p.out_w() > MAX_OW
             || !(-128..=127).contains(&p.input_zp)
             || !p.shapes_ok(
                 input.len(),
@@ -326,16 +352,18 @@ pub(crate) mod blocked {
         // Padded input row (iy + 1) held by each ring slot; slot = that mod 3.
         let mut held = [usize::MAX; 3];
         let mut wbuf = [0u32; CHUNK * K_WORDS];
-        let mut acc = [[0i32; 4]; CHUNK / 2];
+        // One output row's sums: per pixel pair, per channel pair, [c0·p0, c1·p0, c0·p1, c1·p1].
+        let mut sums = [[0i32; 4]; MAX_OW.div_ceil(2) * CHUNK / 2];
+        let leaky = p.leaky.map(Requant::prepare);
         for o0 in (0..oc).step_by(CHUNK) {
             let n = (oc - o0).min(CHUNK);
             let pairs = n.div_ceil(2);
             pack_weights(p, weights, cp, o0, n, &mut wbuf);
             // The chunk's epilogue parameters, read once instead of per output.
-            let mut rq = [Requant::default(); CHUNK];
+            let mut rq = [PreparedRequant::default(); CHUNK];
             let mut b = [0i32; CHUNK];
             for j in 0..n {
-                rq[j] = requant.at(o0 + j);
+                rq[j] = requant.at(o0 + j).prepare();
                 b[j] = bias.get(o0 + j).copied().unwrap_or(0);
             }
             for oy in 0..oh {
@@ -364,18 +392,26 @@ pub(crate) mod blocked {
                         rows[rk[1]].get(start..row_words).unwrap_or(&[]),
                         rows[rk[2]].get(start..row_words).unwrap_or(&[]),
                     ];
-                    let acc = &mut acc[..pairs];
+                    let at = (ox / 2) * pairs;
+                    let acc = sums.get_mut(at..at + pairs).unwrap_or(&mut []);
                     conv3x3_2x2(win, p1, &wbuf[..pairs * 2 * kw], groups, acc);
-                    let base = (oy * ow + ox) * oc + o0;
-                    let px0 = output.get_mut(base..base + n).unwrap_or(&mut []);
-                    for (j, out) in px0.iter_mut().enumerate() {
-                        *out = finish(acc[j / 2][j % 2], b[j], p.leaky, rq[j], p.output_zp);
-                    }
-                    if two {
-                        let px1 = output.get_mut(base + oc..base + oc + n).unwrap_or(&mut []);
-                        for (j, out) in px1.iter_mut().enumerate() {
-                            *out = finish(acc[j / 2][2 + j % 2], b[j], p.leaky, rq[j], p.output_zp);
-                        }
+                }
+                // The row's epilogue channel by channel, so each channel's
+                // bias and multiplier stay in registers across its pixels.
+                let row_out = output
+                    .get_mut(oy * ow * oc..(oy + 1) * ow * oc)
+                    .unwrap_or(&mut []);
+                let sums = sums.get(..ow.div_ceil(2) * pairs).unwrap_or(&[]);
+                for j in 0..n {
+                    let (bj, rqj) = (b[j], rq[j]);
+                    let o = o0 + j;
+                    match leaky {
+                        None => epilogue_row(sums, pairs, j, row_out, oc, o, |sum| {
+                            finish(sum, bj, None, rqj, p.output_zp)
+                        }),
+                        Some(l) => epilogue_row(sums, pairs, j, row_out, oc, o, |sum| {
+                            finish(sum, bj, Some(l), rqj, p.output_zp)
+                        }),
                     }
                 }
             }
