@@ -22,6 +22,8 @@ if python3 scripts/check-no-float.py target/thumbv7em-none-eabihf/release/liba3r
     echo "check-no-float passed a function that uses floats: the check is broken" >&2
     exit 1
 fi
+echo "== DSP kernels == portable kernels, bit for bit, under QEMU Cortex-M7 (and their insns/MAC)"
+bash scripts/kernel-check-m7.sh
 echo "== docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 echo "== all tests passed"
