@@ -647,20 +647,20 @@ pub(crate) mod tests {
     fn blocked_path_is_bit_identical_to_portable_kernel() {
         let mut rng = SmallRng::seed_from_u64(14);
         for case in 0..400 {
-            let (mut p, mut x, mut w, mut b, mut rq) =
-                random_case(&mut rng, 1 + case % 2, case % 3 == 0);
+            // random_case's shape and zero points, with up to 32 input channels.
+            let (mut p, ..) = random_case(&mut rng, 1 + case % 2, case % 3 == 0);
             p.in_c = rng.gen_range(1..=32);
             p.out_c = rng.gen_range(1..=20);
-            x = (0..p.input_len()).map(|_| rng.gen()).collect();
-            w = (0..p.weight_len()).map(|_| rng.gen()).collect();
-            b = (0..p.out_c)
+            let x: Vec<i8> = (0..p.input_len()).map(|_| rng.gen()).collect();
+            let w: Vec<i8> = (0..p.weight_len()).map(|_| rng.gen()).collect();
+            let b: Vec<i32> = (0..p.out_c)
                 .map(|_| match rng.gen_range(0..4) {
                     0 => i32::MAX - rng.gen_range(0..1000),
                     1 => i32::MIN + rng.gen_range(0..1000),
                     _ => rng.gen_range(-2_000_000..2_000_000),
                 })
                 .collect();
-            rq = (0..p.out_c)
+            let rq: Vec<Requant> = (0..p.out_c)
                 .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..1.0))).unwrap())
                 .collect();
             let mut want = std::vec![0i8; p.output_len()];
