@@ -225,11 +225,10 @@ fn main() -> ! {
         }
         let (tp, td) = check(name, &p, &mut k);
         let (ip, id) = (tp as u64 * per_tick as u64, td as u64 * per_tick as u64);
-        // The BU group is the BU head's own call, so it is not added twice.
-        if i != 3 {
-            all_portable += ip;
-            all_dsp += id;
-        }
+        // The total is what the step runs: the BU head as four groups of four.
+        let times = [1, 1, 0, 4, 1][i];
+        all_portable += times * ip;
+        all_dsp += times * id;
         let macs = p.macs() as u64;
         hprintln!(
             "| {} | {} | {}.{:02} | {}.{:02} |",
@@ -242,7 +241,7 @@ fn main() -> ! {
         );
     }
     hprintln!(
-        "| the four convs together | 19.3 M | {}.{} M insns | {}.{} M insns |",
+        "| the four convs as the step runs them (BU head: 4 groups of 4) | 19.3 M | {}.{} M insns | {}.{} M insns |",
         all_portable / 1_000_000,
         (all_portable / 100_000) % 10,
         all_dsp / 1_000_000,
