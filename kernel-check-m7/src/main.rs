@@ -20,6 +20,7 @@
 
 use a3rnn_runtime::fixed::{Requant, LEAKY_SLOPE};
 use a3rnn_runtime::kernels::conv2d_s8::{conv2d_3x3_s8, conv2d_3x3_s8_portable, Conv2dS8Params};
+use a3rnn_runtime::kernels::dense_s16::{dot_s8_s16, dot_s8_s16_portable};
 use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
@@ -190,6 +191,38 @@ fn main() -> ! {
     }
     hprintln!("{} random shapes: DSP == portable", RANDOM_CASES);
 
+    // dot_s8_s16: random lengths (tails of 0..3), activations at odd halfword
+    // offsets (unaligned word loads), a quarter of the values at the extremes.
+    let mut xs = [0i16; 301];
+    for case in 0..2000u32 {
+        let n = rng.range(0, 300) as usize;
+        let off = (rng.next() % 2) as usize;
+        for v in &mut k.w[..n] {
+            *v = rng.i8();
+        }
+        for v in &mut xs[..n + off] {
+            *v = match rng.next() % 8 {
+                0 => i16::MIN,
+                1 => i16::MAX,
+                _ => rng.next() as i16,
+            };
+        }
+        let (w, x) = (&k.w[..n], &xs[off..off + n]);
+        let (want, got) = (dot_s8_s16_portable(w, x), dot_s8_s16(w, x));
+        if want != got {
+            hprintln!(
+                "MISMATCH dot_s8_s16 case {}: n {} offset {}: dsp {} portable {}",
+                case,
+                n,
+                off,
+                got,
+                want
+            );
+            debug::exit(debug::EXIT_FAILURE);
+        }
+    }
+    hprintln!("2000 random dot_s8_s16: DSP == portable");
+
     let shape = |in_h, in_c, out_c, stride, leaky: bool| Conv2dS8Params {
         in_h,
         in_w: in_h,
@@ -246,6 +279,30 @@ fn main() -> ! {
         (all_portable / 100_000) % 10,
         all_dsp / 1_000_000,
         (all_dsp / 100_000) % 10
+    );
+    // dense_s16-sized work: 96 rows of 96 (the LSTM input rows of the model are 96 long).
+    let (x, w) = (&xs[..96], &k.w[..96 * 96]);
+    let mut sink = 0i32;
+    let tp = ticks(|| {
+        for row in w.chunks_exact(96) {
+            sink = sink.wrapping_add(dot_s8_s16_portable(core::hint::black_box(row), x));
+        }
+    });
+    let td = ticks(|| {
+        for row in w.chunks_exact(96) {
+            sink = sink.wrapping_sub(dot_s8_s16(core::hint::black_box(row), x));
+        }
+    });
+    let macs = 96 * 96u64;
+    let (ip, id) = (tp as u64 * per_tick as u64, td as u64 * per_tick as u64);
+    hprintln!(
+        "| dot_s8_s16, 96 rows x 96 | {} | {}.{:02} | {}.{:02} | (portable sums - DSP sums: {})",
+        macs,
+        ip / macs,
+        (ip * 100 / macs) % 100,
+        id / macs,
+        (id * 100 / macs) % 100,
+        sink
     );
     hprintln!("kernel-check-m7: all DSP kernels bit-identical to the portable kernels");
     debug::exit(debug::EXIT_SUCCESS);

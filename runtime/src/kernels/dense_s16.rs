@@ -66,9 +66,30 @@ impl DenseS16Params {
 }
 
 /// Exact dot product of an int8 weight row and an int16 vector (see the
-/// module docs for why it cannot overflow).
+/// module docs for why it cannot overflow), over `min(row.len(), x.len())`
+/// elements. On Armv7E-M the groups of four run on `SMLAD`
+/// (bit-identical to [`dot_s8_s16_portable`]: the sum is exact).
 #[inline(always)]
 pub fn dot_s8_s16(row: &[i8], x: &[i16]) -> i32 {
+    #[cfg(a3_dsp)]
+    {
+        let n = row.len().min(x.len());
+        let head = n & !3;
+        super::dsp::dot4_s8_s16(row, x)
+            + dot_s8_s16_portable(
+                row.get(head..n).unwrap_or(&[]),
+                x.get(head..n).unwrap_or(&[]),
+            )
+    }
+    #[cfg(not(a3_dsp))]
+    {
+        dot_s8_s16_portable(row, x)
+    }
+}
+
+/// The portable dot product: the reference of [`dot_s8_s16`] and the host's path.
+#[inline(always)]
+pub fn dot_s8_s16_portable(row: &[i8], x: &[i16]) -> i32 {
     row.iter().zip(x).map(|(&w, &x)| w as i32 * x as i32).sum()
 }
 
