@@ -27,6 +27,10 @@ pub enum Command {
     Eval(crate::cmd::eval::EvalArgs),
     /// Write a model blob into a flash image (boot header + blob), read back and verify.
     Flash(crate::cmd::flash::FlashArgs),
+    /// Drive the simulated Panda with the firmware process in closed loop, the f32 model beside it.
+    Verify(crate::cmd::verify::VerifyArgs),
+    /// Feed a recorded session to a fresh firmware and check every command is bit-identical.
+    Replay(crate::cmd::replay::ReplayArgs),
 }
 
 /// Run one parsed command line.
@@ -43,5 +47,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(args) => crate::cmd::eval::run(&args),
         Command::Quantize(args) => crate::cmd::quantize::run(&args),
         Command::Flash(args) => crate::cmd::flash::run(&args),
+        Command::Verify(args) => crate::cmd::verify::run(&args),
+        Command::Replay(args) => crate::cmd::replay::run(&args),
     }
 }

@@ -6,6 +6,7 @@
 //! - [`plant`]: the simulator bridge (robosuite Lift in a Python process, plant protocol v1).
 //! - [`demo`]: the scripted demonstrator and its replay.
 //! - [`dataset`]: episodes, normalisation bounds, `demos.mcap` read/write.
+//! - [`session`]: `session.mcap`, what `a3 verify` records and `a3 replay` reads.
 pub mod blob_writer;
 pub mod cli;
 pub mod cmd;
@@ -16,4 +17,5 @@ pub mod fsutil;
 pub mod link;
 pub mod plant;
 pub mod quantize;
+pub mod session;
 pub mod train;

@@ -108,6 +108,47 @@ fn rate(k: usize, n: usize) -> f64 {
     }
 }
 
+/// The episodes `a3 eval` (and `a3 verify`) run: `episodes` at the trained
+/// places (cycled), then `held_out` at the held-out places; (place, held out).
+pub fn episode_plan(
+    ckpt: &Checkpoint,
+    episodes: usize,
+    held_out: usize,
+) -> Result<Vec<([f32; 2], bool)>> {
+    ensure!(
+        !ckpt.places.is_empty(),
+        "the checkpoint names no training cube places"
+    );
+    let held = held_out_places(&ckpt.places);
+    ensure!(
+        held_out == 0 || !held.is_empty(),
+        "one trained place has no place between neighbours to hold out; pass --held-out-episodes 0"
+    );
+    Ok((0..episodes)
+        .map(|k| (ckpt.places[k % ckpt.places.len()], false))
+        .chain((0..held_out).map(|k| (held[k % held.len().max(1)], true)))
+        .collect())
+}
+
+/// Success counts over the episodes that ran.
+pub fn summarize(per_episode: Vec<EpisodeResult>) -> EvalReport {
+    let count = |h: bool| {
+        let e: Vec<_> = per_episode.iter().filter(|r| r.held_out == h).collect();
+        (e.len(), e.iter().filter(|r| r.lifted_at.is_some()).count())
+    };
+    let (episodes, successes) = count(false);
+    let (held_out_episodes, held_out_successes) = count(true);
+    EvalReport {
+        episodes,
+        successes,
+        success_rate: rate(successes, episodes),
+        held_out_episodes,
+        held_out_successes,
+        held_out_success_rate: rate(held_out_successes, held_out_episodes),
+        per_episode,
+    }
+}
+
 /// Run the trained-place episodes, then the held-out ones.
 pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
     policy: &mut Po,
@@ -116,21 +157,10 @@ pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
     args: &EvalArgs,
     mut on_episode: impl FnMut(&EpisodeResult),
 ) -> Result<EvalReport> {
-    ensure!(
-        !ckpt.places.is_empty(),
-        "the checkpoint names no training cube places"
-    );
-    let held = held_out_places(&ckpt.places);
     let n_held = args.held_out_episodes.unwrap_or(args.episodes);
-    ensure!(
-        n_held == 0 || !held.is_empty(),
-        "one trained place has no place between neighbours to hold out; pass --held-out-episodes 0"
-    );
-    let plan = (0..args.episodes)
-        .map(|k| (ckpt.places[k % ckpt.places.len()], false))
-        .chain((0..n_held).map(|k| (held[k % held.len().max(1)], true)));
+    let plan = episode_plan(ckpt, args.episodes, n_held)?;
     let mut per_episode = Vec::new();
-    for (k, (cube_xy, held_out)) in plan.enumerate() {
+    for (k, (cube_xy, held_out)) in plan.into_iter().enumerate() {
         let seed = args.seed + k as u64;
         let outcome = run_episode(policy, plant, cube_xy, seed, args.ticks, args.repeat)
             .with_context(|| format!("episode {k} (cube at {cube_xy:?})"))?;
@@ -144,21 +174,29 @@ pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
         on_episode(&r);
         per_episode.push(r);
     }
-    let count = |h: bool| {
-        let e: Vec<_> = per_episode.iter().filter(|r| r.held_out == h).collect();
-        (e.len(), e.iter().filter(|r| r.lifted_at.is_some()).count())
-    };
-    let (episodes, successes) = count(false);
-    let (held_out_episodes, held_out_successes) = count(true);
-    Ok(EvalReport {
-        episodes,
-        successes,
-        success_rate: rate(successes, episodes),
-        held_out_episodes,
-        held_out_successes,
-        held_out_success_rate: rate(held_out_successes, held_out_episodes),
-        per_episode,
-    })
+    Ok(summarize(per_episode))
+}
+
+/// One line for an episode that ended.
+pub fn episode_line(r: &EpisodeResult) -> String {
+    format!(
+        "{} place ({:+.3}, {:+.3}) seed {}: {}",
+        if r.held_out { "held-out" } else { "trained " },
+        r.cube_xy[0],
+        r.cube_xy[1],
+        r.seed,
+        match r.lifted_at {
+            Some(t) => format!("lifted at tick {t}"),
+            None => format!(
+                "not lifted (closest {:.1} cm, gripper closed at {}, cube rose {:.1} cm)",
+                100.0 * r.approach.closest_m,
+                r.approach
+                    .closed_at
+                    .map_or("never".to_string(), |t| format!("tick {t}")),
+                100.0 * r.approach.cube_rise_m
+            ),
+        }
+    )
 }
 
 /// Print the report: a line per episode as it ends, then the summary.
@@ -206,24 +244,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let mut plant = crate::plant::start()?;
     let report = evaluate(policy, &ckpt, &mut plant, args, |r| {
         if !args.json {
-            println!(
-                "{} place ({:+.3}, {:+.3}) seed {}: {}",
-                if r.held_out { "held-out" } else { "trained " },
-                r.cube_xy[0],
-                r.cube_xy[1],
-                r.seed,
-                match r.lifted_at {
-                    Some(t) => format!("lifted at tick {t}"),
-                    None => format!(
-                        "not lifted (closest {:.1} cm, gripper closed at {}, cube rose {:.1} cm)",
-                        100.0 * r.approach.closest_m,
-                        r.approach
-                            .closed_at
-                            .map_or("never".to_string(), |t| format!("tick {t}")),
-                        100.0 * r.approach.cube_rise_m
-                    ),
-                }
-            );
+            println!("{}", episode_line(r));
         }
     });
     let closed = plant.close();

@@ -45,6 +45,9 @@ pub struct FlashReport {
     pub image: PathBuf,
     /// The boot header written.
     pub header: BootHeader,
+    /// The blob's own CRC-32 (what `a3 inspect` and the firmware's hello
+    /// report); the boot header's `blob_crc` covers the whole blob, this CRC too.
+    pub model_crc: u32,
     /// Tensors in the blob.
     pub tensors: usize,
     /// The model variant.
@@ -64,6 +67,7 @@ pub fn run(args: &FlashArgs) -> anyhow::Result<()> {
                 "blob": args.blob.display().to_string(),
                 "blob_offset": h.blob_offset,
                 "blob_len": h.blob_len,
+                "model_crc": format!("{:08x}", r.model_crc),
                 "blob_crc": format!("{:08x}", h.blob_crc),
                 "header_crc": format!("{:08x}", h.header_crc),
                 "tensors": r.tensors,
@@ -74,15 +78,16 @@ pub fn run(args: &FlashArgs) -> anyhow::Result<()> {
     } else {
         let h = &r.header;
         println!(
-            "flashed {} ({} bytes, crc {:08x}, {} tensors, variant {}) into {} at offset {} of {} bytes; read back and verified: the firmware will boot it",
+            "flashed {} ({} bytes, crc {:08x}, {} tensors, variant {}) into {} at offset {} of {} bytes (boot header: blob crc {:08x}); read back and verified: the firmware will boot it",
             args.blob.display(),
             h.blob_len,
-            h.blob_crc,
+            r.model_crc,
             r.tensors,
             r.variant,
             r.image.display(),
             h.blob_offset,
-            h.image_len
+            h.image_len,
+            h.blob_crc
         );
     }
     Ok(())
@@ -105,6 +110,7 @@ pub fn flash_file(
         )
     })?;
     let tensors = parsed.tensor_count();
+    let model_crc = parsed.crc();
     let variant = parsed.config().variant.name();
     // Only the blob's own bytes go to flash (a longer file's tail is not the blob's).
     let blob_bytes = &blob.bytes()[..parsed.total_len()];
@@ -178,6 +184,7 @@ pub fn flash_file(
     Ok(FlashReport {
         image: image_path.to_path_buf(),
         header,
+        model_crc,
         tensors,
         variant,
     })

@@ -4,4 +4,6 @@ pub mod eval;
 pub mod flash;
 pub mod inspect;
 pub mod quantize;
+pub mod replay;
 pub mod train;
+pub mod verify;

@@ -9,8 +9,8 @@
 //! flag (cube lifted) is up at any tick.
 //!
 //! Policies: [`TrainablePolicy`] (the trainer's f32 model), [`FixedPolicy`]
-//! (the runtime's fixed-point step, in process); the firmware over its byte
-//! link is the third.
+//! (the runtime's fixed-point step, in process), [`firmware::FirmwarePolicy`]
+//! (the firmware process over its byte link).
 use crate::plant::protocol::{Observation, ARM_JOINTS};
 use crate::plant::{Plant, PlantError};
 use crate::train::api::{ParamStore, Trainable};
@@ -21,6 +21,8 @@ use a3rnn_runtime::step::{self, Observation as StepObs, Plan, Scratch, State};
 use a3rnn_runtime::units;
 use anyhow::{ensure, Context, Result};
 use serde::Serialize;
+
+pub mod firmware;
 
 /// What the closed loop needs of a plant (the real one, or a fake in tests).
 pub trait ClosedLoopPlant {
@@ -66,8 +68,8 @@ pub struct Action {
 
 /// Observe → command, with its own recurrent state and gripper rule.
 pub trait Policy {
-    /// Start a new episode.
-    fn reset(&mut self);
+    /// Start a new episode (the firmware over its link can fail to).
+    fn reset(&mut self) -> Result<()>;
     /// One tick: the camera frame (64×64 RGB) and the 7 measured arm joints.
     fn act(&mut self, image: &[u8], arm: &[f32; ARM_JOINTS]) -> Result<Action>;
 }
@@ -117,9 +119,10 @@ impl<'m, M: Trainable> TrainablePolicy<'m, M> {
 }
 
 impl<M: Trainable> Policy for TrainablePolicy<'_, M> {
-    fn reset(&mut self) {
+    fn reset(&mut self) -> Result<()> {
         self.state = self.model.zero_state();
         self.gripper = Gripper::default();
+        Ok(())
     }
     fn act(&mut self, image: &[u8], arm: &[f32; ARM_JOINTS]) -> Result<Action> {
         let mut raw = [0.0f32; cap::JOINTS];
@@ -191,9 +194,10 @@ fn point(p: &a3rnn_runtime::kernels::spatial_softmax_s16::PointQ15) -> [f32; 2] 
 }
 
 impl Policy for FixedPolicy<'_> {
-    fn reset(&mut self) {
+    fn reset(&mut self) -> Result<()> {
         *self.state = State::default();
         self.gripper = GripperRule::default();
+        Ok(())
     }
     fn act(&mut self, image: &[u8], arm: &[f32; ARM_JOINTS]) -> Result<Action> {
         let mut raw = [0i32; cap::JOINTS];
@@ -271,7 +275,7 @@ pub fn run_episode<Po: Policy + ?Sized, P: ClosedLoopPlant>(
     repeat: u16,
 ) -> Result<Outcome> {
     let mut obs = plant.reset_at(cube_xy, seed)?;
-    policy.reset();
+    policy.reset()?;
     let start_z = obs.cube_pos[2];
     let mut approach = Approach {
         closest_m: f32::INFINITY,

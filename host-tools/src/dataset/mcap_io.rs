@@ -119,11 +119,11 @@ const EPISODE_SCHEMA: &str = r#"{"title":"a3rnn.Episode","type":"object","proper
 "cube_xy":{"type":"array","items":{"type":"number"}},"seed":{"type":"integer"},
 "ticks":{"type":"integer"}}}"#;
 
-fn stamp(ns: u64) -> Timestamp {
+pub(crate) fn stamp(ns: u64) -> Timestamp {
     Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
 
-fn encode<T: Encode>(m: &T) -> anyhow::Result<Vec<u8>> {
+pub(crate) fn encode<T: Encode>(m: &T) -> anyhow::Result<Vec<u8>> {
     let mut buf = Vec::with_capacity(m.encoded_len().unwrap_or(64));
     m.encode(&mut buf)
         .map_err(|e| anyhow!("protobuf encode: {e}"))?;
@@ -427,11 +427,22 @@ const TOPICS: [(&str, &str, &str); 6] = [
 ];
 
 /// One message of a known topic: (log time, file position, payload).
-type Msg = (u64, usize, Vec<u8>);
+pub(crate) type Msg = (u64, usize, Vec<u8>);
 
-/// Every message of the known topics, per topic, in file order. Reads from the
-/// slice through the sans-io reader so every buffer is capped at [`MAX_RECORD_BYTES`].
+/// Every message of the known topics, per topic, in file order.
 fn read_messages(bytes: &[u8]) -> anyhow::Result<[Vec<Msg>; 6]> {
+    let v = read_channels(bytes, &TOPICS)?;
+    v.try_into()
+        .map_err(|_| anyhow!("internal: one message list per topic"))
+}
+
+/// Every message of the `topics` (topic, schema name, message encoding), one
+/// list per topic in file order; other channels are skipped. Reads from the
+/// slice through the sans-io reader so every buffer is capped at [`MAX_RECORD_BYTES`].
+pub(crate) fn read_channels(
+    bytes: &[u8],
+    topics: &[(&str, &str, &str)],
+) -> anyhow::Result<Vec<Vec<Msg>>> {
     use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
     let mut reader = MessageReader::new_with_options(
         LinearReaderOptions::default()
@@ -439,7 +450,7 @@ fn read_messages(bytes: &[u8]) -> anyhow::Result<[Vec<Msg>; 6]> {
             .with_validate_chunk_crcs(true)
             .with_validate_data_section_crc(true),
     );
-    let mut out: [Vec<Msg>; 6] = Default::default();
+    let mut out: Vec<Vec<Msg>> = vec![Vec::new(); topics.len()];
     let mut pos = 0usize;
     let mut order = 0usize;
     while let Some(event) = reader.next_event() {
@@ -453,10 +464,10 @@ fn read_messages(bytes: &[u8]) -> anyhow::Result<[Vec<Msg>; 6]> {
             MessageReadEvent::Message(m) => {
                 order += 1;
                 let topic = m.channel.topic.as_str();
-                let Some(k) = TOPICS.iter().position(|(t, _, _)| *t == topic) else {
-                    continue; // other channels are for people, not the trainer
+                let Some(k) = topics.iter().position(|(t, _, _)| *t == topic) else {
+                    continue; // other channels are for people, not this reader
                 };
-                let (_, schema, encoding) = TOPICS[k];
+                let (_, schema, encoding) = topics[k];
                 ensure!(
                     m.channel.message_encoding == encoding,
                     "channel {topic} is encoded as {:?}, this reader takes {encoding:?}",
@@ -476,8 +487,12 @@ fn read_messages(bytes: &[u8]) -> anyhow::Result<[Vec<Msg>; 6]> {
     Ok(out)
 }
 
-/// The `a3rnn.demos` metadata record (format version, tick length, episode count).
-fn read_info(bytes: &[u8]) -> anyhow::Result<(DemosInfo, u64)> {
+/// The metadata record called `name`, if the file has one; refuses two, and
+/// (first) a file the streaming reader could not read safely.
+pub(crate) fn read_metadata(
+    bytes: &[u8],
+    name: &str,
+) -> anyhow::Result<Option<BTreeMap<String, String>>> {
     let mut found: Option<BTreeMap<String, String>> = None;
     let unreadable = "not a readable MCAP file (truncated or corrupt?)";
     for rec in mcap::read::LinearReader::new(bytes).context(unreadable)? {
@@ -485,10 +500,10 @@ fn read_info(bytes: &[u8]) -> anyhow::Result<(DemosInfo, u64)> {
             mcap::records::Record::Chunk { header, data } if header.compression.is_empty() => {
                 check_chunk_records(&data)?;
             }
-            mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
+            mcap::records::Record::Metadata(m) if m.name == name => {
                 ensure!(
                     found.is_none(),
-                    "two `{METADATA_NAME}` metadata records (two recordings joined?)"
+                    "two `{name}` metadata records (two recordings joined?)"
                 );
                 found = Some(m.metadata);
             }
@@ -496,6 +511,12 @@ fn read_info(bytes: &[u8]) -> anyhow::Result<(DemosInfo, u64)> {
             _ => {}
         }
     }
+    Ok(found)
+}
+
+/// The `a3rnn.demos` metadata record (format version, tick length, episode count).
+fn read_info(bytes: &[u8]) -> anyhow::Result<(DemosInfo, u64)> {
+    let found = read_metadata(bytes, METADATA_NAME)?;
     let mut meta = found.ok_or_else(|| {
         anyhow!(
             "no `{METADATA_NAME}` metadata record: not a demos.mcap, or its recording did not \
@@ -560,7 +581,7 @@ fn check_chunk_records(data: &[u8]) -> anyhow::Result<()> {
 }
 
 /// Sort by log time, file order among equal times.
-fn by_log_time(v: &mut [Msg]) {
+pub(crate) fn by_log_time(v: &mut [Msg]) {
     v.sort_by_key(|(t, order, _)| (*t, *order));
 }
 

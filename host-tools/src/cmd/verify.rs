@@ -1,0 +1,477 @@
+//! `a3 verify`: the firmware process (`firmware-sim` on a flash image) drives
+//! the simulated Panda in closed loop, at the checkpoint's trained cube places
+//! and at held-out places between them (the episode plan of `a3 eval`). On
+//! every tick the host also runs the checkpoint's f32 model on the same
+//! observation (its own recurrent state and gripper rule, never fed back to
+//! the plant) and measures how far the firmware's command is from it.
+//!
+//! Reported: success rates, fixed-vs-f32 divergence (joint targets in % of
+//! each joint's range, TD and BU points in image pixels, gripper decisions
+//! that differ), the firmware's tick cost (measured around `step` by the
+//! firmware: wall-clock ns on the host) with deadline misses against
+//! `--deadline-ms`, and the link's fault counters. `--record` writes the
+//! session (`crate::session`) for `a3 replay` and Foxglove.
+use super::eval::{episode_line, episode_plan, summarize, EpisodeResult, EvalReport};
+use crate::control::firmware::{action_of, FirmwarePolicy};
+use crate::control::{run_episode, Action, Policy, TrainablePolicy};
+use crate::demo::{STEPS_PER_TICK, TICKS};
+use crate::link::{FirmwareLink, LinkOptions};
+use crate::plant::protocol::ARM_JOINTS;
+use crate::session::{EpisodeRec, F32Rec, SessionInfo, SessionWriter, TickRec};
+use crate::train::checkpoint::Checkpoint;
+use crate::train::model::A3Model;
+use a3rnn_firmware_sim::link::{BootStatus, Faults, LINK_VERSION};
+use a3rnn_runtime::config::JointBounds;
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// Arguments of `a3 verify`.
+#[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Example:\n  a3 flash runs/model.a3b --image runs/flash.bin\n  \
+    a3 verify --image runs/flash.bin --checkpoint runs/a3rnn-look-s0/ckpt.safetensors \\\n    \
+    --episodes 3 --held-out-episodes 2 --record runs/session.mcap"
+)]
+pub struct VerifyArgs {
+    /// Flash image the firmware boots (written by `a3 flash`).
+    #[arg(long)]
+    pub image: PathBuf,
+    /// The checkpoint the image's blob was quantized from: its f32 model runs
+    /// beside the firmware, and it names the trained places and joint bounds.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Episodes at the trained cube places (cycled through the places).
+    #[arg(long, default_value_t = 3)]
+    pub episodes: usize,
+    /// Episodes at held-out places between the trained ones (default: --episodes).
+    #[arg(long)]
+    pub held_out_episodes: Option<usize>,
+    /// Ticks per episode (default: the demonstrations' length).
+    #[arg(long, default_value_t = TICKS)]
+    pub ticks: usize,
+    /// Control steps the plant holds each command (default: the demonstrations' tick).
+    #[arg(long, default_value_t = STEPS_PER_TICK)]
+    pub repeat: u16,
+    /// First plant reset seed (episode k uses seed + k).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub seed: u64,
+    /// Record the session (observations, commands, f32 commands, attention
+    /// over the image) to this MCAP file, for `a3 replay` and Foxglove.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Tick budget: a tick whose cost is above it counts as a deadline miss
+    /// (default: the 0.1 s control tick).
+    #[arg(long, default_value_t = 100.0)]
+    pub deadline_ms: f64,
+    /// The firmware binary (default: `firmware-sim` beside `a3`, or $A3_FIRMWARE_SIM).
+    #[arg(long)]
+    pub firmware: Option<PathBuf>,
+    /// End with one JSON summary line on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Fixed-vs-f32 divergence accumulated over ticks.
+#[derive(Clone, Debug, Default)]
+pub struct Divergence {
+    ticks: u64,
+    joint_sq_pct: f64,
+    joint_max_rad: f64,
+    td: (f64, u64),
+    bu: (f64, u64),
+    gripper_differs: u64,
+}
+
+/// Mean distance in image pixels between two point sets paired by index.
+fn point_px(a: &[[f32; 2]], b: &[[f32; 2]]) -> (f64, u64) {
+    let px = |p: [f32; 2]| crate::control::firmware::image_px(p);
+    a.iter().zip(b).fold((0.0, 0), |(s, n), (&p, &q)| {
+        let (p, q) = (px(p), px(q));
+        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() as f64;
+        (s + d, n + 1)
+    })
+}
+
+impl Divergence {
+    /// Add one tick: the firmware's decision against the f32 model's.
+    pub fn add(&mut self, fixed: &Action, f: &Action, bounds: &JointBounds) {
+        self.ticks += 1;
+        for d in 0..ARM_JOINTS {
+            let diff = (fixed.targets[d] - f.targets[d]) as f64;
+            let range = (bounds.max[d] - bounds.min[d]).max(1e-6) as f64;
+            self.joint_sq_pct += (100.0 * diff / range).powi(2);
+            self.joint_max_rad = self.joint_max_rad.max(diff.abs());
+        }
+        for (acc, (a, b)) in [
+            (&mut self.td, (&fixed.td_points, &f.td_points)),
+            (&mut self.bu, (&fixed.bu_points, &f.bu_points)),
+        ] {
+            let (s, n) = point_px(a, b);
+            acc.0 += s;
+            acc.1 += n;
+        }
+        self.gripper_differs += u64::from(fixed.gripper != f.gripper);
+    }
+    /// The summary.
+    pub fn report(&self) -> DivergenceReport {
+        let mean = |(s, n): (f64, u64)| if n == 0 { 0.0 } else { s / n as f64 };
+        DivergenceReport {
+            ticks: self.ticks,
+            joint_rmse_pct: if self.ticks == 0 {
+                0.0
+            } else {
+                (self.joint_sq_pct / (self.ticks as f64 * ARM_JOINTS as f64)).sqrt()
+            },
+            joint_max_rad: self.joint_max_rad,
+            td_point_px: mean(self.td),
+            bu_point_px: mean(self.bu),
+            gripper_differs: self.gripper_differs,
+        }
+    }
+}
+
+/// Fixed vs f32 over a run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DivergenceReport {
+    /// Ticks compared.
+    pub ticks: u64,
+    /// RMS joint-target difference, % of each joint's range (the checkpoint's bounds).
+    pub joint_rmse_pct: f64,
+    /// Largest joint-target difference, radians.
+    pub joint_max_rad: f64,
+    /// Mean TD point distance, image pixels.
+    pub td_point_px: f64,
+    /// Mean BU point distance, image pixels.
+    pub bu_point_px: f64,
+    /// Ticks at which the gripper decisions differ.
+    pub gripper_differs: u64,
+}
+
+/// Min / median / max of the firmware's tick cost.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct TickCost {
+    /// Smallest.
+    pub min: u64,
+    /// Median (lower of the two middle values).
+    pub median: u64,
+    /// Largest.
+    pub max: u64,
+}
+
+impl TickCost {
+    /// Over the costs of every tick (all zero when there were none).
+    pub fn of(costs: &[u64]) -> TickCost {
+        let mut c = costs.to_vec();
+        c.sort_unstable();
+        match c.len() {
+            0 => TickCost::default(),
+            n => TickCost {
+                min: c[0],
+                median: c[(n - 1) / 2],
+                max: c[n - 1],
+            },
+        }
+    }
+}
+
+/// The report of `a3 verify` (`--json` prints it as one line).
+#[derive(Clone, Debug, Serialize)]
+pub struct VerifyReport {
+    /// Episodes at trained places.
+    pub episodes: usize,
+    /// Lifted / episodes.
+    pub success_rate: f64,
+    /// Episodes at held-out places.
+    pub held_out_episodes: usize,
+    /// Lifted / held-out episodes.
+    pub held_out_success_rate: f64,
+    /// RMS joint-target difference fixed vs f32, % of range.
+    pub joint_rmse_vs_f32: f64,
+    /// Every divergence figure.
+    pub divergence: DivergenceReport,
+    /// The firmware's tick cost.
+    pub tick_cost: TickCost,
+    /// Unit of `tick_cost` (`ns`: wall clock around `step` in the firmware process).
+    pub tick_cost_unit: String,
+    /// Ticks over `--deadline-ms`.
+    pub deadline_misses: usize,
+    /// Frames the firmware dropped (all reasons).
+    pub link_faults: u32,
+    /// The firmware's counters at the end.
+    pub faults: Faults,
+    /// Per-episode results, as `a3 eval`.
+    pub per_episode: Vec<EpisodeResult>,
+    /// Where the session was recorded.
+    pub session: Option<PathBuf>,
+}
+
+/// The firmware drives; the f32 model shadows; the session is recorded.
+struct Shadowed<'m> {
+    fw: FirmwarePolicy,
+    f32: TrainablePolicy<'m, A3Model>,
+    bounds: JointBounds,
+    rec: Option<SessionWriter>,
+    div: Divergence,
+    costs: Vec<u64>,
+    faults: Faults,
+    ticks_this_episode: u32,
+    bar: ProgressBar,
+}
+
+impl Policy for Shadowed<'_> {
+    fn reset(&mut self) -> Result<()> {
+        self.ticks_this_episode = 0;
+        self.fw.reset()?;
+        self.f32.reset()
+    }
+    fn act(&mut self, image: &[u8], arm: &[f32; ARM_JOINTS]) -> Result<Action> {
+        let fixed = self.fw.act(image, arm)?;
+        let f = self.f32.act(image, arm).context("the f32 model")?;
+        let (tick, joints, cmd) = *self.fw.last().context("the firmware answered nothing")?;
+        self.div.add(&fixed, &f, &self.bounds);
+        self.costs.push(cmd.tick_cost);
+        self.faults = cmd.faults;
+        self.ticks_this_episode += 1;
+        self.bar.inc(1);
+        if let Some(w) = self.rec.as_mut() {
+            let f = F32Rec {
+                episode: 0, // the writer numbers episodes itself
+                tick,
+                targets: f.targets,
+                gripper: f.gripper,
+                td_points: f.td_points,
+                bu_points: f.bu_points,
+            };
+            w.tick(&TickRec {
+                image,
+                joints: &joints,
+                measured: arm,
+                command: &cmd,
+                f32: Some(&f),
+            })?;
+        }
+        debug_assert_eq!(fixed, action_of(&cmd));
+        Ok(fixed)
+    }
+}
+
+/// Run the verification; prints a line per episode unless `--json`.
+pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
+    let ckpt = Checkpoint::load(&args.checkpoint)?;
+    let (model, params) = A3Model::from_checkpoint(&ckpt)?;
+    let plan = episode_plan(
+        &ckpt,
+        args.episodes,
+        args.held_out_episodes.unwrap_or(args.episodes),
+    )?;
+    let opts = LinkOptions {
+        program: args.firmware.clone(),
+        ..LinkOptions::default()
+    };
+    let link = FirmwareLink::spawn(&args.image, &opts)?;
+    let fw = FirmwarePolicy::new(link)
+        .with_context(|| format!("booting the firmware on {}", args.image.display()))?;
+    let (blob_crc, blob_len) = match &fw.hello().boot {
+        BootStatus::Ready {
+            blob_crc, blob_len, ..
+        } => (*blob_crc, *blob_len),
+        BootStatus::Safe { .. } => unreachable!("FirmwarePolicy refuses safe mode"),
+    };
+    if !args.json {
+        println!(
+            "firmware: {}",
+            crate::link::boot_line(fw.hello()).trim_end()
+        );
+    }
+    let mut plant = crate::plant::start()?;
+    let tick_seconds = args.repeat as f64 / plant.hello().control_freq as f64;
+    let rec = match &args.record {
+        Some(p) => Some(SessionWriter::create(
+            p,
+            &SessionInfo {
+                tick_seconds,
+                link_version: LINK_VERSION,
+                target: "host".into(),
+                blob_crc,
+                blob_len,
+                tick_cost_unit: "ns".into(),
+            },
+        )?),
+        None => None,
+    };
+    let bar = ProgressBar::new((plan.len() * args.ticks) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("verify {bar:30} {pos}/{len} ticks {msg} [{elapsed}]")
+            .expect("valid template"),
+    );
+    let mut sh = Shadowed {
+        fw,
+        f32: TrainablePolicy::new(&model, &params, ckpt.bounds),
+        bounds: ckpt.bounds,
+        rec,
+        div: Divergence::default(),
+        costs: Vec::new(),
+        faults: Faults::default(),
+        ticks_this_episode: 0,
+        bar: bar.clone(),
+    };
+    let mut per_episode = Vec::new();
+    for (k, (cube_xy, held_out)) in plan.into_iter().enumerate() {
+        let seed = args.seed + k as u64;
+        let outcome = run_episode(&mut sh, &mut plant, cube_xy, seed, args.ticks, args.repeat)
+            .with_context(|| format!("episode {k} (cube at {cube_xy:?})"))?;
+        // An episode that lifts early stops early: keep the bar's total honest.
+        bar.inc((args.ticks as u32 - sh.ticks_this_episode.min(args.ticks as u32)) as u64);
+        let r = EpisodeResult {
+            cube_xy,
+            held_out,
+            seed,
+            lifted_at: outcome.lifted_at,
+            approach: outcome.approach,
+        };
+        if let Some(w) = sh.rec.as_mut() {
+            w.end_episode(EpisodeRec {
+                format_version: 0,
+                episode: 0,
+                cube_xy,
+                held_out,
+                seed,
+                ticks: sh.ticks_this_episode,
+                lifted_at: r.lifted_at.map(|t| t as u32),
+            })?;
+        }
+        if !args.json {
+            bar.suspend(|| println!("{}", episode_line(&r)));
+        }
+        per_episode.push(r);
+    }
+    bar.finish_and_clear();
+    let closed = plant.close();
+    let Shadowed {
+        fw,
+        rec,
+        div,
+        costs,
+        faults,
+        ..
+    } = sh;
+    fw.close().context("closing the firmware")?;
+    closed.context("closing the plant")?;
+    if let Some(w) = rec {
+        w.finish()?;
+    }
+    let eval: EvalReport = summarize(per_episode);
+    let deadline_ns = (args.deadline_ms * 1e6).round() as u64;
+    let divergence = div.report();
+    Ok(VerifyReport {
+        episodes: eval.episodes,
+        success_rate: eval.success_rate,
+        held_out_episodes: eval.held_out_episodes,
+        held_out_success_rate: eval.held_out_success_rate,
+        joint_rmse_vs_f32: divergence.joint_rmse_pct,
+        divergence,
+        tick_cost: TickCost::of(&costs),
+        tick_cost_unit: "ns".into(),
+        deadline_misses: costs.iter().filter(|&&c| c > deadline_ns).count(),
+        link_faults: faults.rejected(),
+        faults,
+        per_episode: eval.per_episode,
+        session: args.record.clone(),
+    })
+}
+
+/// `a3 verify`.
+pub fn run(args: &VerifyArgs) -> Result<()> {
+    let r = verify(args)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    let lifted = |held: bool| {
+        r.per_episode
+            .iter()
+            .filter(|e| e.held_out == held && e.lifted_at.is_some())
+            .count()
+    };
+    println!(
+        "closed loop with the firmware: trained places {}/{} lifted, held-out places {}/{} lifted",
+        lifted(false),
+        r.episodes,
+        lifted(true),
+        r.held_out_episodes
+    );
+    let d = &r.divergence;
+    println!(
+        "fixed vs f32 over {} ticks: joint targets RMSE {:.3} % of range (max {:.4} rad), \
+         TD points {:.2} px, BU points {:.2} px, gripper differs at {} ticks",
+        d.ticks, d.joint_rmse_pct, d.joint_max_rad, d.td_point_px, d.bu_point_px, d.gripper_differs
+    );
+    let ms = |ns: u64| ns as f64 / 1e6;
+    println!(
+        "tick cost (firmware-sim, wall clock around step): min {:.2} ms, median {:.2} ms, max {:.2} ms; \
+         {} ticks over the {:.1} ms deadline",
+        ms(r.tick_cost.min),
+        ms(r.tick_cost.median),
+        ms(r.tick_cost.max),
+        r.deadline_misses,
+        args.deadline_ms
+    );
+    println!(
+        "link: {} frames accepted, {} dropped",
+        r.faults.accepted, r.link_faults
+    );
+    if let Some(p) = &r.session {
+        println!(
+            "session: {} (replay: a3 replay {} --image {}; Foxglove: Image panel on /camera/agentview \
+             with /attention, Plot panel on /joint_targets and /joint_targets_f32)",
+            p.display(),
+            p.display(),
+            args.image.display()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_cost_and_divergence_summaries() {
+        assert_eq!(
+            TickCost::of(&[5, 1, 9, 3]),
+            TickCost {
+                min: 1,
+                median: 3,
+                max: 9
+            }
+        );
+        assert_eq!(TickCost::of(&[]), TickCost::default());
+        let bounds = JointBounds {
+            min: [-1.0; 8],
+            max: [1.0; 8],
+        };
+        let mut d = Divergence::default();
+        let a = Action {
+            targets: [0.0; ARM_JOINTS],
+            gripper: 1.0,
+            td_points: vec![[0.0, 0.0]],
+            bu_points: vec![],
+        };
+        let mut b = a.clone();
+        b.targets[0] = 0.2; // 10 % of the range of 2
+        b.td_points[0] = [0.5, 0.0]; // 31 image px
+        b.gripper = 0.0;
+        d.add(&a, &b, &bounds);
+        let r = d.report();
+        assert!(
+            (r.joint_rmse_pct - (100.0f64 / 7.0).sqrt()).abs() < 1e-4,
+            "{r:?}"
+        );
+        assert!((r.joint_max_rad - 0.2).abs() < 1e-6);
+        assert!((r.td_point_px - 31.0).abs() < 1e-4);
+        assert_eq!(r.gripper_differs, 1);
+    }
+}
