@@ -19,8 +19,10 @@
 #![no_main]
 
 use a3rnn_runtime::fixed::{Requant, LEAKY_SLOPE};
+use a3rnn_runtime::kernels::attention_pool_s16::{bu_pool_s16, bu_pool_s16_portable};
 use a3rnn_runtime::kernels::conv2d_s8::{conv2d_3x3_s8, conv2d_3x3_s8_portable, Conv2dS8Params};
 use a3rnn_runtime::kernels::dense_s16::{dot_s8_s16, dot_s8_s16_portable};
+use a3rnn_runtime::kernels::spatial_softmax_s16::MapShape;
 use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
@@ -73,6 +75,8 @@ struct Bufs {
     rq: [Requant; 32],
     want: [i8; MAX_ACT],
     got: [i8; MAX_ACT],
+    /// 16 maps of 32×32 (bu_pool_s16).
+    maps: [i16; 16 * 1024],
 }
 
 fn fill(rng: &mut Rng, p: &Conv2dS8Params, k: &mut Bufs) {
@@ -173,6 +177,7 @@ fn main() -> ! {
         rq: [Requant::default(); 32],
         want: [0; MAX_ACT],
         got: [0; MAX_ACT],
+        maps: [0; 16 * 1024],
     };
     let mut rng = Rng(0x0a3f_00d5_eed5_1234);
     for case in 0..RANDOM_CASES {
@@ -304,6 +309,63 @@ fn main() -> ! {
         (id * 100 / macs) % 100,
         sink
     );
+    // bu_pool_s16 (16 maps × 1024 positions × 32 channels): softmax-like maps,
+    // maps with negative entries, one-spike maps; random features and zero points.
+    {
+        let shape = MapShape {
+            h: 32,
+            w: 32,
+            c: 32,
+        };
+        let (mut tp, mut td) = (0u64, 0u64);
+        let maps = &mut k.maps;
+        for case in 0..6u32 {
+            for (i, v) in maps[..16 * 1024].iter_mut().enumerate() {
+                *v = match case % 3 {
+                    0 => (rng.next() % 64) as i16,
+                    1 => rng.range(-2000, 2100) as i16,
+                    _ => {
+                        if i % 1024 == (case as usize * 37) % 1024 {
+                            32000
+                        } else {
+                            (rng.next() % 4) as i16
+                        }
+                    }
+                };
+            }
+            for v in &mut k.x[..32 * 1024] {
+                *v = rng.i8();
+            }
+            let (zp, rq) = (rng.range(-128, 127), rng.requant());
+            let mut want = [0i16; 16 * 32];
+            let mut got = [1i16; 16 * 32];
+            let (m, f) = (&maps[..16 * 1024], &k.x[..32 * 1024]);
+            tp += ticks(|| bu_pool_s16_portable(m, 16, f, shape, zp, rq, &mut want)) as u64;
+            td += ticks(|| bu_pool_s16(m, 16, f, shape, zp, rq, &mut got)) as u64;
+            if let Some(i) = (0..want.len()).find(|&i| want[i] != got[i]) {
+                hprintln!(
+                    "MISMATCH bu_pool_s16 case {}: token {} value {}: dsp {} portable {}",
+                    case,
+                    i / 32,
+                    i % 32,
+                    got[i],
+                    want[i]
+                );
+                debug::exit(debug::EXIT_FAILURE);
+            }
+        }
+        hprintln!("6 random bu_pool_s16: DSP == portable");
+        let (ip, id) = (tp * per_tick as u64 / 6, td * per_tick as u64 / 6);
+        let macs = 16 * 1024 * 32u64;
+        hprintln!(
+            "| bu_pool_s16, 16 maps x 1024 x 32 | {} | {}.{:02} | {}.{:02} |",
+            macs,
+            ip / macs,
+            (ip * 100 / macs) % 100,
+            id / macs,
+            (id * 100 / macs) % 100
+        );
+    }
     hprintln!("kernel-check-m7: all DSP kernels bit-identical to the portable kernels");
     debug::exit(debug::EXIT_SUCCESS);
     loop {}

@@ -54,6 +54,10 @@ pub fn td_requant(s_q: f64, s_f: f64, d: usize, tau: f64) -> Option<Requant> {
 /// 0.5 LSB of the token scale + 2^−15·s_f. Against the f64 pipeline from the
 /// logits (f64 softmax, then pooling), the Q15 map adds ≤ 2e−3·s_f·max|f − zp|
 /// for 1024-position maps at any temperature (measured worst 5.2e−4).
+///
+/// On Armv7E-M, with 32 channels, the sums run on `SMLAxy` (two positions per
+/// map word), bit-identical to [`bu_pool_s16_portable`] (the same wrapping
+/// i32 sums in another order).
 pub fn bu_pool_s16(
     maps: &[i16],
     n_maps: usize,
@@ -62,6 +66,34 @@ pub fn bu_pool_s16(
     feat_zp: i32,
     rq: Requant,
     out: &mut [i16],
+) {
+    bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, cfg!(a3_dsp))
+}
+
+/// The portable [`bu_pool_s16`]: its reference and the host's path.
+pub fn bu_pool_s16_portable(
+    maps: &[i16],
+    n_maps: usize,
+    feat: &[i8],
+    shape: MapShape,
+    feat_zp: i32,
+    rq: Requant,
+    out: &mut [i16],
+) {
+    bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, false)
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn bu_pool(
+    maps: &[i16],
+    n_maps: usize,
+    feat: &[i8],
+    shape: MapShape,
+    feat_zp: i32,
+    rq: Requant,
+    out: &mut [i16],
+    dsp: bool,
 ) {
     let (hw, d) = (shape.hw(), shape.c);
     debug_assert!(maps.len() >= n_maps * hw && feat.len() >= hw * d && out.len() >= n_maps * d);
@@ -86,10 +118,17 @@ pub fn bu_pool_s16(
         for k0 in (0..d).step_by(cap::MAX_D) {
             let kc = (d - k0).min(cap::MAX_D);
             let mut acc = [0i32; cap::MAX_D];
-            for (p, &m) in map.iter().enumerate() {
-                let row = &feat[p * d + k0..p * d + k0 + kc];
-                for (a, &f) in acc[..kc].iter_mut().zip(row) {
-                    *a += m as i32 * f as i32;
+            if dsp && d == 32 && kc % 4 == 0 {
+                for (j, a) in acc[..kc].chunks_exact_mut(4).enumerate() {
+                    let f = feat.get(k0 + 4 * j..).unwrap_or(&[]);
+                    a.copy_from_slice(&super::dsp::pool4_s16_s8::<32>(map, f));
+                }
+            } else {
+                for (p, &m) in map.iter().enumerate() {
+                    let row = &feat[p * d + k0..p * d + k0 + kc];
+                    for (a, &f) in acc[..kc].iter_mut().zip(row) {
+                        *a = a.wrapping_add(m as i32 * f as i32);
+                    }
                 }
             }
             for (o, &a) in tok[k0..k0 + kc].iter_mut().zip(&acc[..kc]) {
