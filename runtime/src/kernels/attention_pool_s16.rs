@@ -228,6 +228,27 @@ mod tests {
         (0..hw * d).map(|_| rng.gen()).collect()
     }
 
+    /// The DSP path's glue (channel groups of four, odd position counts), with
+    /// the primitive's plain-Rust twin on the host; under QEMU the real one
+    /// is compared by `kernel-check-m7`.
+    #[test]
+    fn bu_pool_dsp_path_equals_portable_path() {
+        let mut rng = SmallRng::seed_from_u64(33);
+        for &(h, w) in &[(32usize, 32usize), (3, 5), (1, 1), (7, 4)] {
+            let shape = MapShape { h, w, c: 32 };
+            let hw = h * w;
+            let maps: Vec<i16> = (0..4 * hw).map(|_| rng.gen_range(-200..3000)).collect();
+            let feat = random_feat(&mut rng, hw, 32);
+            let rq = bu_pool_requant(0.02, 1e-3).unwrap();
+            let zp = rng.gen_range(-128..=127);
+            let mut want = std::vec![0i16; 4 * 32];
+            let mut got = std::vec![1i16; 4 * 32];
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut want, false);
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, true);
+            assert_eq!(got, want, "{h}x{w}");
+        }
+    }
+
     #[test]
     fn bu_pool_is_within_half_a_token_lsb_of_f64_on_its_inputs() {
         let mut rng = SmallRng::seed_from_u64(31);
