@@ -368,12 +368,13 @@ fn main() -> ! {
     }
     hprintln!("kernel-check-m7: all DSP kernels bit-identical to the portable kernels");
     debug::exit(debug::EXIT_SUCCESS);
-    loop {}
+    // Not reached: QEMU ends at the semihosting exit.
+    cortex_m::asm::udf()
 }
 
 #[panic_handler]
 fn panic(info: &core::panic::PanicInfo) -> ! {
     hprintln!("kernel-check-m7 panicked: {}", info);
     debug::exit(debug::EXIT_FAILURE);
-    loop {}
+    cortex_m::asm::udf()
 }
