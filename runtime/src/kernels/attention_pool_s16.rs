@@ -202,7 +202,8 @@ pub fn td_attention_s16(
         let qsum: i32 = q.iter().map(|&v| v as i32).sum();
         let offset = feat_zp * qsum;
         for (s, row) in scores[..hw].iter_mut().zip(feat.chunks_exact(d)) {
-            let dot: i32 = q.iter().zip(row).map(|(&a, &b)| a as i32 * b as i32).sum();
+            // The DSP dot on Armv7E-M (exact, so the same bits as the portable one).
+            let dot = super::dense_s16::dot_s8_s16(row, q);
             *s = dot - offset;
         }
         let sc = &scores[..hw];
