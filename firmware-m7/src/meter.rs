@@ -44,6 +44,12 @@ impl InsnMeter {
     }
 }
 
+impl Default for InsnMeter {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl CostMeter for InsnMeter {
     fn now(&mut self) -> u64 {
         let cur = SYST::get_current() & MASK;
@@ -78,6 +84,12 @@ impl LayerProbe {
             insns: [0; ACTS],
             ticks: 0,
         }
+    }
+}
+
+impl Default for LayerProbe {
+    fn default() -> Self {
+        Self::new()
     }
 }
 

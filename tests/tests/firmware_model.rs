@@ -111,7 +111,7 @@ fn the_firmware_process_runs_the_model_and_its_commands_equal_the_in_process_fir
     let opts = LinkOptions {
         program: Some(firmware_binary()),
         timeout: Duration::from_secs(60),
-        args: Vec::new(),
+        ..LinkOptions::default()
     };
     let mut link = FirmwareLink::spawn(&path, &opts).unwrap();
     let h = link.hello().unwrap();

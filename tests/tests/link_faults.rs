@@ -711,6 +711,7 @@ fn the_firmware_process_survives_every_injected_fault_and_counts_it() {
         timeout: Duration::from_secs(20),
         // The link's rules against a policy that holds the observation.
         args: vec!["--hold".into()],
+        ..LinkOptions::default()
     };
     let mut link = FirmwareLink::spawn(&img, &opts).unwrap();
     let h = link.hello().unwrap();
@@ -798,6 +799,7 @@ fn a_flipped_flash_image_boots_the_process_into_safe_mode_which_answers_with_the
         timeout: Duration::from_secs(20),
         // The link's rules against a policy that holds the observation.
         args: vec!["--hold".into()],
+        ..LinkOptions::default()
     };
     let mut rng = Rng(0xBAD_F1A5);
     let mut refused = 0;

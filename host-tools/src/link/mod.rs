@@ -2,6 +2,12 @@
 //! frames on its stdin, read its answers from its stdout with a deadline on
 //! every read.
 //!
+//! [`Target::QemuM7`] runs the same firmware logic as the bare-metal
+//! Cortex-M7 binary (`firmware-m7/`) under `qemu-system-arm -machine
+//! mps2-an500 -icount shift=0` instead ([`qemu_command`]): the link bytes
+//! cross QEMU's stdin/stdout by semihosting, the flash image is loaded at
+//! [`M7_MODEL_ADDR`], and `tick_cost` is guest instructions (deterministic).
+//!
 //! The frame format is the firmware's own (`a3rnn_firmware_sim::link`, the
 //! one home); this module only moves bytes. Like the plant bridge
 //! (`crate::plant::bridge`), a reader thread turns the child's stdout into
@@ -27,6 +33,14 @@ const STDERR_KEEP: usize = 6000;
 pub const BINARY: &str = "firmware-sim";
 /// Environment variable naming the firmware binary explicitly.
 pub const BINARY_ENV: &str = "A3_FIRMWARE_SIM";
+/// Name of the Cortex-M7 firmware ELF (`firmware-m7/`, built by `scripts/build-m7.sh`).
+pub const M7_BINARY: &str = "firmware-m7";
+/// Environment variable naming the Cortex-M7 firmware ELF explicitly.
+pub const M7_BINARY_ENV: &str = "A3_FIRMWARE_M7";
+/// Environment variable naming the QEMU binary (default `qemu-system-arm` on `PATH`).
+pub const QEMU_ENV: &str = "A3_QEMU";
+/// Where QEMU loads the flash image: the M7 firmware's model partition (`firmware-m7/memory.x`).
+pub const M7_MODEL_ADDR: u32 = 0x0020_0000;
 /// Default deadline for each answer.
 pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -112,15 +126,111 @@ pub fn locate_binary() -> Result<PathBuf, LinkError> {
     })
 }
 
+/// Where to find the Cortex-M7 firmware ELF: `$A3_FIRMWARE_M7`, else
+/// `thumbv7em-none-eabihf/release/firmware-m7` in the target folder of the
+/// current executable (one or two folders up: `target/debug/a3`,
+/// `target/debug/deps/test-…`), where `scripts/build-m7.sh` puts it.
+pub fn locate_m7_binary() -> Result<PathBuf, LinkError> {
+    let mut looked = Vec::new();
+    if let Some(p) = std::env::var_os(M7_BINARY_ENV) {
+        let p = PathBuf::from(p);
+        if p.is_file() {
+            return Ok(p);
+        }
+        looked.push(format!("${M7_BINARY_ENV}={}", p.display()));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        for dir in exe.ancestors().skip(2).take(2) {
+            let p = dir
+                .join("thumbv7em-none-eabihf")
+                .join("release")
+                .join(M7_BINARY);
+            if p.is_file() {
+                return Ok(p);
+            }
+            looked.push(p.display().to_string());
+        }
+    }
+    Err(LinkError::NotFound {
+        looked: format!(
+            "{} (the Cortex-M7 firmware: build it with scripts/build-m7.sh or set ${M7_BINARY_ENV})",
+            looked.join(", ")
+        ),
+    })
+}
+
+/// The QEMU command that runs the Cortex-M7 firmware `elf` on the flash
+/// image file `image` with firmware arguments `args` (its semihosting command
+/// line: `--hold`, `--layers`, `--bench N`). Its stdin/stdout are the link,
+/// its stderr QEMU's and the firmware's messages. Binary bytes pass unchanged:
+/// no serial port or monitor shares the terminal.
+pub fn qemu_command(elf: &Path, image: &Path, args: &[String]) -> std::process::Command {
+    let qemu = std::env::var_os(QEMU_ENV).unwrap_or_else(|| "qemu-system-arm".into());
+    let mut semi = format!("enable=on,target=native,arg={M7_BINARY}");
+    for a in args {
+        // QEMU's option syntax: a comma inside a value is written twice.
+        semi.push_str(&format!(",arg={}", a.replace(',', ",,")));
+    }
+    let mut cmd = std::process::Command::new(qemu);
+    cmd.args(["-machine", "mps2-an500", "-cpu", "cortex-m7"])
+        .args(["-nographic", "-serial", "none", "-monitor", "none"])
+        // One instruction = one virtual ns: SysTick counts guest instructions.
+        .args(["-icount", "shift=0"])
+        .args(["-semihosting-config", &semi])
+        .arg("-kernel")
+        .arg(elf)
+        .arg("-device")
+        .arg(format!(
+            "loader,file={},addr={M7_MODEL_ADDR:#x}",
+            image.display().to_string().replace(',', ",,")
+        ));
+    cmd
+}
+
+/// Which firmware the link drives.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Target {
+    /// The `firmware-sim` host process; `tick_cost` = wall-clock ns.
+    #[default]
+    Host,
+    /// The Cortex-M7 firmware under QEMU ([`qemu_command`]); `tick_cost` =
+    /// guest instructions, the same every run.
+    QemuM7,
+}
+
+impl Target {
+    /// The name on the command line: `host` or `qemu-m7`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Target::Host => "host",
+            Target::QemuM7 => "qemu-m7",
+        }
+    }
+}
+
+impl std::str::FromStr for Target {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "host" => Ok(Target::Host),
+            "qemu-m7" => Ok(Target::QemuM7),
+            _ => Err(format!("unknown target {s:?}: host or qemu-m7")),
+        }
+    }
+}
+
 /// How to start the firmware.
 #[derive(Clone, Debug)]
 pub struct LinkOptions {
-    /// The binary; `None` = [`locate_binary`].
+    /// The binary: `firmware-sim` (`None` = [`locate_binary`]) or, for
+    /// [`Target::QemuM7`], the firmware ELF (`None` = [`locate_m7_binary`]).
     pub program: Option<PathBuf>,
     /// Deadline for each answer.
     pub timeout: Duration,
-    /// Extra arguments before the image (e.g. `--hold`).
+    /// Extra firmware arguments (e.g. `--hold`; under QEMU also `--layers`).
     pub args: Vec<String>,
+    /// Which firmware: the host process (default) or the M7 under QEMU.
+    pub target: Target,
 }
 
 impl Default for LinkOptions {
@@ -129,6 +239,7 @@ impl Default for LinkOptions {
             program: None,
             timeout: DEFAULT_TIMEOUT,
             args: Vec::new(),
+            target: Target::Host,
         }
     }
 }
@@ -151,12 +262,26 @@ impl FirmwareLink {
     /// Start the firmware on `image` (a flash image file). Does not talk to
     /// it yet: call [`FirmwareLink::hello`].
     pub fn spawn(image: &Path, opts: &LinkOptions) -> Result<FirmwareLink, LinkError> {
-        let program = match &opts.program {
-            Some(p) => p.clone(),
-            None => locate_binary()?,
+        let (mut cmd, program) = match opts.target {
+            Target::Host => {
+                let program = match &opts.program {
+                    Some(p) => p.clone(),
+                    None => locate_binary()?,
+                };
+                let mut cmd = std::process::Command::new(&program);
+                cmd.args(&opts.args).arg(image);
+                (cmd, program)
+            }
+            Target::QemuM7 => {
+                let elf = match &opts.program {
+                    Some(p) => p.clone(),
+                    None => locate_m7_binary()?,
+                };
+                let cmd = qemu_command(&elf, image, &opts.args);
+                let program = PathBuf::from(cmd.get_program());
+                (cmd, program)
+            }
         };
-        let mut cmd = std::process::Command::new(&program);
-        cmd.args(&opts.args).arg(image);
         let mut child = cmd
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

@@ -1,0 +1,282 @@
+//! The Cortex-M7 budget (`budget/m7.toml`): the default model's per-tick
+//! guest instructions under QEMU (`-icount shift=0`), its RAM (statics +
+//! stack high water by painting) and flash (ELF code + rodata, the blob).
+//! Run by `scripts/budget.sh` (in `scripts/test.sh`): fails when any figure
+//! grows by more than 2 %; `scripts/budget.sh --update` rewrites the file.
+//! The model: `ModelConfig::default()` initialised and quantized on synthetic
+//! episodes (the real model's shapes; weights do not change the count much).
+mod common;
+
+use a3rnn_host_tools::link::qemu_command;
+use a3rnn_host_tools::quantize::quantize_initialised;
+use a3rnn_host_tools::train::model::synthetic_episodes;
+use a3rnn_runtime::blob::Blob;
+use a3rnn_runtime::config::ModelConfig;
+use a3rnn_runtime::step::Plan;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+/// Allowed growth of any figure before the check fails.
+const GROWTH: f64 = 0.02;
+/// Figures in the file, in order, with what they are.
+const FIGURES: &[(&str, &str)] = &[
+    (
+        "tick_insns",
+        "guest instructions of one tick (the 2nd) through Firmware::feed",
+    ),
+    (
+        "ram_statics",
+        "RAM statics: .data + .bss + .uninit (State, Scratch, link buffers)",
+    ),
+    (
+        "ram_stack",
+        "stack high water below the caller during Firmware::feed (painting)",
+    ),
+    (
+        "ram_firmware",
+        "the Firmware value (link buffers) in the caller's frame",
+    ),
+    (
+        "flash_code",
+        "ELF .vector_table + .text + .rodata + .data (loaded from flash)",
+    ),
+    ("flash_blob", "the model blob in the flash partition"),
+];
+
+/// Sizes of the named sections of a 32-bit little-endian ELF.
+fn elf_sections(elf: &[u8]) -> BTreeMap<String, u64> {
+    let u16_at = |o: usize| u16::from_le_bytes(elf[o..o + 2].try_into().unwrap()) as usize;
+    let u32_at = |o: usize| u32::from_le_bytes(elf[o..o + 4].try_into().unwrap()) as usize;
+    assert_eq!(&elf[..5], b"\x7fELF\x01", "a 32-bit ELF");
+    let (shoff, shentsize, shnum, shstrndx) =
+        (u32_at(0x20), u16_at(0x2E), u16_at(0x30), u16_at(0x32));
+    let sh = |i: usize| shoff + i * shentsize;
+    let strtab = u32_at(sh(shstrndx) + 0x10);
+    let mut out = BTreeMap::new();
+    for i in 0..shnum {
+        let name_off = strtab + u32_at(sh(i));
+        let end = elf[name_off..].iter().position(|&b| b == 0).unwrap();
+        let name = String::from_utf8_lossy(&elf[name_off..name_off + end]).into_owned();
+        out.insert(name, u32_at(sh(i) + 0x14) as u64);
+    }
+    out
+}
+
+/// `key value…` lines of the bench output.
+fn lines(text: &str) -> Vec<Vec<&str>> {
+    text.lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|w| !w.is_empty())
+        .collect()
+}
+
+fn value(ls: &[Vec<&str>], key: &str, nth: usize) -> u64 {
+    ls.iter()
+        .find(|w| w[0] == key)
+        .and_then(|w| w.get(nth))
+        .unwrap_or_else(|| panic!("the bench printed no {key}"))
+        .parse()
+        .unwrap()
+}
+
+/// `key = integer` lines of the budget file.
+fn read_budget(text: &str) -> BTreeMap<String, u64> {
+    text.lines()
+        .filter_map(|l| {
+            let l = l.split('#').next()?.trim();
+            let (k, v) = l.split_once('=')?;
+            Some((
+                k.trim().to_string(),
+                v.trim().replace('_', "").parse().ok()?,
+            ))
+        })
+        .collect()
+}
+
+/// The CMSIS-NN comparison of issue 13 (exact guest instructions per call
+/// under this QEMU, `arm_convolve_s8` etc., gcc 12 -O3): insns per MAC.
+const CMSIS_NN: &[(&str, &str, u64, f64)] = &[
+    (
+        "cnn.trunk1",
+        "conv 64x64x3 -> 32x32x16 3x3 s2",
+        442_368,
+        4.86,
+    ),
+    ("cnn.trunk2", "conv 32x32x16 -> 32x32x32", 4_718_592, 2.14),
+    (
+        "cnn.bu_head",
+        "conv 32x32x32 -> 32x32x16 (BU head)",
+        4_718_592,
+        2.07,
+    ),
+    (
+        "cnn.td_head",
+        "conv 32x32x32 -> 32x32x32 (TD head)",
+        9_437_184,
+        1.93,
+    ),
+];
+
+#[test]
+#[ignore = "run by scripts/budget.sh (scripts/test.sh): boots QEMU on the default model"]
+fn m7_budget() {
+    let eps = synthetic_episodes(64, 4, 2, 5);
+    let refs: Vec<_> = eps.iter().collect();
+    let cfg = ModelConfig::default();
+    let blob = quantize_initialised(cfg, 1, &refs).unwrap();
+    let macs = Plan::new(&Blob::parse(&blob).unwrap()).unwrap().macs() as u64;
+    let dir = common::temp_dir("m7-budget");
+    let path = dir.join("flash.bin");
+    std::fs::write(&path, common::flash_image(&blob)).unwrap();
+    let elf = common::m7_elf();
+    let t0 = std::time::Instant::now();
+    let out = qemu_command(&elf, &path, &["--bench".into(), "2".into()])
+        .output()
+        .expect("qemu-system-arm runs (scripts/setup.sh installs it)");
+    let _ = std::fs::remove_dir_all(&dir);
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "firmware-m7 --bench failed ({:?}):\n{text}{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ls = lines(&text);
+    let secs = t0.elapsed().as_secs_f64();
+
+    // The meter: a loop of known length, measured (40-instruction resolution).
+    let (want, got) = (value(&ls, "calibration", 1), value(&ls, "calibration", 2));
+    assert!(
+        got.abs_diff(want) <= 200,
+        "the instruction meter is off: a {want}-instruction loop measured {got}"
+    );
+    assert_eq!(
+        value(&ls, "status", 1) & 1,
+        0,
+        "the model did not run (safe mode)"
+    );
+    let ticks: Vec<u64> = ls
+        .iter()
+        .filter(|w| w[0] == "tick")
+        .map(|w| w[2].parse().unwrap())
+        .collect();
+    let tick = *ticks.last().unwrap();
+    let elf_bytes = std::fs::read(&elf).unwrap();
+    let sec = elf_sections(&elf_bytes);
+    let flash_code: u64 = [".vector_table", ".text", ".rodata", ".data"]
+        .iter()
+        .map(|s| sec.get(*s).copied().unwrap_or(0))
+        .sum();
+    let measured: BTreeMap<&str, u64> = [
+        ("tick_insns", tick),
+        ("ram_statics", value(&ls, "statics", 1)),
+        ("ram_stack", value(&ls, "stack_feed", 1)),
+        ("ram_firmware", value(&ls, "firmware_struct", 1)),
+        ("flash_code", flash_code),
+        ("flash_blob", value(&ls, "blob", 1)),
+    ]
+    .into_iter()
+    .collect();
+
+    // The report.
+    let mut r = String::new();
+    let m = |x: u64| x as f64 / 1e6;
+    writeln!(
+        r,
+        "== Cortex-M7 budget (QEMU mps2-an500, -icount shift=0; {secs:.1} s)"
+    )
+    .unwrap();
+    writeln!(r, "calibration: {want}-instruction loop measured {got}").unwrap();
+    writeln!(
+        r,
+        "ticks: {ticks:?} instructions; the model: {:.2} M MACs per tick",
+        m(macs)
+    )
+    .unwrap();
+    writeln!(
+        r,
+        "per tick: {:.1} M instructions = {:.2} insns/MAC all in (goal <= 25 M = 1.25/MAC; the 100 ms tick of a 480 MHz M7 holds ~48 M)",
+        m(tick),
+        tick as f64 / macs as f64
+    )
+    .unwrap();
+    writeln!(r, "per layer (probed tick {} instructions; each point charged with the work since the previous one):", value(&ls, "probed_tick", 2)).unwrap();
+    let layers: Vec<(&str, u64)> = ls
+        .iter()
+        .filter(|w| w[0] == "layer")
+        .map(|w| (w[1], w[2].parse().unwrap()))
+        .collect();
+    for (name, insns) in &layers {
+        let cmsis = CMSIS_NN.iter().find(|c| c.0 == *name);
+        match cmsis {
+            Some((_, what, macs, per)) => writeln!(
+                r,
+                "  {name:<28} {:>8.2} M  {:>5.2} insn/MAC   CMSIS-NN {per:.2} ({what})",
+                m(*insns),
+                *insns as f64 / *macs as f64
+            ),
+            None => writeln!(r, "  {name:<28} {:>8.2} M", m(*insns)),
+        }
+        .unwrap();
+    }
+    let convs: u64 = layers
+        .iter()
+        .filter(|(n, _)| CMSIS_NN.iter().any(|c| c.0 == *n))
+        .map(|l| l.1)
+        .sum();
+    writeln!(r, "  the four convs: {:.1} M (CMSIS-NN 40.2 M)", m(convs)).unwrap();
+    writeln!(
+        r,
+        "RAM: statics {} + stack {} + Firmware {} = {} bytes (of which State {}, Scratch {})",
+        measured["ram_statics"],
+        measured["ram_stack"],
+        measured["ram_firmware"],
+        measured["ram_statics"] + measured["ram_stack"] + measured["ram_firmware"],
+        value(&ls, "state", 1),
+        value(&ls, "scratch", 1)
+    )
+    .unwrap();
+    writeln!(
+        r,
+        "flash: code {} + blob {} bytes",
+        measured["flash_code"], measured["flash_blob"]
+    )
+    .unwrap();
+    eprint!("{r}");
+
+    let file = common::repo().join("budget").join("m7.toml");
+    if std::env::var_os("A3_BUDGET_UPDATE").is_some() {
+        let mut t = String::from(
+            "# Cortex-M7 budget of the default model (ModelConfig::default(), quantized from an initialised model on\n\
+             # synthetic data), measured under QEMU mps2-an500 with -icount shift=0 by `scripts/budget.sh`\n\
+             # (tests/tests/m7_budget.rs). The check fails when any figure grows by more than 2 %. Update on purpose\n\
+             # with `scripts/budget.sh --update` and give the reason in the commit.\n",
+        );
+        for (k, what) in FIGURES {
+            writeln!(t, "\n# {what}\n{k} = {}", measured[k]).unwrap();
+        }
+        std::fs::write(&file, t).unwrap();
+        eprintln!("wrote {}", file.display());
+        return;
+    }
+    let budget = read_budget(&std::fs::read_to_string(&file).expect("budget/m7.toml exists"));
+    let mut over = Vec::new();
+    for (k, _) in FIGURES {
+        let b = *budget
+            .get(*k)
+            .unwrap_or_else(|| panic!("budget/m7.toml has no {k}"));
+        let v = measured[k];
+        let change = (v as f64 - b as f64) / b as f64;
+        eprintln!(
+            "budget {k:<14} {v:>10} vs {b:>10} ({:+.2} %)",
+            100.0 * change
+        );
+        if change > GROWTH {
+            over.push(format!("{k}: {v} > {b} + 2 %"));
+        }
+    }
+    assert!(
+        over.is_empty(),
+        "over budget (budget/m7.toml; update on purpose with scripts/budget.sh --update): {over:?}"
+    );
+}
