@@ -10,7 +10,10 @@ echo "== cargo fmt"
 cargo fmt --all --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets -- -D warnings
-echo "== cargo test"
+echo "== Cortex-M7 firmware (firmware-m7/: its own workspace, thumb only): fmt, clippy"
+cargo fmt --manifest-path firmware-m7/Cargo.toml --check
+cargo clippy --manifest-path firmware-m7/Cargo.toml --target thumbv7em-none-eabihf --release --lib --bins --examples -- -D warnings
+echo "== cargo test (tests/tests/qemu_m7.rs builds firmware-m7 and checks it bit-exact against the host under QEMU)"
 cargo test --workspace
 echo "== runtime for Cortex-M7 (own invocation, so host features cannot leak in)"
 cargo build -p a3rnn-runtime --target thumbv7em-none-eabihf --release
@@ -24,6 +27,15 @@ if python3 scripts/check-no-float.py target/thumbv7em-none-eabihf/release/liba3r
 fi
 echo "== DSP kernels == portable kernels, bit for bit, under QEMU Cortex-M7 (and their insns/MAC)"
 bash scripts/kernel-check-m7.sh
+echo "== panic paths left in the Cortex-M7 firmware may only shrink (budget/m7-panic-paths.txt; and the check can fail)"
+bash scripts/build-m7.sh
+python3 scripts/check-panic-paths.py target/thumbv7em-none-eabihf/release/firmware-m7
+if PANIC_PATHS_FILE=/dev/null python3 scripts/check-panic-paths.py target/thumbv7em-none-eabihf/release/firmware-m7 >/dev/null 2>&1; then
+    echo "check-panic-paths passed against an empty list: the check is broken" >&2
+    exit 1
+fi
+echo "== Cortex-M7 budget: per-tick instructions, RAM, flash of the default model under QEMU (budget/m7.toml)"
+bash scripts/budget.sh
 echo "== docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 echo "== all tests passed"
