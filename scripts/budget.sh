@@ -10,4 +10,5 @@ case "${1:-}" in
     --update) export A3_BUDGET_UPDATE=1 ;;
     *) echo "usage: scripts/budget.sh [--update]" >&2; exit 64 ;;
 esac
-exec cargo test -p a3rnn-tests --test m7_budget -- --ignored --nocapture
+# --workspace: the same feature set as the test command's `cargo test --workspace`, so nothing is rebuilt.
+exec cargo test --workspace --test m7_budget -- --ignored --nocapture
