@@ -1,49 +1,22 @@
 #!/usr/bin/env bash
-# The main job of a3rnn-edge (README.md): demonstrations → training → closed loop in the simulator.
-# Does its own set-up. Environment knobs:
-#   RECIPE  look (default): the named recipe that lifts the cube at the three trained places (README "Status"):
-#           L_body alone, ticks 1..40 blind (own joint predictions fed back, first frame held), batch 1,
-#           one thread (a run is reproducible for a given seed and thread count).
-#           paper: the paper's method as model.md writes it (all loss terms, teacher forcing, batch 5).
-#   EPOCHS  (look: 300, paper: 400), SEED (0), VARIANT (a3rnn).
+# The main job of a3rnn-edge (README.md): the committed default model (models/default/) is flashed into a flash
+# image and the firmware process drives the simulated Panda in closed loop at trained and held-out cube places,
+# the f32 model of the same checkpoint beside it; the session is recorded and replayed bit-exactly.
+# Does its own set-up. `bash scripts/run.sh --pipeline` runs the whole pipeline instead (collect → train →
+# quantize → flash → verify; scripts/pipeline.sh). Knobs: EPISODES (3), HELD_OUT (2).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${1:-}" = "--pipeline" ]; then
+    exec bash scripts/pipeline.sh
+fi
 bash scripts/setup.sh
 export A3_VENV="${A3_VENV:-$PWD/.venv}"
-RECIPE="${RECIPE:-look}"
-SEED="${SEED:-0}"
-VARIANT="${VARIANT:-a3rnn}"
-case "$RECIPE" in
-    look)
-        EPOCHS="${EPOCHS:-300}"
-        FLAGS=(--blind-ticks 40 --blind-frames --batch 1 --alpha 0 --beta 0 --threads 1)
-        ;;
-    paper)
-        EPOCHS="${EPOCHS:-400}"
-        FLAGS=(--threads 2)
-        ;;
-    *)
-        echo "RECIPE must be look or paper, not '$RECIPE'" >&2
-        exit 2
-        ;;
-esac
-RUN="runs/${VARIANT}-${RECIPE}-s${SEED}"
-
-cargo build --release -p a3rnn-host-tools --bin a3
+cargo build --release -p a3rnn-host-tools --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
 A3=target/release/a3
 mkdir -p runs
-# Record the demonstrations unless runs/demos.mcap is a finished, valid recording (`collect --check` says
-# why not); collect replaces the file only with a finished recording of every demonstration asked for.
-if [ -f runs/demos.mcap ] && ! $A3 collect --check --out runs/demos.mcap; then
-    echo "run.sh: runs/demos.mcap is refused (reason above); recording the demonstrations again" >&2
-    $A3 collect --out runs/demos.mcap --frames runs/demo-frames --json
-elif [ ! -f runs/demos.mcap ]; then
-    $A3 collect --out runs/demos.mcap --frames runs/demo-frames --json
-fi
-# RUN may already hold an earlier run: continue it if its checkpoint exists (same recipe, or the trainer refuses
-# and names what differs), else start it.
-RESUME=()
-[ -f "$RUN/ckpt.safetensors" ] && RESUME=(--resume "$RUN/ckpt.safetensors")
-$A3 train --data runs/demos.mcap --variant "$VARIANT" --epochs "$EPOCHS" --seed "$SEED" --out "$RUN" \
-    "${FLAGS[@]}" "${RESUME[@]}" --ckpt-every 25 --snapshot-epochs "0,10,50,100,200,$EPOCHS" --json
-$A3 eval --checkpoint "$RUN/ckpt.safetensors" --episodes 9 --held-out-episodes 4 --json
+$A3 flash models/default/model.a3b --image runs/flash.bin
+$A3 verify --image runs/flash.bin --checkpoint models/default/ckpt.safetensors \
+    --episodes "${EPISODES:-3}" --held-out-episodes "${HELD_OUT:-2}" --record runs/session.mcap --frames runs/verify-frames
+$A3 replay runs/session.mcap --image runs/flash.bin
+echo "run.sh: open runs/session.mcap in Foxglove (Image panel: /camera/agentview with the /attention annotations;" \
+    "Plot: /joint_targets vs /joint_targets_f32). Whole pipeline: bash scripts/run.sh --pipeline"

@@ -15,8 +15,10 @@ pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// This tree's `firmware-sim` binary, built in the calling test's target dir
-/// and profile (so a test never runs a stale binary).
+/// This tree's `firmware-sim` binary. Cargo builds a dependency's binaries
+/// only for that package's own tests, so build it here (a no-op when fresh;
+/// never a stale binary from an older build) in the calling test's target dir
+/// and profile.
 pub fn firmware_binary() -> PathBuf {
     let exe = std::env::current_exe().expect("the test knows its path");
     let profile_dir = exe
@@ -42,7 +44,9 @@ pub fn firmware_binary() -> PathBuf {
         cmd.status().expect("cargo runs").success(),
         "building firmware-sim failed"
     );
-    profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX))
+    let p = profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX));
+    assert!(p.is_file(), "{} was not built", p.display());
+    p
 }
 
 /// A 2 MiB flash image (what `a3 flash` writes) holding `blob`.

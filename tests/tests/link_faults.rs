@@ -25,6 +25,7 @@ use a3rnn_firmware_sim::{boot_image_or_safe, BootError, BootReport, Mode};
 use a3rnn_host_tools::blob_writer::{synthetic_spec, write_blob, AlignedBlob};
 use a3rnn_host_tools::link::{FirmwareLink, LinkOptions};
 use a3rnn_runtime::config::ModelConfig;
+use a3rnn_tests::firmware_binary;
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -661,33 +662,6 @@ fn in_process_firmware_survives_every_injected_fault_and_counts_it() {
 }
 
 // ---- the real process ----
-
-/// The `firmware-sim` binary of this source tree. Cargo builds a dependency's
-/// binaries only for that package's own tests, so build it here (a no-op when
-/// fresh; never a stale binary from an older build) into this test's profile folder.
-fn firmware_binary() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let profile_dir = exe.parent().and_then(|d| d.parent()).unwrap().to_path_buf();
-    let target_dir = profile_dir.parent().unwrap();
-    let mut cmd = std::process::Command::new(env!("CARGO"));
-    cmd.args([
-        "build",
-        "-q",
-        "-p",
-        "a3rnn-firmware-sim",
-        "--bin",
-        "firmware-sim",
-    ])
-    .env("CARGO_TARGET_DIR", target_dir);
-    if profile_dir.file_name().is_some_and(|n| n == "release") {
-        cmd.arg("--release");
-    }
-    let status = cmd.status().expect("cargo runs");
-    assert!(status.success(), "building firmware-sim failed");
-    let p = profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX));
-    assert!(p.is_file(), "{} was not built", p.display());
-    p
-}
 
 fn image_file(dir: &std::path::Path, name: &str, image: &[u8]) -> PathBuf {
     let p = dir.join(name);

@@ -61,6 +61,11 @@ pub struct VerifyArgs {
     /// over the image) to this MCAP file, for `a3 replay` and Foxglove.
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Write pictures of what the firmware looked at (its TD points as rings,
+    /// BU points as dots, over the camera frame) to this folder: five ticks
+    /// per episode, `epNN_tTTT.png`.
+    #[arg(long)]
+    pub frames: Option<PathBuf>,
     /// Tick budget: a tick whose cost is above it counts as a deadline miss
     /// (default: the 0.1 s control tick).
     #[arg(long, default_value_t = 100.0)]
@@ -217,6 +222,8 @@ struct Shadowed<'m> {
     costs: Vec<u64>,
     faults: Faults,
     ticks_this_episode: u32,
+    episode: usize,
+    frames: Option<(PathBuf, Vec<usize>)>,
     bar: ProgressBar,
 }
 
@@ -233,6 +240,23 @@ impl Policy for Shadowed<'_> {
         self.div.add(&fixed, &f, &self.bounds);
         self.costs.push(cmd.tick_cost);
         self.faults = cmd.faults;
+        if let Some((dir, at)) = &self.frames {
+            let t = self.ticks_this_episode as usize;
+            if at.contains(&t) {
+                // The cube's cross is drawn off the canvas: the loop knows no cube pixel.
+                let img = crate::train::snapshot::render_frame(
+                    image,
+                    &[],
+                    0,
+                    &fixed.td_points,
+                    &fixed.bu_points,
+                    [-1e3, -1e3],
+                );
+                let png = crate::train::plot::png_bytes(&img)?;
+                let path = dir.join(format!("ep{:02}_t{t:03}.png", self.episode));
+                crate::fsutil::atomic_write_bytes(&path, &png)?;
+            }
+        }
         self.ticks_this_episode += 1;
         self.bar.inc(1);
         if let Some(w) = self.rec.as_mut() {
@@ -306,6 +330,14 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         ProgressStyle::with_template("verify {bar:30} {pos}/{len} ticks {msg} [{elapsed}]")
             .expect("valid template"),
     );
+    let frames = match &args.frames {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+            let at = crate::train::snapshot::SnapshotPlan::default_frames(args.ticks);
+            Some((d.clone(), at))
+        }
+        None => None,
+    };
     let mut sh = Shadowed {
         fw,
         f32: TrainablePolicy::new(&model, &params, ckpt.bounds),
@@ -315,11 +347,14 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         costs: Vec::new(),
         faults: Faults::default(),
         ticks_this_episode: 0,
+        episode: 0,
+        frames,
         bar: bar.clone(),
     };
     let mut per_episode = Vec::new();
     for (k, (cube_xy, held_out)) in plan.into_iter().enumerate() {
         let seed = args.seed + k as u64;
+        sh.episode = k;
         let outcome = run_episode(&mut sh, &mut plant, cube_xy, seed, args.ticks, args.repeat)
             .with_context(|| format!("episode {k} (cube at {cube_xy:?})"))?;
         // An episode that lifts early stops early: keep the bar's total honest.
@@ -422,6 +457,12 @@ pub fn run(args: &VerifyArgs) -> Result<()> {
         "link: {} frames accepted, {} dropped",
         r.faults.accepted, r.link_faults
     );
+    if let Some(d) = &args.frames {
+        println!(
+            "attention pictures: {}/epNN_tTTT.png (TD points: rings, BU points: dots)",
+            d.display()
+        );
+    }
     if let Some(p) = &r.session {
         println!(
             "session: {} (replay: a3 replay {} --image {}; Foxglove: Image panel on /camera/agentview \
