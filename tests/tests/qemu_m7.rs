@@ -117,6 +117,12 @@ fn the_m7_firmware_under_qemu_decides_bit_for_bit_what_the_host_firmware_decides
         "qemu-m7: {} ticks bit-identical to the host firmware in {secs:.1} s; guest instructions per tick {costs:?}",
         got.len()
     );
+    // The cost is deterministic: a second run counts the same instructions.
+    let again: Vec<u64> = qemu(&elf, &path, &frames[..2])
+        .iter()
+        .map(|c| c.tick_cost)
+        .collect();
+    assert_eq!(again, costs[..2], "tick_cost differs between two QEMU runs");
 
     // One changed weight byte (CRCs made valid again): QEMU's commands differ.
     let mut bad = blob.clone();
