@@ -60,11 +60,21 @@ fn host(image: &[u8], frames: &Frames) -> Vec<Command> {
 
 /// The M7 firmware under QEMU over the link: the commands for `frames`.
 fn qemu(elf: &Path, image_file: &Path, frames: &[(Vec<u8>, [i32; 8])]) -> Vec<Command> {
+    qemu_with(elf, image_file, frames, &[])
+}
+
+/// [`qemu`] with firmware arguments (`--layers`).
+fn qemu_with(
+    elf: &Path,
+    image_file: &Path,
+    frames: &[(Vec<u8>, [i32; 8])],
+    args: &[&str],
+) -> Vec<Command> {
     let opts = LinkOptions {
         program: Some(elf.to_path_buf()),
         timeout: Duration::from_secs(120),
         target: Target::QemuM7,
-        ..LinkOptions::default()
+        args: args.iter().map(|a| a.to_string()).collect(),
     };
     let mut link = FirmwareLink::spawn(image_file, &opts).unwrap();
     let h = link.hello().unwrap();
@@ -123,6 +133,11 @@ fn the_m7_firmware_under_qemu_decides_bit_for_bit_what_the_host_firmware_decides
         .map(|c| c.tick_cost)
         .collect();
     assert_eq!(again, costs[..2], "tick_cost differs between two QEMU runs");
+    // The per-layer probe (`--layers`) observes without changing a decision.
+    let probed = qemu_with(&elf, &path, &frames[..2], &["--layers"]);
+    for (k, (a, b)) in probed.iter().zip(&want).enumerate() {
+        assert_eq!(decided(a), decided(b), "--layers, tick {}", k + 1);
+    }
 
     // One changed weight byte (CRCs made valid again): QEMU's commands differ.
     let mut bad = blob.clone();
