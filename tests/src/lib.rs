@@ -1,5 +1,5 @@
 //! Cross-crate tests live in `tests/tests/`; this library holds what several
-//! of them share: this tree's firmware binary, flash images, the in-process
+//! of them share: this tree's firmware binaries (host and Cortex-M7), flash images, the in-process
 //! firmware as the reference a process is compared against.
 use a3rnn_firmware_sim::firmware::{Firmware, NoMeter};
 use a3rnn_firmware_sim::flash::{self, FLASH_SIZE};
@@ -47,6 +47,42 @@ pub fn firmware_binary() -> PathBuf {
     let p = profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX));
     assert!(p.is_file(), "{} was not built", p.display());
     p
+}
+
+/// This tree's Cortex-M7 firmware, built (release: opt-level 3, fat LTO) in
+/// the calling test's target folder, where `host_tools::link::locate_m7_binary`
+/// finds it too. Its own cargo invocation: `firmware-m7` is its own
+/// workspace, so host features cannot leak into the thumb build.
+pub fn m7_elf() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test knows its path");
+    let target_dir = exe
+        .ancestors()
+        .nth(3)
+        .expect("tests live in target/<profile>/deps")
+        .to_path_buf();
+    let manifest = repo().join("firmware-m7").join("Cargo.toml");
+    let status = std::process::Command::new(env!("CARGO"))
+        .args([
+            "build",
+            "-q",
+            "--release",
+            "--target",
+            "thumbv7em-none-eabihf",
+        ])
+        .arg("--manifest-path")
+        .arg(&manifest)
+        .env("CARGO_TARGET_DIR", &target_dir)
+        .status()
+        .expect("cargo runs");
+    assert!(status.success(), "building firmware-m7 failed");
+    target_dir.join("thumbv7em-none-eabihf/release/firmware-m7")
+}
+
+/// A fresh temporary folder for one test.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("a3-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("a temp folder");
+    d
 }
 
 /// A 2 MiB flash image (what `a3 flash` writes) holding `blob`.

@@ -5,7 +5,7 @@
 //! grows by more than 2 %; `scripts/budget.sh --update` rewrites the file.
 //! The model: `ModelConfig::default()` initialised and quantized on synthetic
 //! episodes (the real model's shapes; weights do not change the count much).
-mod common;
+use a3rnn_tests as common;
 
 use a3rnn_host_tools::link::qemu_command;
 use a3rnn_host_tools::quantize::quantize_initialised;

@@ -4,7 +4,7 @@
 //! frames (all fields but `tick_cost`, which here is guest instructions and
 //! the same every run), and a changed weight byte changes them — so the
 //! comparison can fail.
-mod common;
+use a3rnn_tests as common;
 
 use a3rnn_firmware_sim::firmware::{Firmware, NoMeter};
 use a3rnn_firmware_sim::link::{self, decode_fw, Command, Dir, Event, FrameReader, FwMsg, HostMsg};

@@ -5,11 +5,15 @@
 //! for bit. And the check can fail: one changed weight byte makes the replay
 //! fail at the tick where the in-process firmware on that blob first decides
 //! differently, and a tampered recorded command is named by tick and field.
+//! The same session replays bit-exactly on the Cortex-M7 build under QEMU
+//! (`a3 replay --target qemu-m7`): host and microcontroller decide the same bits.
 use a3rnn_host_tools::cmd::replay::{first_difference, replay};
-use a3rnn_host_tools::link::LinkOptions;
+use a3rnn_host_tools::link::{LinkOptions, Target};
 use a3rnn_host_tools::session::{self, Session};
 use a3rnn_runtime::step::{Scratch, State};
-use a3rnn_tests::{decided, firmware_binary, flash_image, repo, with_changed_byte, InProcess};
+use a3rnn_tests::{
+    decided, firmware_binary, flash_image, m7_elf, repo, with_changed_byte, InProcess,
+};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -112,4 +116,21 @@ fn a_tampered_recorded_command_is_named_by_tick_and_field() {
     let mut c = s.episodes[0].ticks[0].command;
     c.tick_cost ^= 1;
     assert_eq!(first_difference(&s.episodes[0].ticks[0].command, &c), None);
+}
+
+#[test]
+fn the_committed_session_replays_bit_exactly_on_the_cortex_m7_under_qemu() {
+    let s = fixture();
+    assert_eq!(s.info.target, "host", "recorded with the host firmware-sim");
+    let (_dir, image) = image_file("a3-replay-m7", &default_blob());
+    let opts = LinkOptions {
+        program: Some(m7_elf()),
+        target: Target::QemuM7,
+        timeout: Duration::from_secs(120),
+        ..LinkOptions::default()
+    };
+    let r = replay(&s, &image, &opts, || {}).unwrap();
+    assert!(r.same_blob);
+    assert_eq!(r.first_divergence, None);
+    assert_eq!(r.identical, s.ticks());
 }

@@ -29,6 +29,8 @@ fn verify_drives_the_plant_with_the_firmware_and_its_session_replays_bit_exactly
         record: Some(record.clone()),
         frames: Some(dir.path().join("frames")),
         deadline_ms: 100.0,
+        target: Default::default(),
+        deadline_insns: 48_000_000,
         firmware: Some(fw.clone()),
         json: true,
     };

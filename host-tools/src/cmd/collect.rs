@@ -24,6 +24,9 @@ use std::time::Instant;
 
 /// Arguments of `a3 collect`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Example (15 demonstrations at 3 cube places, ~10 min):\n  a3 collect --out runs/demos.mcap --frames runs/demo-frames --json\n  a3 collect --check --out runs/demos.mcap   # is it a finished, valid recording?"
+)]
 pub struct CollectArgs {
     /// Output recording (replaced only by a finished recording).
     #[arg(long, default_value = "demos.mcap")]

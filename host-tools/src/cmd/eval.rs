@@ -17,6 +17,9 @@ use std::path::PathBuf;
 
 /// Arguments of `a3 eval`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Examples:\n  a3 eval --checkpoint models/default/ckpt.safetensors --episodes 9 --held-out-episodes 4\n  a3 eval --checkpoint models/default/ckpt.safetensors --blob models/default/model.a3b --json"
+)]
 pub struct EvalArgs {
     /// Checkpoint written by `a3 train` (its trained cube places and bounds;
     /// its f32 model drives the loop unless `--blob` is given).

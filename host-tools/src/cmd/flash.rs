@@ -24,6 +24,7 @@ const SECTOR: usize = 64 * 1024;
 
 /// Arguments of `a3 flash`.
 #[derive(clap::Args, Debug)]
+#[command(after_help = "Example:\n  a3 flash models/default/model.a3b --image runs/flash.bin")]
 pub struct FlashArgs {
     /// The model blob (what `a3 quantize` writes).
     pub blob: PathBuf,

@@ -13,6 +13,7 @@ use std::path::PathBuf;
 
 /// Arguments of `a3 inspect`.
 #[derive(clap::Args, Debug)]
+#[command(after_help = "Example:\n  a3 inspect models/default/model.a3b")]
 pub struct InspectArgs {
     /// The model blob file.
     pub blob: PathBuf,

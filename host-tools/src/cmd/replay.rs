@@ -7,7 +7,7 @@
 //! The frames go out exactly as `a3 verify` sent them: a hello, then per
 //! episode a reset and the observations with their link ticks. The first
 //! differing tick and field is named, and the command exits non-zero.
-use crate::link::{FirmwareLink, LinkOptions};
+use crate::link::{FirmwareLink, LinkOptions, Target};
 use crate::session::{self, Session};
 use a3rnn_firmware_sim::link::{BootStatus, Command};
 use anyhow::{bail, Context, Result};
@@ -17,14 +17,22 @@ use std::path::{Path, PathBuf};
 
 /// Arguments of `a3 replay`.
 #[derive(clap::Args, Debug, Clone)]
-#[command(after_help = "Example:\n  a3 replay runs/session.mcap --image runs/flash.bin --json")]
+#[command(
+    after_help = "Examples:\n  a3 replay runs/session.mcap --image runs/flash.bin --json\n  \
+    scripts/build-m7.sh && a3 replay runs/session.mcap --image runs/flash.bin --target qemu-m7"
+)]
 pub struct ReplayArgs {
     /// Session recorded by `a3 verify --record`.
     pub session: PathBuf,
     /// Flash image the fresh firmware boots.
     #[arg(long)]
     pub image: PathBuf,
-    /// The firmware binary (default: `firmware-sim` beside `a3`, or $A3_FIRMWARE_SIM).
+    /// Where the fresh firmware runs: `host` (firmware-sim) or `qemu-m7` (the
+    /// Cortex-M7 build under QEMU). A session recorded on one target replays
+    /// on the other: same bits is the point.
+    #[arg(long, default_value = "host")]
+    pub target: Target,
+    /// The firmware binary (default: as `a3 verify` finds it for `--target`).
     #[arg(long)]
     pub firmware: Option<PathBuf>,
     /// End with one JSON summary line on stdout.
@@ -170,6 +178,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     );
     let opts = LinkOptions {
         program: args.firmware.clone(),
+        target: args.target,
         ..LinkOptions::default()
     };
     let r = replay(&s, &args.image, &opts, || bar.inc(1))?;
@@ -188,9 +197,12 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         None => {
             if !args.json {
                 println!(
-                    "replay: {} ticks in {} episodes, every command bit-identical to the recording",
+                    "replay on {}: {} ticks in {} episodes, every command bit-identical to the \
+                     recording (made on {})",
+                    args.target.name(),
                     r.ticks,
-                    s.episodes.len()
+                    s.episodes.len(),
+                    s.info.target
                 );
             }
             Ok(())

@@ -12,6 +12,9 @@ use std::path::PathBuf;
 
 /// Arguments of `a3 train`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Example (the recipe of the committed model, 300 epochs):\n  a3 train --data runs/demos.mcap --variant a3rnn --epochs 300 --seed 0 --out runs/a3rnn-look-s0 \\\n      --blind-ticks 40 --blind-frames --batch 1 --alpha 0 --beta 0 --threads 1 --json"
+)]
 pub struct TrainArgs {
     /// Demonstrations recorded by `a3 collect`.
     #[arg(long)]

@@ -15,7 +15,7 @@ use super::eval::{episode_line, episode_plan, summarize, EpisodeResult, EvalRepo
 use crate::control::firmware::{action_of, FirmwarePolicy};
 use crate::control::{run_episode, Action, Policy, TrainablePolicy};
 use crate::demo::{STEPS_PER_TICK, TICKS};
-use crate::link::{FirmwareLink, LinkOptions};
+use crate::link::{FirmwareLink, LinkOptions, Target};
 use crate::plant::protocol::ARM_JOINTS;
 use crate::session::{EpisodeRec, F32Rec, SessionInfo, SessionWriter, TickRec};
 use crate::train::checkpoint::Checkpoint;
@@ -70,7 +70,18 @@ pub struct VerifyArgs {
     /// (default: the 0.1 s control tick).
     #[arg(long, default_value_t = 100.0)]
     pub deadline_ms: f64,
-    /// The firmware binary (default: `firmware-sim` beside `a3`, or $A3_FIRMWARE_SIM).
+    /// Where the firmware runs: `host` (the firmware-sim process; tick cost in
+    /// wall-clock ns) or `qemu-m7` (the Cortex-M7 build under QEMU; tick cost
+    /// in guest instructions, deterministic).
+    #[arg(long, default_value = "host")]
+    pub target: Target,
+    /// Instruction budget per tick on `--target qemu-m7` (default: 100 ms of a
+    /// 480 MHz Cortex-M7 at one instruction per cycle).
+    #[arg(long, default_value_t = 48_000_000)]
+    pub deadline_insns: u64,
+    /// The firmware binary: firmware-sim (default: beside `a3`, or
+    /// $A3_FIRMWARE_SIM), or with `--target qemu-m7` the ELF (default:
+    /// `scripts/build-m7.sh`'s, or $A3_FIRMWARE_M7).
     #[arg(long)]
     pub firmware: Option<PathBuf>,
     /// End with one JSON summary line on stdout.
@@ -198,9 +209,10 @@ pub struct VerifyReport {
     pub divergence: DivergenceReport,
     /// The firmware's tick cost.
     pub tick_cost: TickCost,
-    /// Unit of `tick_cost` (`ns`: wall clock around `step` in the firmware process).
+    /// Unit of `tick_cost`: `ns` (host: wall clock around `step` in the
+    /// firmware process) or `insns` (qemu-m7: guest instructions of the tick).
     pub tick_cost_unit: String,
-    /// Ticks over `--deadline-ms`.
+    /// Ticks over `--deadline-ms` (host) or `--deadline-insns` (qemu-m7).
     pub deadline_misses: usize,
     /// Frames the firmware dropped (all reasons).
     pub link_faults: u32,
@@ -210,6 +222,14 @@ pub struct VerifyReport {
     pub per_episode: Vec<EpisodeResult>,
     /// Where the session was recorded.
     pub session: Option<PathBuf>,
+}
+
+/// The unit of a target's `tick_cost`.
+pub fn cost_unit(t: Target) -> &'static str {
+    match t {
+        Target::Host => "ns",
+        Target::QemuM7 => "insns",
+    }
 }
 
 /// The firmware drives; the f32 model shadows; the session is recorded.
@@ -292,9 +312,11 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
     )?;
     let opts = LinkOptions {
         program: args.firmware.clone(),
+        target: args.target,
         ..LinkOptions::default()
     };
     let link = FirmwareLink::spawn(&args.image, &opts)?;
+    let unit = cost_unit(args.target);
     let fw = FirmwarePolicy::new(link)
         .with_context(|| format!("booting the firmware on {}", args.image.display()))?;
     let (blob_crc, blob_len) = match &fw.hello().boot {
@@ -317,10 +339,10 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
             &SessionInfo {
                 tick_seconds,
                 link_version: LINK_VERSION,
-                target: "host".into(),
+                target: args.target.name().into(),
                 blob_crc,
                 blob_len,
-                tick_cost_unit: "ns".into(),
+                tick_cost_unit: unit.into(),
             },
         )?),
         None => None,
@@ -398,7 +420,10 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         w.finish()?;
     }
     let eval: EvalReport = summarize(per_episode);
-    let deadline_ns = (args.deadline_ms * 1e6).round() as u64;
+    let deadline = match args.target {
+        Target::Host => (args.deadline_ms * 1e6).round() as u64,
+        Target::QemuM7 => args.deadline_insns,
+    };
     let divergence = div.report();
     Ok(VerifyReport {
         episodes: eval.episodes,
@@ -408,8 +433,8 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         joint_rmse_vs_f32: divergence.joint_rmse_pct,
         divergence,
         tick_cost: TickCost::of(&costs),
-        tick_cost_unit: "ns".into(),
-        deadline_misses: costs.iter().filter(|&&c| c > deadline_ns).count(),
+        tick_cost_unit: unit.into(),
+        deadline_misses: costs.iter().filter(|&&c| c > deadline).count(),
         link_faults: faults.rejected(),
         faults,
         per_episode: eval.per_episode,
@@ -443,16 +468,32 @@ pub fn run(args: &VerifyArgs) -> Result<()> {
          TD points {:.2} px, BU points {:.2} px, gripper differs at {} ticks",
         d.ticks, d.joint_rmse_pct, d.joint_max_rad, d.td_point_px, d.bu_point_px, d.gripper_differs
     );
-    let ms = |ns: u64| ns as f64 / 1e6;
-    println!(
-        "tick cost (firmware-sim, wall clock around step): min {:.2} ms, median {:.2} ms, max {:.2} ms; \
-         {} ticks over the {:.1} ms deadline",
-        ms(r.tick_cost.min),
-        ms(r.tick_cost.median),
-        ms(r.tick_cost.max),
-        r.deadline_misses,
-        args.deadline_ms
-    );
+    match args.target {
+        Target::Host => {
+            let ms = |ns: u64| ns as f64 / 1e6;
+            println!(
+                "tick cost (firmware-sim, wall clock around step): min {:.2} ms, median {:.2} ms, \
+                 max {:.2} ms; {} ticks over the {:.1} ms deadline",
+                ms(r.tick_cost.min),
+                ms(r.tick_cost.median),
+                ms(r.tick_cost.max),
+                r.deadline_misses,
+                args.deadline_ms
+            );
+        }
+        Target::QemuM7 => {
+            let m = |n: u64| n as f64 / 1e6;
+            println!(
+                "tick cost (Cortex-M7 under QEMU, guest instructions): min {:.2} M, median {:.2} M, \
+                 max {:.2} M; {} ticks over the {:.1} M budget",
+                m(r.tick_cost.min),
+                m(r.tick_cost.median),
+                m(r.tick_cost.max),
+                r.deadline_misses,
+                m(args.deadline_insns)
+            );
+        }
+    }
     println!(
         "link: {} frames accepted, {} dropped",
         r.faults.accepted, r.link_faults
