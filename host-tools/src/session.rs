@@ -148,7 +148,8 @@ pub struct TickRec<'a> {
     pub measured: &'a [f32; ARM_JOINTS],
     /// The firmware's command.
     pub command: &'a Command,
-    /// The f32 model's decision on the same observation.
+    /// The f32 model's decision on the same observation (its `episode` and
+    /// `tick` are set by the writer).
     pub f32: Option<&'a F32Rec>,
 }
 
@@ -335,7 +336,13 @@ impl SessionWriter {
         self.put(self.ch.joints, ns, &encode(&js)?)?;
         if let Some(f) = r.f32 {
             anns.push(points_ann(&f.td_points, [1.0, 0.9, 0.1], 2.0));
-            self.put(self.ch.command_f32, ns, &serde_json::to_vec(f)?)?;
+            // The writer numbers the episodes, here as in the other records.
+            let f = F32Rec {
+                episode: self.episode,
+                tick: c.tick,
+                ..f.clone()
+            };
+            self.put(self.ch.command_f32, ns, &serde_json::to_vec(&f)?)?;
             let mut tg = f.targets.to_vec();
             tg.push(f.gripper);
             let js = joint_states(ns, &names, &tg);
