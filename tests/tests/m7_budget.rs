@@ -3,15 +3,13 @@
 //! stack high water by painting) and flash (ELF code + rodata, the blob).
 //! Run by `scripts/budget.sh` (in `scripts/test.sh`): fails when any figure
 //! grows by more than 2 %; `scripts/budget.sh --update` rewrites the file.
-//! The model: `ModelConfig::default()` initialised and quantized on synthetic
-//! episodes (the real model's shapes; weights do not change the count much).
+//! The model: the committed default model, `models/default/model.a3b` (the
+//! controller `scripts/run.sh` flashes).
 use a3rnn_tests as common;
 
+use a3rnn_host_tools::blob_writer::AlignedBlob;
 use a3rnn_host_tools::link::qemu_command;
-use a3rnn_host_tools::quantize::quantize_initialised;
-use a3rnn_host_tools::train::model::synthetic_episodes;
 use a3rnn_runtime::blob::Blob;
-use a3rnn_runtime::config::ModelConfig;
 use a3rnn_runtime::step::Plan;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -120,14 +118,12 @@ const CMSIS_NN: &[(&str, &str, u64, f64)] = &[
 #[test]
 #[ignore = "run by scripts/budget.sh (scripts/test.sh): boots QEMU on the default model"]
 fn m7_budget() {
-    let eps = synthetic_episodes(64, 4, 2, 5);
-    let refs: Vec<_> = eps.iter().collect();
-    let cfg = ModelConfig::default();
-    let blob = quantize_initialised(cfg, 1, &refs).unwrap();
-    let macs = Plan::new(&Blob::parse(&blob).unwrap()).unwrap().macs() as u64;
+    let committed = AlignedBlob::read(&common::repo().join("models/default/model.a3b")).unwrap();
+    let blob = committed.bytes();
+    let macs = Plan::new(&Blob::parse(blob).unwrap()).unwrap().macs() as u64;
     let dir = common::temp_dir("m7-budget");
     let path = dir.join("flash.bin");
-    std::fs::write(&path, common::flash_image(&blob)).unwrap();
+    std::fs::write(&path, common::flash_image(blob)).unwrap();
     let elf = common::m7_elf();
     let t0 = std::time::Instant::now();
     let out = qemu_command(&elf, &path, &["--bench".into(), "2".into()])
@@ -247,8 +243,8 @@ fn m7_budget() {
     let file = common::repo().join("budget").join("m7.toml");
     if std::env::var_os("A3_BUDGET_UPDATE").is_some() {
         let mut t = String::from(
-            "# Cortex-M7 budget of the default model (ModelConfig::default(), quantized from an initialised model on\n\
-             # synthetic data), measured under QEMU mps2-an500 with -icount shift=0 by `scripts/budget.sh`\n\
+            "# Cortex-M7 budget of the committed default model (models/default/model.a3b), measured under QEMU\n\
+             # mps2-an500 with -icount shift=0 by `scripts/budget.sh`\n\
              # (tests/tests/m7_budget.rs). The check fails when any figure grows by more than 2 %. Update on purpose\n\
              # with `scripts/budget.sh --update` and give the reason in the commit.\n",
         );
