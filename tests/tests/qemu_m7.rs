@@ -6,9 +6,7 @@
 //! comparison can fail.
 use a3rnn_tests as common;
 
-use a3rnn_firmware_sim::firmware::{Firmware, NoMeter};
-use a3rnn_firmware_sim::link::{self, decode_fw, Command, Dir, Event, FrameReader, FwMsg, HostMsg};
-use a3rnn_firmware_sim::model::{boot_model, StepPolicy};
+use a3rnn_firmware_sim::link::Command;
 use a3rnn_host_tools::link::{boot_line, FirmwareLink, LinkOptions, Target};
 use a3rnn_host_tools::quantize::quantize_initialised;
 use a3rnn_host_tools::quantize::report::raw_joints;
@@ -23,39 +21,12 @@ type Frames = Vec<(Vec<u8>, [i32; 8])>;
 /// The host firmware logic in this process: the commands for `frames`.
 fn host(image: &[u8], frames: &Frames) -> Vec<Command> {
     let (mut st, mut sc) = (Box::<State>::default(), Box::<Scratch>::default());
-    let mut fw: Firmware<StepPolicy> = boot_model(image, &mut st, &mut sc);
-    let mut scratch = vec![0u8; link::HOST_FRAME_MAX];
-    let mut frame = vec![0u8; link::HOST_FRAME_MAX];
-    let mut out = Vec::new();
-    // The hello the link sends first counts as an accepted frame.
-    let hello = link::encode(Dir::HostToFw, 0, &HostMsg::Hello, &mut scratch, &mut frame)
-        .unwrap()
-        .to_vec();
-    fw.feed(&hello, &mut NoMeter, &mut |_: &[u8]| {});
-    for (k, (img, joints)) in frames.iter().enumerate() {
-        let msg = HostMsg::Observation {
-            image: img,
-            joints: *joints,
-        };
-        let bytes = link::encode(Dir::HostToFw, k as u32 + 1, &msg, &mut scratch, &mut frame)
-            .unwrap()
-            .to_vec();
-        fw.feed(&bytes, &mut NoMeter, &mut |f: &[u8]| {
-            let mut r = FrameReader::<{ link::FW_FRAME_MAX }>::new(Dir::FwToHost);
-            let mut rest = f;
-            while !rest.is_empty() {
-                let (ev, r2) = r.next(rest);
-                rest = r2;
-                if let Some(Event::Frame(fr)) = ev {
-                    if let Ok(FwMsg::Command(c)) = decode_fw(fr.payload) {
-                        out.push(c);
-                    }
-                }
-            }
-        });
-        assert_eq!(out.len(), k + 1, "one command per observation");
-    }
-    out
+    let mut fw = common::InProcess::boot(image, &mut st, &mut sc);
+    frames
+        .iter()
+        .enumerate()
+        .map(|(k, (img, joints))| fw.observe(k as u32 + 1, img, *joints))
+        .collect()
 }
 
 /// The M7 firmware under QEMU over the link: the commands for `frames`.
