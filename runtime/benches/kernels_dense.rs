@@ -8,7 +8,7 @@
 use std::hint::black_box;
 
 use a3rnn_runtime::fixed::Requant;
-use a3rnn_runtime::kernels::conv2d_s8::{conv2d_3x3_s8, Conv2dS8Params};
+use a3rnn_runtime::kernels::conv2d_s8::{conv2d_3x3_s8, conv2d_3x3_s8_portable, Conv2dS8Params};
 use a3rnn_runtime::kernels::dense_s16::{dense_s16, DenseS16Params};
 use a3rnn_runtime::kernels::dense_s8::{dense_s8, DenseS8Params};
 use a3rnn_runtime::kernels::layernorm_s16::{layernorm_s16, LayerNormS16Params};
@@ -49,8 +49,15 @@ fn bench_conv(c: &mut Criterion) {
         let r: Vec<Requant> = (0..co).map(|_| rq(&mut rng)).collect();
         let mut out = vec![0i8; p.output_len()];
         g.throughput(Throughput::Elements(p.macs() as u64));
+        // The dispatched kernel (on this host the int16 path LLVM vectorizes)
+        // beside the portable reference it is bit-identical to.
         g.bench_function(name, |bch| {
             bch.iter(|| conv2d_3x3_s8(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out)))
+        });
+        g.bench_function(format!("{name}_portable"), |bch| {
+            bch.iter(|| {
+                conv2d_3x3_s8_portable(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out))
+            })
         });
     }
     g.finish();

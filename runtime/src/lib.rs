@@ -14,9 +14,10 @@
 //! - [`blob`]: model blob format v2: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]
-// `deny`, not `forbid`: `kernels::dsp` alone is allowed unsafe code, for the
-// Cortex-M DSP instructions (`asm!`; the `core::arch::arm` intrinsics are
-// unstable), each block with its safety argument. Nothing else may use it.
+// `deny`, not `forbid`: two modules are allowed unsafe code, each block with
+// its safety argument: `kernels::dsp`, the Cortex-M DSP instructions (`asm!`;
+// the `core::arch::arm` intrinsics are unstable), and `kernels::x86`, the SSE2
+// multiply-add of the host's conv path. Nothing else may use it.
 #![deny(unsafe_code)]
 
 pub mod blob;

@@ -111,7 +111,13 @@ fn dot_zp(x: &[i8], w: &[i8], zp: i32) -> i32 {
 
 /// The epilogue both paths share: saturating bias, fused LeakyReLU, requant.
 #[inline(always)]
-fn finish(sum: i32, bias: i32, leaky: Option<PreparedRequant>, rq: PreparedRequant, zp: i32) -> i8 {
+pub(crate) fn finish(
+    sum: i32,
+    bias: i32,
+    leaky: Option<PreparedRequant>,
+    rq: PreparedRequant,
+    zp: i32,
+) -> i8 {
     let mut acc = sum.saturating_add(bias);
     if let Some(slope) = leaky {
         acc = leaky_relu_acc(acc, slope);
@@ -125,9 +131,11 @@ fn finish(sum: i32, bias: i32, leaky: Option<PreparedRequant>, rq: PreparedRequa
 ///
 /// On Armv7E-M (Cortex-M4/M7) this runs the DSP path (SMLAD, register-blocked
 /// two output channels × two pixels), bit-identical to
-/// [`conv2d_3x3_s8_portable`]; elsewhere, and for shapes beyond the DSP path's
-/// stack buffers (more than 32 input channels, rows wider than 64 pixels at
-/// 16 channels), it runs the portable kernel.
+/// [`conv2d_3x3_s8_portable`]; on x86-64 hosts an SSE2 path (int16
+/// `PMADDWD`, two pixels × four channels; `conv2d_s8_wide`), bit-identical too;
+/// elsewhere, and for shapes beyond either path's buffers (more than 32
+/// input or output channels, maps larger than the model's), the portable
+/// kernel.
 ///
 /// Shapes must satisfy [`Conv2dS8Params::shapes_ok`] (debug-asserted).
 pub fn conv2d_3x3_s8(
@@ -140,6 +148,10 @@ pub fn conv2d_3x3_s8(
 ) {
     #[cfg(a3_dsp)]
     if blocked::conv(p, input, weights, bias, requant, output) {
+        return;
+    }
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    if super::conv2d_s8_wide::conv(p, input, weights, bias, requant, output) {
         return;
     }
     conv2d_3x3_s8_portable(p, input, weights, bias, requant, output)

@@ -3,6 +3,9 @@
 //! reference; error bounds are stated in each file's docs and test names.
 pub mod attention_pool_s16;
 pub mod conv2d_s8;
+// The x86-64 host's conv path (its buffers live on the stack).
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+mod conv2d_s8_wide;
 pub mod dense_s16;
 pub mod dense_s8;
 // The one module with unsafe code: the DSP instructions (see lib.rs).
@@ -13,5 +16,9 @@ pub mod layernorm_s16;
 pub mod lstm_s16;
 pub mod mha_s16;
 pub mod sigmoid_tanh_s16;
+// The second module with unsafe code: SSE2 intrinsics for the host (see lib.rs).
 pub mod softmax_s16;
 pub mod spatial_softmax_s16;
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[allow(unsafe_code)]
+mod x86;

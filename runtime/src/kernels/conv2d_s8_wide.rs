@@ -1,0 +1,206 @@
+//! The x86-64 host path of [`conv2d_3x3_s8`](super::conv2d_s8::conv2d_3x3_s8):
+//! activations and weights widened once to int16, then two pixels × four
+//! output channels at a time through SSE2 `PMADDWD` ([`super::x86`]).
+//!
+//! Compiled for x86-64 only: its buffers (~100 KB) live on the stack, which a
+//! microcontroller does not have to spare (Armv7E-M takes the DSP path; other
+//! targets the portable kernel).
+//!
+//! # Bit-exactness
+//! The input is widened to `q_x − z_x` with real zeros around it (padding 1)
+//! and channels padded to a multiple of 4 with zeros; each weight row `(o,
+//! ky)` to `3·cp` values padded with zeros to a multiple of 8. Every extra
+//! term is an exact `0·x`, the integer sums are those of the portable kernel
+//! (no overflow either way: module docs of `conv2d_s8`), and the epilogue is
+//! the same `finish`, so the outputs are bit-identical (tested below, and in
+//! every step test, which runs this path on the host).
+
+use super::conv2d_s8::{finish, Conv2dS8Params};
+use super::x86::window_2x4;
+use crate::config::cap;
+use crate::fixed::{PreparedRequant, Requant, RequantRows};
+
+/// Widest padded channel count the buffers hold.
+const MAX_CP: usize = cap::MAX_CH;
+/// Values of the padded input at most: `(h + 2)·(w + 2)·cp`, for the model's
+/// 32×32×32 layers and trunk 1's 64×64×4 alike.
+const MAX_IN: usize = (cap::FEAT + 2) * (cap::FEAT + 2) * MAX_CP;
+/// Values of one padded weight row `(o, ky)` at most.
+const MAX_K: usize = round8(3 * MAX_CP);
+/// Output channels at most.
+const MAX_OC: usize = cap::MAX_CH;
+/// Output channels per block of [`window_2x4`].
+const OB: usize = 4;
+
+const fn round8(n: usize) -> usize {
+    (n + 7) & !7
+}
+
+/// Run the layer; `false` (nothing written) if the shape exceeds the buffers
+/// or the slices do not fit it, so the caller runs the portable kernel.
+pub(crate) fn conv(
+    p: &Conv2dS8Params,
+    input: &[i8],
+    weights: &[i8],
+    bias: &[i32],
+    requant: RequantRows,
+    output: &mut [i8],
+) -> bool {
+    let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
+    let cp = (c + 3) & !3;
+    // Window rows are read `k` values from their start: slack after the last
+    // pixel so the padded run never leaves the buffer.
+    let k = round8(3 * cp);
+    let (pw, ph) = (w + 2, h + 2);
+    let padded_len = ph * pw * cp + (k - 3 * cp);
+    let (ow, oc) = (p.out_w(), p.out_c);
+    if cp > MAX_CP
+        || padded_len > MAX_IN + MAX_K
+        || oc > MAX_OC
+        || !(-128..=127).contains(&p.input_zp)
+        || !p.shapes_ok(
+            input.len(),
+            weights.len(),
+            bias.len(),
+            requant.len(),
+            output.len(),
+        )
+    {
+        return false;
+    }
+    let mut xs = [0i16; MAX_IN + MAX_K];
+    let xs = &mut xs[..padded_len];
+    for (y, row) in input.chunks_exact(w * c).enumerate() {
+        let dst = &mut xs[((y + 1) * pw + 1) * cp..][..w * cp];
+        for (d, px) in dst.chunks_exact_mut(cp).zip(row.chunks_exact(c)) {
+            for (d, &v) in d.iter_mut().zip(px) {
+                *d = (v as i32 - p.input_zp) as i16;
+            }
+        }
+    }
+    // Weights of the output channels rounded up to whole blocks (the extra
+    // channels are zeros whose sums are dropped).
+    let ocb = oc.div_ceil(OB) * OB;
+    let mut ws = [0i16; MAX_OC * 3 * MAX_K];
+    let ws = &mut ws[..ocb * 3 * k];
+    for (dst, src) in ws.chunks_exact_mut(k).zip(weights.chunks_exact(3 * c)) {
+        // Row (o, ky): three taps of c values, each at a cp stride.
+        for (d, tap) in dst.chunks_exact_mut(cp).zip(src.chunks_exact(c)) {
+            for (d, &v) in d.iter_mut().zip(tap) {
+                *d = v as i16;
+            }
+        }
+    }
+    let leaky = p.leaky.map(Requant::prepare);
+    let mut rq = [PreparedRequant::default(); MAX_OC];
+    for (o, r) in rq.iter_mut().take(oc).enumerate() {
+        *r = requant.at(o).prepare();
+    }
+    let (xs, ws) = (&*xs, &*ws);
+    for (oy, out_row) in output.chunks_exact_mut(ow * oc).enumerate() {
+        // Window row ky of output row oy is padded row oy·s + ky.
+        let rows = [0, 1, 2].map(|ky| &xs[(oy * s + ky) * pw * cp..]);
+        for (pair, out_px) in out_row.chunks_mut(2 * oc).enumerate() {
+            // An odd last pixel is computed twice and written once.
+            let ox = [2 * pair, (2 * pair + 1).min(ow - 1)];
+            let win = ox.map(|x| rows.map(|r| &r[x * s * cp..][..k]));
+            for (b, wb) in ws.chunks_exact(OB * 3 * k).enumerate() {
+                let mut wj = wb.chunks_exact(3 * k);
+                let w4 = [0; OB].map(|_| wj.next().unwrap_or(&[]));
+                let sums = window_2x4(win, w4);
+                for (px, sums) in out_px.chunks_exact_mut(oc).zip(sums) {
+                    for (j, &sum) in sums.iter().enumerate() {
+                        let o = b * OB + j;
+                        if let Some(out) = px.get_mut(o) {
+                            *out = finish(sum, bias[o], leaky, rq[o], p.output_zp);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::conv2d_s8::conv2d_3x3_s8_portable;
+    use super::*;
+    extern crate std;
+    use rand::{rngs::SmallRng, Rng, SeedableRng};
+    use std::vec::Vec;
+
+    /// Random shapes (odd channel counts and widths, both strides, the model's
+    /// four layers), extreme biases and multipliers, LeakyReLU on and off.
+    #[test]
+    fn wide_path_is_bit_identical_to_portable_kernel() {
+        let mut rng = SmallRng::seed_from_u64(21);
+        let model = [
+            (64, 3, 16, 2),
+            (32, 16, 32, 1),
+            (32, 32, 16, 1),
+            (32, 32, 32, 1),
+        ];
+        for case in 0..300 {
+            let (side, in_c, out_c, stride) = match model.get(case) {
+                Some(&m) => m,
+                None => (
+                    rng.gen_range(1..14),
+                    rng.gen_range(1..=32),
+                    rng.gen_range(1..=32),
+                    1 + case % 2,
+                ),
+            };
+            let p = Conv2dS8Params {
+                in_h: side,
+                in_w: if case < 4 { side } else { rng.gen_range(1..14) },
+                in_c,
+                out_c,
+                stride,
+                input_zp: rng.gen_range(-128..=127),
+                output_zp: rng.gen_range(-128..=127),
+                leaky: (case % 3 == 0).then(|| Requant::from_f64(0.3).unwrap()),
+            };
+            let x: Vec<i8> = (0..p.input_len()).map(|_| rng.gen()).collect();
+            let w: Vec<i8> = (0..p.weight_len()).map(|_| rng.gen()).collect();
+            let b: Vec<i32> = (0..p.out_c)
+                .map(|_| match rng.gen_range(0..4) {
+                    0 => i32::MAX - rng.gen_range(0..1000),
+                    1 => i32::MIN + rng.gen_range(0..1000),
+                    _ => rng.gen_range(-2_000_000..2_000_000),
+                })
+                .collect();
+            let rq: Vec<Requant> = (0..p.out_c)
+                .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..1.0))).unwrap())
+                .collect();
+            let mut want = std::vec![0i8; p.output_len()];
+            let mut got = std::vec![0x55i8; p.output_len()];
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            assert!(
+                conv(&p, &x, &w, &b, rq[..].into(), &mut got),
+                "case {case} {p:?}"
+            );
+            assert_eq!(got, want, "case {case} {p:?}");
+        }
+    }
+
+    #[test]
+    fn shapes_beyond_the_buffers_are_left_to_the_portable_kernel() {
+        let p = Conv2dS8Params {
+            in_h: 8,
+            in_w: 8,
+            in_c: cap::MAX_CH + 1,
+            out_c: 2,
+            stride: 1,
+            input_zp: 0,
+            output_zp: 0,
+            leaky: None,
+        };
+        let x = std::vec![1i8; p.input_len()];
+        let w = std::vec![1i8; p.weight_len()];
+        let rq = [Requant::from_f64(0.01).unwrap(); 2];
+        let mut out = std::vec![7i8; p.output_len()];
+        assert!(!conv(&p, &x, &w, &[0, 0], rq[..].into(), &mut out));
+        assert!(out.iter().all(|&v| v == 7), "nothing written");
+    }
+}
