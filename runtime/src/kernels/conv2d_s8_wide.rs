@@ -1,6 +1,7 @@
 //! The x86-64 host path of [`conv2d_3x3_s8`](super::conv2d_s8::conv2d_3x3_s8):
 //! activations and weights widened once to int16, then two pixels × four
-//! output channels at a time through SSE2 `PMADDWD` ([`super::x86`]).
+//! output channels at a time through `PMADDWD` (AVX2 where the CPU has it, else
+//! SSE2; [`super::x86`]).
 //!
 //! Compiled for x86-64 only: its buffers (~100 KB) live on the stack, which a
 //! microcontroller does not have to spare (Armv7E-M takes the DSP path; other
@@ -9,7 +10,7 @@
 //! # Bit-exactness
 //! The input is widened to `q_x − z_x` with real zeros around it (padding 1)
 //! and channels padded to a multiple of 4 with zeros; each weight row `(o,
-//! ky)` to `3·cp` values padded with zeros to a multiple of 8. Every extra
+//! ky)` to `3·cp` values padded with zeros to a multiple of 16. Every extra
 //! term is an exact `0·x`, the integer sums are those of the portable kernel
 //! (no overflow either way: module docs of `conv2d_s8`), and the epilogue is
 //! the same `finish`, so the outputs are bit-identical (tested below, and in
@@ -26,14 +27,15 @@ const MAX_CP: usize = cap::MAX_CH;
 /// 32×32×32 layers and trunk 1's 64×64×4 alike.
 const MAX_IN: usize = (cap::FEAT + 2) * (cap::FEAT + 2) * MAX_CP;
 /// Values of one padded weight row `(o, ky)` at most.
-const MAX_K: usize = round8(3 * MAX_CP);
+const MAX_K: usize = round16(3 * MAX_CP);
 /// Output channels at most.
 const MAX_OC: usize = cap::MAX_CH;
 /// Output channels per block of [`window_2x4`].
 const OB: usize = 4;
 
-const fn round8(n: usize) -> usize {
-    (n + 7) & !7
+/// Window rows are padded to whole 16-lane (AVX2) vectors.
+const fn round16(n: usize) -> usize {
+    (n + 15) & !15
 }
 
 /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
@@ -50,7 +52,7 @@ pub(crate) fn conv(
     let cp = (c + 3) & !3;
     // Window rows are read `k` values from their start: slack after the last
     // pixel so the padded run never leaves the buffer.
-    let k = round8(3 * cp);
+    let k = round16(3 * cp);
     let (pw, ph) = (w + 2, h + 2);
     let padded_len = ph * pw * cp + (k - 3 * cp);
     let (ow, oc) = (p.out_w(), p.out_c);

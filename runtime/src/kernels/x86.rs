@@ -1,26 +1,68 @@
-//! x86-64 SSE2 primitive of the host's conv path (`PMADDWD`): with
+//! x86-64 primitive of the host's conv path (`PMADDWD`, SSE2 or AVX2): with
 //! [`dsp`](super::dsp), the only unsafe code of the runtime.
 //!
 //! LLVM vectorizes a single int16 dot product into `PMADDWD` by itself, but
 //! not a register-blocked one (several pixels × channels sharing loads), which
 //! is where the speed is; hence the intrinsics. SSE2 is part of the x86-64
-//! baseline, so there is no run-time detection and no other path to keep.
+//! baseline; AVX2 (twice the lanes) is detected once at run time with
+//! `CPUID`/`XGETBV`, as `std`'s `is_x86_feature_detected!` would (this crate
+//! is `no_std`). Both give the same exact integer sums.
 
 use core::arch::x86_64::{
-    __m128i, _mm_add_epi32, _mm_cvtsi128_si32, _mm_loadu_si128, _mm_madd_epi16, _mm_setzero_si128,
-    _mm_shuffle_epi32,
+    __cpuid, __cpuid_count, __m128i, __m256i, _mm256_add_epi32, _mm256_castsi256_si128,
+    _mm256_extracti128_si256, _mm256_loadu_si256, _mm256_madd_epi16, _mm256_setzero_si256,
+    _mm_add_epi32, _mm_cvtsi128_si32, _mm_loadu_si128, _mm_madd_epi16, _mm_setzero_si128,
+    _mm_shuffle_epi32, _xgetbv,
 };
+use core::sync::atomic::{AtomicU8, Ordering};
+
+/// Run-time AVX2 support: 0 not yet probed, 1 no, 2 yes.
+static AVX2: AtomicU8 = AtomicU8::new(0);
+
+/// Does this CPU, and the OS, run AVX2? (CPUID.7.EBX[5] for the instructions;
+/// CPUID.1.ECX[27] OSXSAVE and [28] AVX, then XCR0 bits 1–2 for the OS saving
+/// the YMM registers.)
+fn avx2() -> bool {
+    match AVX2.load(Ordering::Relaxed) {
+        1 => false,
+        2 => true,
+        _ => {
+            let l1 = __cpuid(1);
+            let (osxsave, avx) = (l1.ecx & (1 << 27) != 0, l1.ecx & (1 << 28) != 0);
+            // SAFETY: OSXSAVE set means the OS enabled XGETBV (CPUID.1.ECX[27]).
+            let ymm_saved = osxsave && unsafe { xcr0() } & 0b110 == 0b110;
+            let yes = avx && ymm_saved && __cpuid_count(7, 0).ebx & (1 << 5) != 0;
+            AVX2.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
+            yes
+        }
+    }
+}
+
+/// XCR0, the OS's mask of saved register states.
+///
+/// # Safety
+/// Only where CPUID.1.ECX[27] (OSXSAVE) is set.
+#[target_feature(enable = "xsave")]
+unsafe fn xcr0() -> u64 {
+    // SAFETY: XGETBV of register 0 is enabled (the caller's contract).
+    unsafe { _xgetbv(0) }
+}
 
 /// Exact `Σ x·w` of two pixels × four output channels over one 3×3 window:
 /// `x[p][ky]` is pixel `p`'s window row `ky` (all three the same length `k`,
-/// a multiple of 8), `w[j]` output channel `j`'s three rows back to back
+/// a multiple of 8; of 16 for the AVX2 loop), `w[j]` output channel `j`'s three rows back to back
 /// (`3·k` values). Returns `[pixel][channel]`. The sums are exact as long as
 /// they fit i32 (the conv's bound: module docs of `conv2d_s8`); lengths that
 /// do not match give the sum over the common prefix.
 pub(crate) fn window_2x4(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
-    // SAFETY: `sse2` is enabled on every x86-64 target (the cfg of this
-    // module's declaration), which is all `window_2x4_sse2` requires.
-    unsafe { window_2x4_sse2(x, w) }
+    if x[0][0].len() % 16 == 0 && avx2() {
+        // SAFETY: the CPU and the OS run AVX2 (probed just above).
+        unsafe { window_2x4_avx2(x, w) }
+    } else {
+        // SAFETY: `sse2` is enabled on every x86-64 target (the cfg of this
+        // module's declaration), which is all `window_2x4_sse2` requires.
+        unsafe { window_2x4_sse2(x, w) }
+    }
 }
 
 /// Unaligned load of eight int16 (zeros if `v` is shorter).
@@ -49,7 +91,15 @@ fn window_2x4_sse2(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
     let mut a = [[z; 4]; 2];
     let k = x[0][0].len();
     for (ky, (x0, x1)) in x[0].iter().zip(&x[1]).enumerate() {
-        let wr = w.map(|c| c.get(ky * k..(ky + 1) * k).unwrap_or(&[]));
+        // Plain slicing, not `array::map`: a call out of a `target_feature`
+        // function is not inlined, and costs a VZEROUPPER and spills here.
+        let r = ky * k..(ky + 1) * k;
+        let wr = [
+            w[0].get(r.clone()).unwrap_or(&[]),
+            w[1].get(r.clone()).unwrap_or(&[]),
+            w[2].get(r.clone()).unwrap_or(&[]),
+            w[3].get(r).unwrap_or(&[]),
+        ];
         let rows = x0
             .chunks_exact(8)
             .zip(x1.chunks_exact(8))
@@ -71,4 +121,123 @@ fn window_2x4_sse2(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
         }
     }
     out
+}
+
+/// Unaligned load of sixteen int16 (zeros if `v` is shorter).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn load16(v: &[i16]) -> __m256i {
+    if v.len() < 16 {
+        return _mm256_setzero_si256();
+    }
+    // SAFETY: `v` holds at least 16 int16 = 32 readable bytes (checked just
+    // above); `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_si256(v.as_ptr().cast()) }
+}
+
+#[target_feature(enable = "avx2")]
+#[inline]
+fn hsum256(v: __m256i) -> i32 {
+    hsum(_mm_add_epi32(
+        _mm256_castsi256_si128(v),
+        _mm256_extracti128_si256::<1>(v),
+    ))
+}
+
+/// [`window_2x4_sse2`] on 16 lanes.
+#[target_feature(enable = "avx2")]
+fn window_2x4_avx2(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
+    let z = _mm256_setzero_si256();
+    let mut a = [[z; 4]; 2];
+    let k = x[0][0].len();
+    for (ky, (x0, x1)) in x[0].iter().zip(&x[1]).enumerate() {
+        // Plain slicing, not `array::map`: a call out of a `target_feature`
+        // function is not inlined, and costs a VZEROUPPER and spills here.
+        let r = ky * k..(ky + 1) * k;
+        let wr = [
+            w[0].get(r.clone()).unwrap_or(&[]),
+            w[1].get(r.clone()).unwrap_or(&[]),
+            w[2].get(r.clone()).unwrap_or(&[]),
+            w[3].get(r).unwrap_or(&[]),
+        ];
+        let rows = x0
+            .chunks_exact(16)
+            .zip(x1.chunks_exact(16))
+            .zip(wr[0].chunks_exact(16).zip(wr[1].chunks_exact(16)))
+            .zip(wr[2].chunks_exact(16).zip(wr[3].chunks_exact(16)));
+        for (((p0, p1), (c0, c1)), (c2, c3)) in rows {
+            let (p0, p1) = (load16(p0), load16(p1));
+            for (j, c) in [c0, c1, c2, c3].into_iter().enumerate() {
+                let c = load16(c);
+                a[0][j] = _mm256_add_epi32(a[0][j], _mm256_madd_epi16(p0, c));
+                a[1][j] = _mm256_add_epi32(a[1][j], _mm256_madd_epi16(p1, c));
+            }
+        }
+    }
+    let mut out = [[0i32; 4]; 2];
+    for (o, a) in out.iter_mut().zip(&a) {
+        for (o, &v) in o.iter_mut().zip(a) {
+            *o = hsum256(v);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    extern crate std;
+    use rand::{rngs::SmallRng, Rng, SeedableRng};
+    use std::vec::Vec;
+
+    /// Both widths against the plain sum, on window rows of every length the
+    /// conv uses and extreme values (|x| ≤ 255, |w| ≤ 128, as widened).
+    #[test]
+    fn sse2_and_avx2_windows_equal_the_plain_sums() {
+        let mut rng = SmallRng::seed_from_u64(5);
+        let mut avx2_checked = 0;
+        for case in 0..200 {
+            let k = 16 * rng.gen_range(1..=6);
+            let val = |rng: &mut SmallRng, m: i16| match case % 3 {
+                0 => {
+                    if rng.gen() {
+                        m
+                    } else {
+                        -m
+                    }
+                }
+                _ => rng.gen_range(-m..=m),
+            };
+            let xs: Vec<Vec<i16>> = (0..6)
+                .map(|_| (0..k).map(|_| val(&mut rng, 255)).collect())
+                .collect();
+            let ws: Vec<Vec<i16>> = (0..4)
+                .map(|_| (0..3 * k).map(|_| val(&mut rng, 128)).collect())
+                .collect();
+            let x = [0, 1].map(|p| [0, 1, 2].map(|ky| &xs[3 * p + ky][..]));
+            let w = [0, 1, 2, 3].map(|j| &ws[j][..]);
+            let want = [0, 1].map(|p| {
+                [0, 1, 2, 3].map(|j| {
+                    (0..3)
+                        .map(|ky| {
+                            x[p][ky]
+                                .iter()
+                                .zip(&w[j][ky * k..])
+                                .map(|(&a, &b)| a as i32 * b as i32)
+                                .sum::<i32>()
+                        })
+                        .sum::<i32>()
+                })
+            });
+            // SAFETY (test): SSE2 is baseline on x86-64.
+            assert_eq!(unsafe { window_2x4_sse2(x, w) }, want, "sse2, case {case}");
+            if avx2() {
+                // SAFETY (test): probed just above.
+                assert_eq!(unsafe { window_2x4_avx2(x, w) }, want, "avx2, case {case}");
+                avx2_checked += 1;
+            }
+            assert_eq!(window_2x4(x, w), want, "dispatch, case {case}");
+        }
+        std::println!("AVX2 path checked on {avx2_checked} of 200 cases (0: this CPU has no AVX2)");
+    }
 }
