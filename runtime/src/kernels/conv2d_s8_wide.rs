@@ -17,7 +17,7 @@
 //! every step test, which runs this path on the host).
 
 use super::conv2d_s8::{finish, Conv2dS8Params};
-use super::x86::window_2x4;
+use super::x86::{window_2x4, Finish8};
 use crate::config::cap;
 use crate::fixed::{PreparedRequant, Requant, RequantRows};
 
@@ -98,7 +98,21 @@ pub(crate) fn conv(
     for (o, r) in rq.iter_mut().take(oc).enumerate() {
         *r = requant.at(o).prepare();
     }
+    // The epilogue eight channels at a time where AVX2 runs and the channels'
+    // multipliers allow it (`x86::Finish8`), else `finish` per output.
+    let mut fin8: [Option<Finish8>; MAX_OC / 8] = [None; MAX_OC / 8];
+    for (g, f) in fin8.iter_mut().enumerate().take(oc.div_ceil(8)) {
+        // Lanes past the last channel repeat it; their results are dropped.
+        let ch = |j: usize| (8 * g + j).min(oc - 1);
+        *f = Finish8::new(
+            core::array::from_fn(|j| bias[ch(j)]),
+            core::array::from_fn(|j| requant.at(ch(j))),
+            p.leaky,
+            p.output_zp,
+        );
+    }
     let (xs, ws) = (&*xs, &*ws);
+    let mut sums = [[0i32; MAX_OC]; 2];
     for (oy, out_row) in output.chunks_exact_mut(ow * oc).enumerate() {
         // Window row ky of output row oy is padded row oy·s + ky.
         let rows = [0, 1, 2].map(|ky| &xs[(oy * s + ky) * pw * cp..]);
@@ -109,12 +123,23 @@ pub(crate) fn conv(
             for (b, wb) in ws.chunks_exact(OB * 3 * k).enumerate() {
                 let mut wj = wb.chunks_exact(3 * k);
                 let w4 = [0; OB].map(|_| wj.next().unwrap_or(&[]));
-                let sums = window_2x4(win, w4);
-                for (px, sums) in out_px.chunks_exact_mut(oc).zip(sums) {
-                    for (j, &sum) in sums.iter().enumerate() {
-                        let o = b * OB + j;
-                        if let Some(out) = px.get_mut(o) {
-                            *out = finish(sum, bias[o], leaky, rq[o], p.output_zp);
+                let s4 = window_2x4(win, w4);
+                for (sums, s4) in sums.iter_mut().zip(s4) {
+                    sums[b * OB..][..OB].copy_from_slice(&s4);
+                }
+            }
+            for (px, sums) in out_px.chunks_exact_mut(oc).zip(&sums) {
+                for (g, (out, sum8)) in px.chunks_mut(8).zip(sums.chunks_exact(8)).enumerate() {
+                    match &fin8[g] {
+                        Some(f) => {
+                            let y = f.run(sum8.try_into().unwrap_or(&[0; 8]));
+                            out.copy_from_slice(&y[..out.len()]);
+                        }
+                        None => {
+                            for (j, (out, &sum)) in out.iter_mut().zip(sum8).enumerate() {
+                                let o = 8 * g + j;
+                                *out = finish(sum, bias[o], leaky, rq[o], p.output_zp);
+                            }
                         }
                     }
                 }

@@ -8,11 +8,14 @@
 //! `CPUID`/`XGETBV`, as `std`'s `is_x86_feature_detected!` would (this crate
 //! is `no_std`). Both give the same exact integer sums.
 
+use crate::fixed::Requant;
 use core::arch::x86_64::{
-    __cpuid, __cpuid_count, __m128i, __m256i, _mm256_add_epi32, _mm256_castsi256_si128,
-    _mm256_extracti128_si256, _mm256_loadu_si256, _mm256_madd_epi16, _mm256_setzero_si256,
-    _mm_add_epi32, _mm_cvtsi128_si32, _mm_loadu_si128, _mm_madd_epi16, _mm_setzero_si128,
-    _mm_shuffle_epi32, _xgetbv,
+    __cpuid, __cpuid_count, __m128i, __m256i, _mm256_add_epi32, _mm256_add_epi64, _mm256_and_si256,
+    _mm256_blend_epi32, _mm256_blendv_epi8, _mm256_castsi256_si128, _mm256_extracti128_si256,
+    _mm256_loadu_si256, _mm256_madd_epi16, _mm256_max_epi32, _mm256_min_epi32, _mm256_mul_epi32,
+    _mm256_set1_epi32, _mm256_setzero_si256, _mm256_srai_epi32, _mm256_srav_epi32,
+    _mm256_srli_epi64, _mm256_storeu_si256, _mm256_xor_si256, _mm_add_epi32, _mm_cvtsi128_si32,
+    _mm_loadu_si128, _mm_madd_epi16, _mm_setzero_si128, _mm_shuffle_epi32, _xgetbv,
 };
 use core::sync::atomic::{AtomicU8, Ordering};
 
@@ -183,6 +186,150 @@ fn window_2x4_avx2(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
     out
 }
 
+/// The conv epilogue (`conv2d_s8::finish`: saturating bias add, LeakyReLU,
+/// requantization, zero point, int8 saturation) of eight output channels at
+/// once, in AVX2. Made only where AVX2 runs and every multiplier has
+/// `k = 31 − shift ≥ 32` (scales below 1/2: every conv of a quantized model),
+/// where the rule `((x·m + 2^(k−1)) >> 32) >> (k − 32)` is exactly
+/// `(hi32(x·m + lo) + r) >> (k − 32)` with `lo = 2^31` for `k = 32` (else 0)
+/// and `r = 2^(k−33)` for `k ≥ 33` (else 0): the rounding term's part above
+/// bit 32 passes the floor unchanged. So the bits are `finish`'s (tested).
+#[derive(Clone, Copy)]
+pub(crate) struct Finish8 {
+    bias: [i32; 8],
+    rq: Rq8,
+    slope: Option<Rq8>,
+    zp: i32,
+}
+
+/// One requantization rule per lane, in the form above.
+#[derive(Clone, Copy)]
+struct Rq8 {
+    mult: [i32; 8],
+    lo: [i64; 8],
+    r: [i32; 8],
+    sh: [i32; 8],
+}
+
+impl Rq8 {
+    fn new(rq: [Requant; 8]) -> Option<Rq8> {
+        let mut q = Rq8 {
+            mult: [0; 8],
+            lo: [0; 8],
+            r: [0; 8],
+            sh: [0; 8],
+        };
+        for (i, rq) in rq.iter().enumerate() {
+            let k = 31 - rq.shift as i32;
+            if !(32..=62).contains(&k) {
+                return None;
+            }
+            q.mult[i] = rq.mult;
+            q.lo[i] = if k == 32 { 1 << 31 } else { 0 };
+            q.r[i] = if k >= 33 { 1 << (k - 33) } else { 0 };
+            q.sh[i] = k - 32;
+        }
+        Some(q)
+    }
+}
+
+impl Finish8 {
+    /// `None` where this CPU has no AVX2, or a multiplier or the zero point
+    /// is outside the form above (the caller then runs `finish`).
+    pub(crate) fn new(
+        bias: [i32; 8],
+        rq: [Requant; 8],
+        slope: Option<Requant>,
+        zp: i32,
+    ) -> Option<Finish8> {
+        if !avx2() || !(-128..=127).contains(&zp) {
+            return None;
+        }
+        let slope = match slope {
+            Some(s) => Some(Rq8::new([s; 8])?),
+            None => None,
+        };
+        Some(Finish8 {
+            bias,
+            rq: Rq8::new(rq)?,
+            slope,
+            zp,
+        })
+    }
+
+    /// The eight int8 outputs of eight accumulators.
+    pub(crate) fn run(&self, sums: &[i32; 8]) -> [i8; 8] {
+        // SAFETY: a `Finish8` exists only where AVX2 runs (`new` probes it).
+        let y = unsafe { finish8_avx2(self, sums) };
+        y.map(|v| v as i8)
+    }
+}
+
+#[target_feature(enable = "avx2")]
+#[inline]
+fn load8_i32(v: &[i32; 8]) -> __m256i {
+    // SAFETY: 8 i32 = 32 readable bytes; `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_si256(v.as_ptr().cast()) }
+}
+
+#[target_feature(enable = "avx2")]
+#[inline]
+fn load4_i64(v: [i64; 4]) -> __m256i {
+    // SAFETY: 4 i64 = 32 readable bytes; `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_si256(v.as_ptr().cast()) }
+}
+
+/// The rule of [`Rq8`] on eight lanes.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn requant8(x: __m256i, q: &Rq8) -> __m256i {
+    let m = load8_i32(&q.mult);
+    let l = q.lo;
+    // Products of the even lanes, then of the odd lanes (moved down), as i64.
+    let pe = _mm256_add_epi64(_mm256_mul_epi32(x, m), load4_i64([l[0], l[2], l[4], l[6]]));
+    let po = _mm256_add_epi64(
+        _mm256_mul_epi32(_mm256_srli_epi64::<32>(x), _mm256_srli_epi64::<32>(m)),
+        load4_i64([l[1], l[3], l[5], l[7]]),
+    );
+    // High halves back in lane order: even ones moved down, odd ones in place.
+    let hi = _mm256_blend_epi32::<0b1010_1010>(_mm256_srli_epi64::<32>(pe), po);
+    _mm256_srav_epi32(_mm256_add_epi32(hi, load8_i32(&q.r)), load8_i32(&q.sh))
+}
+
+#[target_feature(enable = "avx2")]
+fn finish8_avx2(f: &Finish8, sums: &[i32; 8]) -> [i32; 8] {
+    let a = load8_i32(sums);
+    let b = load8_i32(&f.bias);
+    // Saturating add: overflow iff both operands differ in sign from the sum.
+    let s = _mm256_add_epi32(a, b);
+    let ovf = _mm256_srai_epi32::<31>(_mm256_and_si256(
+        _mm256_xor_si256(a, s),
+        _mm256_xor_si256(b, s),
+    ));
+    let sat = _mm256_xor_si256(_mm256_srai_epi32::<31>(a), _mm256_set1_epi32(i32::MAX));
+    let mut acc = _mm256_blendv_epi8(s, sat, ovf);
+    if let Some(slope) = &f.slope {
+        let neg = _mm256_srai_epi32::<31>(acc);
+        acc = _mm256_blendv_epi8(acc, requant8(acc, slope), neg);
+    }
+    let y = requant8(acc, &f.rq);
+    // Clamping to ±1024 first keeps `sat_i8(y.saturating_add(zp))` exact for
+    // |zp| ≤ 128 without a saturating add: both ends saturate either way.
+    let y = _mm256_min_epi32(
+        _mm256_max_epi32(y, _mm256_set1_epi32(-1024)),
+        _mm256_set1_epi32(1024),
+    );
+    let y = _mm256_add_epi32(y, _mm256_set1_epi32(f.zp));
+    let y = _mm256_min_epi32(
+        _mm256_max_epi32(y, _mm256_set1_epi32(-128)),
+        _mm256_set1_epi32(127),
+    );
+    let mut out = [0i32; 8];
+    // SAFETY: `out` is 32 writable bytes; `storeu` has no alignment requirement.
+    unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), y) };
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -239,5 +386,59 @@ mod tests {
             assert_eq!(window_2x4(x, w), want, "dispatch, case {case}");
         }
         std::println!("AVX2 path checked on {avx2_checked} of 200 cases (0: this CPU has no AVX2)");
+    }
+
+    /// The AVX2 epilogue against `finish`, on random and extreme sums,
+    /// biases (both saturation ends), multipliers with k = 32 and k ≥ 33,
+    /// zero points at both ends, LeakyReLU on and off.
+    #[test]
+    fn avx2_epilogue_equals_finish() {
+        use crate::kernels::conv2d_s8::finish;
+        if !avx2() {
+            std::println!("no AVX2 on this CPU: the epilogue is not used here");
+            return;
+        }
+        let mut rng = SmallRng::seed_from_u64(9);
+        let mut made = 0;
+        for case in 0..3000 {
+            let rq = [0; 8].map(|_| {
+                let e = match case % 4 {
+                    0 => -1.0..-0.3,
+                    _ => -9.0..-0.31,
+                };
+                Requant::from_f64(10f64.powf(rng.gen_range(e))).unwrap()
+            });
+            let bias = [0; 8].map(|_| match rng.gen_range(0..5) {
+                0 => i32::MAX - rng.gen_range(0..1 << 25),
+                1 => i32::MIN + rng.gen_range(0..1 << 25),
+                _ => rng.gen_range(-2_000_000..2_000_000),
+            });
+            let sums = [0; 8].map(|_| rng.gen_range(-(1 << 24)..1 << 24));
+            let slope = (case % 2 == 0).then(|| Requant::from_f64(0.3).unwrap());
+            let zp = match case % 5 {
+                0 => -128,
+                1 => 127,
+                _ => rng.gen_range(-128..=127),
+            };
+            let Some(f) = Finish8::new(bias, rq, slope, zp) else {
+                continue;
+            };
+            made += 1;
+            let want: [i8; 8] = core::array::from_fn(|i| {
+                finish(
+                    sums[i],
+                    bias[i],
+                    slope.map(Requant::prepare),
+                    rq[i].prepare(),
+                    zp,
+                )
+            });
+            assert_eq!(
+                f.run(&sums),
+                want,
+                "case {case}: {rq:?} {bias:?} {sums:?} {zp}"
+            );
+        }
+        assert!(made > 2000, "only {made} cases had the AVX2 form");
     }
 }
