@@ -263,13 +263,20 @@ impl<'a> RequantRows<'a> {
         }
     }
 
-    /// Rows `start..start + len` (for kernels run over a group of channels).
+    /// Rows `start..start + len` (for kernels run over a group of channels);
+    /// rows past the end are left out (no panic path: callers ask only for
+    /// rows the plan checked).
     pub fn sub(&self, start: usize, len: usize) -> RequantRows<'a> {
+        let range = start..start.saturating_add(len);
         match *self {
-            RequantRows::Pairs(p) => RequantRows::Pairs(&p[start..start + len]),
-            RequantRows::Split { mult, shift } => RequantRows::Split {
-                mult: &mult[start..start + len],
-                shift: &shift[start..start + len],
+            RequantRows::Pairs(p) => RequantRows::Pairs(p.get(range).unwrap_or(&[])),
+            RequantRows::Split { mult, shift } => match (mult.get(range.clone()), shift.get(range))
+            {
+                (Some(mult), Some(shift)) => RequantRows::Split { mult, shift },
+                _ => RequantRows::Split {
+                    mult: &[],
+                    shift: &[],
+                },
             },
         }
     }

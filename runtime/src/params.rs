@@ -200,7 +200,9 @@ impl Shape {
 
     /// The meaningful dims.
     pub fn dims(&self) -> &[u32] {
-        &self.dims[..self.rank as usize]
+        // The blob parser refuses a rank above MAX_RANK; `get` keeps this
+        // total anyway (no panic path), an impossible rank reading as none.
+        self.dims.get(..self.rank as usize).unwrap_or(&[])
     }
 
     /// Number of elements.

@@ -97,7 +97,8 @@ fn bu_pool(
 ) {
     let (hw, d) = (shape.hw(), shape.c);
     debug_assert!(maps.len() >= n_maps * hw && feat.len() >= hw * d && out.len() >= n_maps * d);
-    if maps.len() < n_maps * hw || feat.len() < hw * d || out.len() < n_maps * d {
+    let short = maps.len() < n_maps * hw || feat.len() < hw * d || out.len() < n_maps * d;
+    if short || hw == 0 || d == 0 {
         return;
     }
     for (map, tok) in maps
@@ -124,14 +125,15 @@ fn bu_pool(
                     a.copy_from_slice(&super::dsp::pool4_s16_s8::<32>(map, f));
                 }
             } else {
-                for (p, &m) in map.iter().enumerate() {
-                    let row = &feat[p * d + k0..p * d + k0 + kc];
-                    for (a, &f) in acc[..kc].iter_mut().zip(row) {
+                for (&m, px) in map.iter().zip(feat.chunks_exact(d)) {
+                    let row = px.get(k0..k0 + kc).unwrap_or(&[]);
+                    for (a, &f) in acc.iter_mut().zip(row) {
                         *a = a.wrapping_add(m as i32 * f as i32);
                     }
                 }
             }
-            for (o, &a) in tok[k0..k0 + kc].iter_mut().zip(&acc[..kc]) {
+            let tok = tok.get_mut(k0..k0 + kc).unwrap_or_default();
+            for (o, &a) in tok.iter_mut().zip(&acc) {
                 let v = a as i64 - feat_zp as i64 * msum as i64;
                 let norm = sat_i32(round_shift_i64(v * recip, 31));
                 *o = requant_to_i16(norm, rq);
@@ -185,13 +187,16 @@ pub fn td_attention_s16(
     debug_assert!(maps.len() >= n_q * hw && points.len() >= n_q);
     if queries.len() < n_q * d
         || feat.len() < hw * d
-        || scores.len() < hw
         || maps.len() < n_q * hw
         || points.len() < n_q
         || hw == 0
+        || d == 0
     {
         return;
     }
+    let Some(scores) = scores.get_mut(..hw) else {
+        return;
+    };
     for ((q, map), pt) in queries
         .chunks_exact(d)
         .zip(maps.chunks_exact_mut(hw))
@@ -201,13 +206,14 @@ pub fn td_attention_s16(
         // Σ q·(f − zp) = Σ q·f − zp·Σq.
         let qsum: i32 = q.iter().map(|&v| v as i32).sum();
         let offset = feat_zp * qsum;
-        for (s, row) in scores[..hw].iter_mut().zip(feat.chunks_exact(d)) {
+        for (s, row) in scores.iter_mut().zip(feat.chunks_exact(d)) {
             // The DSP dot on Armv7E-M (exact, so the same bits as the portable one).
             let dot = super::dense_s16::dot_s8_s16(row, q);
             *s = dot - offset;
         }
-        let sc = &scores[..hw];
-        *pt = softmax_map(h, w, |i| sc[i], PRE_SHIFT_I32, rq, exps, map);
+        let sc = &*scores;
+        let logit = |i: usize| sc.get(i).copied().unwrap_or(0);
+        *pt = softmax_map(h, w, logit, PRE_SHIFT_I32, rq, exps, map);
     }
 }
 

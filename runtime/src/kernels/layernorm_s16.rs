@@ -100,7 +100,11 @@ pub fn inv_sqrt_requant(v: u64, frac: u32) -> Option<Requant> {
 /// with `ε_q = 0` normalises to 0 (output = bias).
 pub fn layernorm_s16(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) {
     debug_assert!(p.shapes_ok(input.len(), output.len()));
-    let d = input.len() as i64;
+    // An empty token has nothing to normalise (and shapes_ok refuses it).
+    let Some(du) = core::num::NonZeroU64::new(input.len() as u64) else {
+        return;
+    };
+    let d = du.get() as i64;
     let sum: i64 = input.iter().map(|&q| q as i64).sum();
     let ss: u64 = input
         .iter()
@@ -111,16 +115,17 @@ pub fn layernorm_s16(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) 
         .sum();
     // V·2^8 (the 2^8 keeps the division by d exact to 2^−9; the 2^4 it adds to
     // √V is taken out of the exponent below).
-    let du = d as u64;
-    let v = (((ss + du * du * du * p.eps_q as u64) << 8) + du / 2) / du;
+    let dd = du.get();
+    let v = (((ss + dd * dd * dd * p.eps_q as u64) << 8) + dd / 2) / du;
     let rq = inv_sqrt_requant(v, NORM_FRAC + 4);
-    for (i, (o, &q)) in output.iter_mut().zip(input).enumerate() {
+    let gain_bias = p.gain.iter().zip(p.bias);
+    for ((o, &q), (&g, &b)) in output.iter_mut().zip(input).zip(gain_bias) {
         let di = (d * q as i64 - sum) as i32;
         let n = match rq {
             Some(rq) => sat_i16(rq.apply(di)) as i32,
             None => 0,
         };
-        let acc = (p.gain[i] as i32 * n).saturating_add(p.bias[i]);
+        let acc = (g as i32 * n).saturating_add(b);
         *o = requant_to_i16(acc, p.rq_out);
     }
 }

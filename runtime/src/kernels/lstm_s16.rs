@@ -117,13 +117,22 @@ fn cell_to_q3_12(c: i16, k: u32) -> i16 {
     }
 }
 
-/// Gate pre-activation of row `r` in Q3.12.
+/// Gate pre-activation of row `r` in Q3.12. The rows are taken with `get`
+/// (no panic path; [`LstmS16Weights::shapes_ok`], checked once, makes every
+/// row present).
 #[inline(always)]
 fn gate(w: &LstmS16Weights, r: usize, x: &[i16], h: &[i16]) -> i16 {
     let n = w.input_len;
     let hd = w.hidden;
-    let zi = dot_s8_s16(&w.w_ih[r * n..][..n], x).saturating_add(w.bias[r]);
-    let zh = dot_s8_s16(&w.w_hh[r * hd..][..hd], h);
+    let row_ih = w.w_ih.get(r * n..).and_then(|s| s.get(..n)).unwrap_or(&[]);
+    let row_hh = w
+        .w_hh
+        .get(r * hd..)
+        .and_then(|s| s.get(..hd))
+        .unwrap_or(&[]);
+    let bias = w.bias.get(r).copied().unwrap_or(0);
+    let zi = dot_s8_s16(row_ih, x).saturating_add(bias);
+    let zh = dot_s8_s16(row_hh, h);
     sat_i16(requant_to_i16(zi, w.rq_ih.at(r)) as i32 + requant_to_i16(zh, w.rq_hh.at(r)) as i32)
 }
 
@@ -134,20 +143,23 @@ pub fn lstm_s16_step(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]
     debug_assert!(w.shapes_ok(x.len(), h.len(), c.len()));
     let hd = w.hidden;
     let k = w.cell_frac_bits;
-    // Every gate reads the previous hidden state, so keep a copy.
+    // Every gate reads the previous hidden state, so keep a copy (the gate's
+    // dot product reads its first `hd` values).
     let mut h_prev = [0i16; cap::MAX_HIDDEN];
-    let h_prev = &mut h_prev[..hd];
-    h_prev.copy_from_slice(h);
-    for j in 0..hd {
+    for (p, &v) in h_prev.iter_mut().zip(&*h) {
+        *p = v;
+    }
+    let h_prev = &h_prev[..];
+    for (j, (hj, cj)) in h.iter_mut().zip(c.iter_mut()).enumerate().take(hd) {
         let i_g = sigmoid_s16(gate(w, j, x, h_prev)) as i64;
         let f_g = sigmoid_s16(gate(w, hd + j, x, h_prev)) as i64;
         let g_g = tanh_s16(gate(w, 2 * hd + j, x, h_prev)) as i64;
         let o_g = sigmoid_s16(gate(w, 3 * hd + j, x, h_prev));
         // f·c is Q(15+k), i·g is Q30: sum in Q(30+k), one rounding to Qk.
-        let sum = ((f_g * c[j] as i64) << 15) + ((i_g * g_g) << k);
+        let sum = ((f_g * *cj as i64) << 15) + ((i_g * g_g) << k);
         let c_new = sat_i16(round_shift_i64(sum, 30) as i32);
-        c[j] = c_new;
-        h[j] = mul_q15(o_g, tanh_s16(cell_to_q3_12(c_new, k)));
+        *cj = c_new;
+        *hj = mul_q15(o_g, tanh_s16(cell_to_q3_12(c_new, k)));
     }
 }
 

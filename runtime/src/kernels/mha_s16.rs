@@ -86,6 +86,7 @@ pub fn mha_s16(
     let (n_q, n_k, d) = (p.n_q, p.n_k, p.d);
     let hd = p.head_dim();
     let ok = p.heads > 0
+        && d > 0
         && d % p.heads == 0
         && hd <= 64
         && n_k > 0
@@ -95,16 +96,20 @@ pub fn mha_s16(
         && out.len() >= n_q * d
         && scratch.len() >= n_k;
     debug_assert!(ok, "mha_s16: inconsistent shapes {p:?}");
-    if !ok {
+    let w = scratch.get_mut(..n_k);
+    let (true, Some(w)) = (ok, w) else {
         return;
+    };
+    // Tokens are rows of `d`; a head is columns `c0 .. c0 + hd` of each row.
+    fn cols(row: &[i16], c0: usize, hd: usize) -> &[i16] {
+        row.get(c0..c0 + hd).unwrap_or(&[])
     }
-    let w = &mut scratch[..n_k];
     for head in 0..p.heads {
         let c0 = head * hd;
-        for i in 0..n_q {
-            let qi = &q[i * d + c0..i * d + c0 + hd];
-            for (j, s) in w.iter_mut().enumerate() {
-                let kj = &k[j * d + c0..j * d + c0 + hd];
+        for (qi, oi) in q.chunks_exact(d).zip(out.chunks_exact_mut(d)).take(n_q) {
+            let qi = cols(qi, c0, hd);
+            for (s, kj) in w.iter_mut().zip(k.chunks_exact(d)) {
+                let kj = cols(kj, c0, hd);
                 *s = qi.iter().zip(kj).map(|(&a, &b)| a as i64 * b as i64).sum();
             }
             let max = w.iter().copied().max().unwrap_or(0);
@@ -119,15 +124,18 @@ pub fn mha_s16(
             for s in w.iter_mut() {
                 *s = norm.scale(*s as u32, 31);
             }
-            for c in 0..hd {
-                // Σ w·v ≤ 2^31 · 2^15 · n_k: fits i64 for any realistic n_k.
-                let acc: i64 = w
-                    .iter()
-                    .enumerate()
-                    .map(|(j, &wj)| wj * v[j * d + c0 + c] as i64)
-                    .sum();
-                let q15 = sat_i32(round_shift_i64(acc, 16));
-                out[i * d + c0 + c] = requant_to_i16(q15, p.out_rq);
+            // Σ_j w_j·v_j per column: exact in i64 (Σ w·v ≤ 2^31 · 2^15 · n_k
+            // fits for any realistic n_k), so the order of the sum is free.
+            let mut acc = [0i64; 64];
+            for (&wj, vj) in w.iter().zip(v.chunks_exact(d)) {
+                for (a, &x) in acc.iter_mut().zip(cols(vj, c0, hd)) {
+                    *a += wj * x as i64;
+                }
+            }
+            let oi = oi.get_mut(c0..c0 + hd).unwrap_or_default();
+            for (o, &a) in oi.iter_mut().zip(&acc) {
+                let q15 = sat_i32(round_shift_i64(a, 16));
+                *o = requant_to_i16(q15, p.out_rq);
             }
         }
     }

@@ -3,7 +3,7 @@
 //! (the A² step) → TD maps and points.
 
 use super::plan::{BuPlan, Conv, Plan};
-use super::{ActData, Command, Part, Probe, BU_GROUP, HW};
+use super::{front, front_mut, part, ActData, Command, Part, Probe, BU_GROUP, HW};
 use crate::blob::Act;
 use crate::config::cap;
 use crate::kernels::attention_pool_s16::{bu_pool_s16, td_attention_s16, TdParams};
@@ -32,11 +32,18 @@ pub(super) fn bu_branch<P: Probe>(
     let d = shape.c;
     let nbu = bu.head.p.out_c;
     let in_c = bu.head.p.in_c;
-    let trunk2: &[i8] = bytemuck::cast_slice(&a[..hw * in_c]);
-    let f_td: &[i8] = bytemuck::cast_slice(&b[..hw * d]);
+    let trunk2: &[i8] = bytemuck::cast_slice(front(a, hw * in_c));
+    let f_td: &[i8] = bytemuck::cast_slice(front(b, hw * d));
     let (map, exps) = m.split_at_mut(2 * HW);
-    let map: &mut [i16] = bytemuck::cast_slice_mut(&mut map[..2 * hw]);
+    // Typed views of the whole regions first (their lengths and alignment are
+    // constants), then the plan's part of them.
+    let map = front_mut(bytemuck::cast_slice_mut::<u8, i16>(map), hw);
     let exps: &mut [u32] = bytemuck::cast_slice_mut(&mut exps[..4 * HW]);
+    // One BU point and one pooled token per channel, in channel order.
+    let mut outs = cmd
+        .bu_points
+        .iter_mut()
+        .zip(tokens.chunks_exact_mut(d.max(1)));
     for g0 in (0..nbu).step_by(BU_GROUP) {
         let cg = (nbu - g0).min(BU_GROUP);
         let group = Conv {
@@ -44,38 +51,30 @@ pub(super) fn bu_branch<P: Probe>(
                 out_c: cg,
                 ..bu.head.p
             },
-            w: &bu.head.w[g0 * 9 * in_c..(g0 + cg) * 9 * in_c],
-            b: &bu.head.b[g0..g0 + cg],
+            w: part(bu.head.w, g0 * 9 * in_c, cg * 9 * in_c),
+            b: part(bu.head.b, g0, cg),
             rq: bu.head.rq.sub(g0, cg),
         };
-        let g8: &mut [i8] = bytemuck::cast_slice_mut(&mut g[..hw * cg]);
+        let g8: &mut [i8] = bytemuck::cast_slice_mut(front_mut(g, hw * cg));
         super::cnn::conv(&group, trunk2, g8);
-        let part = Part {
+        let channels = Part {
             first: g0,
             count: cg,
             of: nbu,
         };
-        probe.act(Act::BuFeat, part, ActData::I8(g8));
-        for j in 0..cg {
+        probe.act(Act::BuFeat, channels, ActData::I8(g8));
+        for (j, (pt, tok)) in outs.by_ref().take(cg).enumerate() {
             let ch = g0 + j;
             let g8: &[i8] = g8;
-            let pt = softmax_map(
-                feat,
-                feat,
-                |i| g8[i * cg + j] as i32,
-                PRE_SHIFT_I8,
-                bu.map_rq,
-                exps,
-                map,
-            );
-            cmd.bu_points[ch] = pt;
+            // Channel j of the group's HWC map (Plan::new: every index is in it).
+            let logit = |i: usize| g8.get(i * cg + j).map_or(0, |&v| v as i32);
+            *pt = softmax_map(feat, feat, logit, PRE_SHIFT_I8, bu.map_rq, exps, map);
             let one = Part {
                 first: ch,
                 count: 1,
                 of: nbu,
             };
             probe.act(Act::BuMap, one, ActData::I16(map));
-            let tok = &mut tokens[ch * d..(ch + 1) * d];
             bu_pool_s16(map, 1, f_td, shape, plan.td_zp, bu.pool_rq, tok);
         }
     }
@@ -83,12 +82,12 @@ pub(super) fn bu_branch<P: Probe>(
     probe.act(
         Act::BuPoints,
         Part::whole(nbu),
-        ActData::Points(&cmd.bu_points[..nbu]),
+        ActData::Points(front(&cmd.bu_points, nbu)),
     );
     probe.act(
         Act::BuQueries,
         Part::whole(nbu),
-        ActData::I16(&tokens[..nbu * d]),
+        ActData::I16(front(tokens, nbu * d)),
     );
 }
 
@@ -105,36 +104,26 @@ pub(super) fn td_attention<P: Probe>(
     let shape = plan.td_shape();
     let (hw, d) = (shape.hw(), shape.c);
     let ntd = plan.cfg.n_td as usize;
-    let f_td: &[i8] = bytemuck::cast_slice(&b[..hw * d]);
+    let f_td: &[i8] = bytemuck::cast_slice(front(b, hw * d));
     let (scores, rest) = td.split_at_mut(4 * HW);
     let (exps, maps) = rest.split_at_mut(4 * HW);
-    let scores: &mut [i32] = bytemuck::cast_slice_mut(&mut scores[..4 * hw]);
-    let exps: &mut [u32] = bytemuck::cast_slice_mut(&mut exps[..4 * hw]);
+    let scores = front_mut(bytemuck::cast_slice_mut::<u8, i32>(scores), hw);
+    let exps = front_mut(bytemuck::cast_slice_mut::<u8, u32>(exps), hw);
     let maps: &mut [i16] = bytemuck::cast_slice_mut(&mut maps[..2 * cap::MAX_N_TD * HW]);
+    let maps = front_mut(maps, ntd * hw);
     let p = TdParams {
         n_q: ntd,
         shape,
         feat_zp: plan.td_zp,
         rq: plan.td_rq,
     };
-    td_attention_s16(
-        &q_a[..ntd * d],
-        f_td,
-        &p,
-        scores,
-        exps,
-        &mut maps[..ntd * hw],
-        &mut cmd.td_points[..ntd],
-    );
+    let points = front_mut(&mut cmd.td_points, ntd);
+    td_attention_s16(front(q_a, ntd * d), f_td, &p, scores, exps, maps, points);
     cmd.n_td = ntd as u8;
-    probe.act(
-        Act::TdMap,
-        Part::whole(ntd),
-        ActData::I16(&maps[..ntd * hw]),
-    );
+    probe.act(Act::TdMap, Part::whole(ntd), ActData::I16(maps));
     probe.act(
         Act::TdPoints,
         Part::whole(ntd),
-        ActData::Points(&cmd.td_points[..ntd]),
+        ActData::Points(front(&cmd.td_points, ntd)),
     );
 }

@@ -9,10 +9,11 @@
 //! a constant token normalises to 0 either way.
 
 use super::plan::{AttnBlock, Dense, FfnBlock, FusionPlan, Plan};
+use super::{front, front_mut, part_mut};
 use super::{ActData, Part, Probe};
 use crate::blob::Act;
 use crate::config::cap;
-use crate::fixed::{leaky_relu_acc, requant_to_i16, sat_i16, sat_i32, LEAKY_SLOPE};
+use crate::fixed::{leaky_relu_acc, requant_to_i16, sat_i16, sat_i32, Requant, LEAKY_SLOPE};
 use crate::kernels::dense_s16::{dense_s16, dot_s8_s16, DENSE_S16_MAX_IN};
 use crate::kernels::layernorm_s16::layernorm_s16;
 use crate::kernels::mha_s16::mha_s16;
@@ -36,36 +37,35 @@ fn add_sat(a: i32, b: i32, sat: &mut u32) -> i16 {
     q
 }
 
-/// Accumulator of row `r` over an input of any length (chunks of the i32-safe
-/// length, summed in i64, saturated once), plus the bias.
+/// Accumulator of one weight row over an input of any length (chunks of the
+/// i32-safe length, summed in i64, saturated once), plus the bias.
 #[inline(always)]
-fn row_acc(l: &Dense, r: usize, x: &[i16]) -> i32 {
-    let k = l.p.in_len;
-    let row = &l.w[r * k..(r + 1) * k];
-    let mut acc = l.b[r] as i64;
+fn row_acc(row: &[i8], bias: i32, x: &[i16]) -> i32 {
+    let mut acc = bias as i64;
     for (wc, xc) in row.chunks(DENSE_S16_MAX_IN).zip(x.chunks(DENSE_S16_MAX_IN)) {
         acc += dot_s8_s16(wc, xc) as i64;
     }
     sat_i32(acc)
 }
 
+/// The rows of `l`: weight row, bias, requant (Plan::new: `in_len > 0`, `w`
+/// holds `out_len` rows, `b` and `rq` `out_len` entries).
+fn rows<'l>(l: &'l Dense) -> impl Iterator<Item = (&'l [i8], i32, Requant)> + 'l {
+    let rows = l.w.chunks_exact(l.p.in_len.max(1)).zip(l.b);
+    rows.enumerate().map(|(r, (w, &b))| (w, b, l.rq.at(r)))
+}
+
 /// A dense layer with LeakyReLU on the accumulator.
 fn dense_leaky(l: &Dense, x: &[i16], out: &mut [i16]) {
-    for (r, o) in out[..l.p.out_len].iter_mut().enumerate() {
-        *o = requant_to_i16(leaky_relu_acc(row_acc(l, r, x), LEAKY_SLOPE), l.rq.at(r));
+    for (o, (w, b, rq)) in out.iter_mut().zip(rows(l)) {
+        *o = requant_to_i16(leaky_relu_acc(row_acc(w, b, x), LEAKY_SLOPE), rq);
     }
 }
 
 /// One dense layer over the front of `x` into the front of `out`.
 fn dense(l: &Dense, x: &[i16], out: &mut [i16]) {
-    dense_s16(
-        &l.p,
-        &x[..l.p.in_len],
-        l.w,
-        l.b,
-        l.rq,
-        &mut out[..l.p.out_len],
-    );
+    let (x, out) = (front(x, l.p.in_len), front_mut(out, l.p.out_len));
+    dense_s16(&l.p, x, l.w, l.b, l.rq, out);
 }
 
 struct Bufs<'t> {
@@ -75,6 +75,15 @@ struct Bufs<'t> {
     v: &'t mut [i16],
     ctx: &'t mut [i16],
     hid: &'t mut [i16],
+}
+
+/// `x ← res_rq(x) + rq(W·branch)` row by row, saturated and counted: the
+/// output projection (or FFN2) of each token with its residual.
+fn project_add(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], sat: &mut u32) {
+    for (xr, (w, b, rq)) in x.iter_mut().zip(rows(l)) {
+        let branch = requant_to_i16(row_acc(w, b, branch), rq) as i32;
+        *xr = add_sat(branch, res_rq.apply(*xr as i32), sat);
+    }
 }
 
 /// `x ← x + out_proj(attention(LN(x), kv))`; `kv = None` is self-attention
@@ -89,27 +98,34 @@ fn attn_block<P: Probe>(
     probe: &mut P,
 ) {
     let [a_ln, a_qkv, a_ctx, a_res] = acts;
-    let (n_q, n_k, d) = (blk.mha.n_q, blk.mha.n_k, blk.mha.d);
-    for i in 0..n_q {
-        layernorm_s16(
-            &blk.ln,
-            &x[i * d..(i + 1) * d],
-            &mut bufs.ln[i * d..(i + 1) * d],
-        );
+    let (n_q, n_k) = (blk.mha.n_q, blk.mha.n_k);
+    let d = blk.mha.d.max(1); // > 0 (Plan::new)
+    for (xi, li) in x.chunks_exact(d).zip(bufs.ln.chunks_exact_mut(d)).take(n_q) {
+        layernorm_s16(&blk.ln, xi, li);
     }
-    probe.act(a_ln, Part::whole(n_q), ActData::I16(&bufs.ln[..n_q * d]));
+    probe.act(
+        a_ln,
+        Part::whole(n_q),
+        ActData::I16(front(bufs.ln, n_q * d)),
+    );
     let (wq, wk, wv) = (
         blk.qkv.rows(0, d),
         blk.qkv.rows(d, d),
         blk.qkv.rows(2 * d, d),
     );
-    for i in 0..n_q {
-        dense(&wq, &bufs.ln[i * d..], &mut bufs.q[i * d..]);
+    for (li, qi) in bufs
+        .ln
+        .chunks_exact(d)
+        .zip(bufs.q.chunks_exact_mut(d))
+        .take(n_q)
+    {
+        dense(&wq, li, qi);
     }
     let src: &[i16] = kv.unwrap_or(bufs.ln);
-    for j in 0..n_k {
-        dense(&wk, &src[j * d..], &mut bufs.k[j * d..]);
-        dense(&wv, &src[j * d..], &mut bufs.v[j * d..]);
+    let kv_out = bufs.k.chunks_exact_mut(d).zip(bufs.v.chunks_exact_mut(d));
+    for (s, (kj, vj)) in src.chunks_exact(d).zip(kv_out).take(n_k) {
+        dense(&wk, s, kj);
+        dense(&wv, s, vj);
     }
     for (t, buf, n) in [(0, &bufs.q, n_q), (1, &bufs.k, n_k), (2, &bufs.v, n_k)] {
         let part = Part {
@@ -117,27 +133,30 @@ fn attn_block<P: Probe>(
             count: 1,
             of: 3,
         };
-        probe.act(a_qkv, part, ActData::I16(&buf[..n * d]));
+        probe.act(a_qkv, part, ActData::I16(front(buf, n * d)));
     }
     let mut scores = [0i64; cap::MAX_N_BU];
     mha_s16(
-        &bufs.q[..n_q * d],
-        &bufs.k[..n_k * d],
-        &bufs.v[..n_k * d],
+        front(bufs.q, n_q * d),
+        front(bufs.k, n_k * d),
+        front(bufs.v, n_k * d),
         &blk.mha,
-        &mut scores[..n_k],
-        &mut bufs.ctx[..n_q * d],
+        front_mut(&mut scores, n_k),
+        front_mut(bufs.ctx, n_q * d),
     );
-    probe.act(a_ctx, Part::whole(n_q), ActData::I16(&bufs.ctx[..n_q * d]));
-    for i in 0..n_q {
-        let c = &bufs.ctx[i * d..(i + 1) * d];
-        for r in 0..d {
-            let branch = requant_to_i16(row_acc(&blk.out, r, c), blk.out.rq.at(r)) as i32;
-            let res = blk.res_rq.apply(x[i * d + r] as i32);
-            x[i * d + r] = add_sat(branch, res, sat);
-        }
+    probe.act(
+        a_ctx,
+        Part::whole(n_q),
+        ActData::I16(front(bufs.ctx, n_q * d)),
+    );
+    for (xi, c) in x
+        .chunks_exact_mut(d)
+        .zip(bufs.ctx.chunks_exact(d))
+        .take(n_q)
+    {
+        project_add(&blk.out, blk.res_rq, c, xi, sat);
     }
-    probe.act(a_res, Part::whole(n_q), ActData::I16(&x[..n_q * d]));
+    probe.act(a_res, Part::whole(n_q), ActData::I16(front(x, n_q * d)));
 }
 
 /// `x ← x + W2·relu(W1·LN(x))`.
@@ -151,29 +170,28 @@ fn ffn_block<P: Probe>(
     probe: &mut P,
 ) {
     let [a_ln, a_hid, a_res] = acts;
-    let d = blk.w2.p.out_len;
-    let f = blk.w1.p.out_len;
-    for i in 0..n {
-        layernorm_s16(
-            &blk.ln,
-            &x[i * d..(i + 1) * d],
-            &mut bufs.ln[i * d..(i + 1) * d],
-        );
-        let hid = &mut bufs.hid[i * f..(i + 1) * f];
-        dense(&blk.w1, &bufs.ln[i * d..], hid);
+    let d = blk.w2.p.out_len.max(1); // > 0 (Plan::new)
+    let f = blk.w1.p.out_len.max(1);
+    let tokens = x.chunks_exact(d).zip(bufs.ln.chunks_exact_mut(d));
+    for ((xi, li), hid) in tokens.zip(bufs.hid.chunks_exact_mut(f)).take(n) {
+        layernorm_s16(&blk.ln, xi, li);
+        dense(&blk.w1, li, hid);
         hid.iter_mut().for_each(|v| *v = (*v).max(0));
     }
-    probe.act(a_ln, Part::whole(n), ActData::I16(&bufs.ln[..n * d]));
-    probe.act(a_hid, Part::whole(n), ActData::I16(&bufs.hid[..n * f]));
-    for i in 0..n {
-        let hid = &bufs.hid[i * f..(i + 1) * f];
-        for r in 0..d {
-            let branch = requant_to_i16(row_acc(&blk.w2, r, hid), blk.w2.rq.at(r)) as i32;
-            let res = blk.res_rq.apply(x[i * d + r] as i32);
-            x[i * d + r] = add_sat(branch, res, sat);
-        }
+    probe.act(a_ln, Part::whole(n), ActData::I16(front(bufs.ln, n * d)));
+    probe.act(a_hid, Part::whole(n), ActData::I16(front(bufs.hid, n * f)));
+    for (xi, hid) in x.chunks_exact_mut(d).zip(bufs.hid.chunks_exact(f)).take(n) {
+        project_add(&blk.w2, blk.res_rq, hid, xi, sat);
     }
-    probe.act(a_res, Part::whole(n), ActData::I16(&x[..n * d]));
+    probe.act(a_res, Part::whole(n), ActData::I16(front(x, n * d)));
+}
+
+/// LayerNorm of each of the first `n` tokens of width `d` of `x` into `out`.
+fn layernorm_tokens(ln: &crate::step::plan::Ln, x: &[i16], d: usize, n: usize, out: &mut [i16]) {
+    let d = d.max(1); // > 0 (Plan::new)
+    for (xi, oi) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)).take(n) {
+        layernorm_s16(ln, xi, oi);
+    }
 }
 
 /// `out = sat(rq(tokens) + embed)`: a token stream at its input scale.
@@ -210,26 +228,41 @@ pub(super) fn queries<'t, P: Probe>(
 
     let hs = plan.query1.p.in_len;
     let nqh = plan.query1.p.out_len;
-    dense_leaky(&plan.query1, &h_shared[..hs], qh);
-    probe.act(Act::QueryHidden, Part::whole(nqh), ActData::I16(&qh[..nqh]));
+    dense_leaky(&plan.query1, front(h_shared, hs), qh);
+    probe.act(
+        Act::QueryHidden,
+        Part::whole(nqh),
+        ActData::I16(front(qh, nqh)),
+    );
     dense(&plan.query2, qh, qtd);
     probe.act(
         Act::TdQueries,
         Part::whole(ntd),
-        ActData::I16(&qtd[..ntd * d]),
+        ActData::I16(front(qtd, ntd * d)),
     );
     match &plan.fusion {
         FusionPlan::None => qtd,
         FusionPlan::Mlp(f) => {
-            cat[..ntd * d].copy_from_slice(&qtd[..ntd * d]);
-            for (o, &t) in cat[ntd * d..(ntd + nbu) * d].iter_mut().zip(bu_tokens) {
+            // cat = q_TD ⊕ rq(q_BU).
+            for (o, &q) in cat.iter_mut().zip(front(qtd, ntd * d)) {
+                *o = q;
+            }
+            for (o, &t) in part_mut(cat, ntd * d, nbu * d).iter_mut().zip(bu_tokens) {
                 *o = sat_i16(f.bu_rq.apply(t as i32));
             }
             let nh = f.w1.p.out_len;
-            dense_leaky(&f.w1, &cat[..(ntd + nbu) * d], hid);
-            probe.act(Act::FuseHidden, Part::whole(nh), ActData::I16(&hid[..nh]));
+            dense_leaky(&f.w1, front(cat, (ntd + nbu) * d), hid);
+            probe.act(
+                Act::FuseHidden,
+                Part::whole(nh),
+                ActData::I16(front(hid, nh)),
+            );
             dense(&f.w2, hid, qa);
-            probe.act(Act::FuseOut, Part::whole(ntd), ActData::I16(&qa[..ntd * d]));
+            probe.act(
+                Act::FuseOut,
+                Part::whole(ntd),
+                ActData::I16(front(qa, ntd * d)),
+            );
             qa
         }
         FusionPlan::Transformer(t) => {
@@ -241,15 +274,9 @@ pub(super) fn queries<'t, P: Probe>(
                 ctx,
                 hid,
             };
-            embed(
-                &bu_tokens[..nbu * d],
-                t.enc_in_rq,
-                t.bu_embed,
-                &mut xe[..nbu * d],
-                sat,
-            );
-            probe.act(Act::EncIn, Part::whole(nbu), ActData::I16(&xe[..nbu * d]));
-            let xe = &mut xe[..nbu * d];
+            let xe = front_mut(xe, nbu * d);
+            embed(front(bu_tokens, nbu * d), t.enc_in_rq, t.bu_embed, xe, sat);
+            probe.act(Act::EncIn, Part::whole(nbu), ActData::I16(xe));
             attn_block(
                 &t.enc_sa,
                 xe,
@@ -268,23 +295,12 @@ pub(super) fn queries<'t, P: Probe>(
                 sat,
                 probe,
             );
-            for i in 0..nbu {
-                layernorm_s16(
-                    &t.enc_norm,
-                    &xe[i * d..(i + 1) * d],
-                    &mut eo[i * d..(i + 1) * d],
-                );
-            }
-            probe.act(Act::EncOut, Part::whole(nbu), ActData::I16(&eo[..nbu * d]));
-            embed(
-                &qtd[..ntd * d],
-                t.dec_in_rq,
-                t.td_embed,
-                &mut xd[..ntd * d],
-                sat,
-            );
-            probe.act(Act::DecIn, Part::whole(ntd), ActData::I16(&xd[..ntd * d]));
-            let xd = &mut xd[..ntd * d];
+            layernorm_tokens(&t.enc_norm, xe, d, nbu, eo);
+            let eo = front(eo, nbu * d);
+            probe.act(Act::EncOut, Part::whole(nbu), ActData::I16(eo));
+            let xd = front_mut(xd, ntd * d);
+            embed(front(qtd, ntd * d), t.dec_in_rq, t.td_embed, xd, sat);
+            probe.act(Act::DecIn, Part::whole(ntd), ActData::I16(xd));
             attn_block(
                 &t.dec_sa,
                 xd,
@@ -297,7 +313,7 @@ pub(super) fn queries<'t, P: Probe>(
             attn_block(
                 &t.dec_ca,
                 xd,
-                Some(&eo[..nbu * d]),
+                Some(eo),
                 &mut bufs,
                 [Act::DecLn2, Act::DecCaQkv, Act::DecCaCtx, Act::DecRes2],
                 sat,
@@ -312,14 +328,12 @@ pub(super) fn queries<'t, P: Probe>(
                 sat,
                 probe,
             );
-            for i in 0..ntd {
-                layernorm_s16(
-                    &t.dec_norm,
-                    &xd[i * d..(i + 1) * d],
-                    &mut qa[i * d..(i + 1) * d],
-                );
-            }
-            probe.act(Act::DecOut, Part::whole(ntd), ActData::I16(&qa[..ntd * d]));
+            layernorm_tokens(&t.dec_norm, xd, d, ntd, qa);
+            probe.act(
+                Act::DecOut,
+                Part::whole(ntd),
+                ActData::I16(front(qa, ntd * d)),
+            );
             qa
         }
     }

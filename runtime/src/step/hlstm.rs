@@ -3,7 +3,7 @@
 //! shared cell reads their new hidden states; the joint head reads `h_J`.
 
 use super::plan::Plan;
-use super::{ActData, CellState, Command, Part, Probe, State};
+use super::{front, front_mut, part_mut, ActData, CellState, Command, Part, Probe, State};
 use crate::blob::Act;
 use crate::config::cap;
 use crate::fixed::{round_shift_i64, sat_i16};
@@ -21,9 +21,10 @@ fn run_cell<P: Probe>(
     probe: &mut P,
 ) {
     let h = w.hidden;
-    lstm_s16_step(w, &x[..w.input_len], &mut cell.h[..h], &mut cell.c[..h]);
-    probe.act(acts[0], Part::whole(h), ActData::I16(&cell.c[..h]));
-    probe.act(acts[1], Part::whole(h), ActData::I16(&cell.h[..h]));
+    let (ch, cc) = (front_mut(&mut cell.h, h), front_mut(&mut cell.c, h));
+    lstm_s16_step(w, front(x, w.input_len), ch, cc);
+    probe.act(acts[0], Part::whole(h), ActData::I16(cc));
+    probe.act(acts[1], Part::whole(h), ActData::I16(ch));
 }
 
 /// Points (Q15) ⊕ h_shared (Q15) into `x`; returns the length.
@@ -33,11 +34,12 @@ fn points_and_shared(
     hs: &[i16],
 ) -> usize {
     let np = pts.len();
-    for (i, p) in pts.iter().enumerate() {
-        x[2 * i] = p.x;
-        x[2 * i + 1] = p.y;
+    for (xy, p) in x.chunks_exact_mut(2).zip(pts) {
+        xy.copy_from_slice(&[p.x, p.y]);
     }
-    x[2 * np..2 * np + hs.len()].copy_from_slice(hs);
+    for (o, &v) in part_mut(x, 2 * np, hs.len()).iter_mut().zip(hs) {
+        *o = v;
+    }
     2 * np + hs.len()
 }
 
@@ -55,10 +57,10 @@ pub(super) fn cells_and_joint_head<P: Probe>(
     let hs = c.shared_hidden as usize;
     let h = c.lstm_hidden as usize;
     let h_shared = state.shared.h;
-    let h_shared = &h_shared[..hs];
+    let h_shared = front(&h_shared, hs);
     let mut x = [0i16; X_MAX];
 
-    points_and_shared(&mut x, &cmd.td_points[..cmd.n_td as usize], h_shared);
+    points_and_shared(&mut x, front(&cmd.td_points, cmd.n_td as usize), h_shared);
     run_cell(
         &plan.lstm_td,
         &x,
@@ -67,7 +69,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
         probe,
     );
     if let Some(bu) = &plan.bu {
-        points_and_shared(&mut x, &cmd.bu_points[..cmd.n_bu as usize], h_shared);
+        points_and_shared(&mut x, front(&cmd.bu_points, cmd.n_bu as usize), h_shared);
         run_cell(
             &bu.cell,
             &x,
@@ -92,7 +94,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
         Part::whole(cap::JOINTS),
         ActData::I16(&x[..cap::JOINTS]),
     );
-    for (o, &v) in x[cap::JOINTS..cap::JOINTS + hs].iter_mut().zip(h_shared) {
+    for (o, &v) in x[cap::JOINTS..].iter_mut().zip(h_shared) {
         *o = round_shift_i64(v as i64, 1) as i16;
     }
     run_cell(
@@ -103,13 +105,16 @@ pub(super) fn cells_and_joint_head<P: Probe>(
         probe,
     );
 
-    x[..h].copy_from_slice(&state.td.h[..h]);
-    let mut n = h;
-    if plan.bu.is_some() {
-        x[n..n + h].copy_from_slice(&state.bu.h[..h]);
-        n += h;
+    // The shared cell's input: h_TD ⊕ h_BU (if any) ⊕ h_J.
+    let h_bu = if plan.bu.is_some() {
+        front(&state.bu.h, h)
+    } else {
+        &[]
+    };
+    let hiddens = [front(&state.td.h, h), h_bu, front(&state.joint.h, h)];
+    for (o, &v) in x.iter_mut().zip(hiddens.into_iter().flatten()) {
+        *o = v;
     }
-    x[n..n + h].copy_from_slice(&state.joint.h[..h]);
     run_cell(
         &plan.lstm_s,
         &x,
@@ -120,7 +125,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
 
     let mut pred = [0i16; cap::JOINTS];
     let l = &plan.head_j;
-    dense_s16(&l.p, &state.joint.h[..h], l.w, l.b, l.rq, &mut pred);
+    dense_s16(&l.p, front(&state.joint.h, h), l.w, l.b, l.rq, &mut pred);
     probe.act(
         Act::PredJoints,
         Part::whole(cap::JOINTS),

@@ -71,6 +71,36 @@ const HW: usize = cap::FEAT * cap::FEAT;
 /// group, so the whole `f_BU` never needs to be in RAM).
 pub const BU_GROUP: usize = 4;
 
+/// The first `n` elements of `s`. [`Plan::new`] checked every length the
+/// step asks for, so this is `&s[..n]`; written with `get` so the step has no
+/// panic path (`scripts/check-panic-paths.py`): a length it never sees reads
+/// as empty.
+#[inline(always)]
+pub(crate) fn front<T>(s: &[T], n: usize) -> &[T] {
+    s.get(..n).unwrap_or(&[])
+}
+
+/// [`front`] for a mutable slice.
+#[inline(always)]
+pub(crate) fn front_mut<T>(s: &mut [T], n: usize) -> &mut [T] {
+    s.get_mut(..n).unwrap_or_default()
+}
+
+/// Elements `start .. start + n` of `s` (as [`front`]: `&s[start..][..n]`).
+#[inline(always)]
+pub(crate) fn part<T>(s: &[T], start: usize, n: usize) -> &[T] {
+    s.get(start..).map_or(&[], |r| front(r, n))
+}
+
+/// [`part`] for a mutable slice.
+#[inline(always)]
+pub(crate) fn part_mut<T>(s: &mut [T], start: usize, n: usize) -> &mut [T] {
+    match s.get_mut(start..) {
+        Some(r) => front_mut(r, n),
+        None => Default::default(),
+    }
+}
+
 const fn max(a: usize, b: usize) -> usize {
     if a > b {
         a
@@ -298,18 +328,20 @@ pub fn step_probed<P: Probe>(
     obs: &Observation,
     probe: &mut P,
 ) -> Command {
-    if obs.image.len() != plan.frame_len {
+    // Plan::new checked frame_len ≤ FRAME_BYTES, so `held` is never `None`.
+    let held = state.held_frame.get_mut(..plan.frame_len);
+    let (Some(held), true) = (held, obs.image.len() == plan.frame_len) else {
         return Command::hold(obs.joints, status::BAD_IMAGE);
-    }
+    };
     let mut sat = 0u32;
     let tick = state.tick;
     let blind = tick > 0 && tick < plan.blind_ticks as u32;
     // The episode's first frame is kept for the blind ticks (training held it).
     if plan.blind_frames && tick == 0 {
-        state.held_frame[..plan.frame_len].copy_from_slice(obs.image);
+        held.copy_from_slice(obs.image);
     }
     let image: &[u8] = if plan.blind_frames && tick < plan.blind_ticks as u32 {
-        &state.held_frame[..plan.frame_len]
+        held
     } else {
         obs.image
     };

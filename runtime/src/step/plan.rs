@@ -80,17 +80,19 @@ pub struct Dense<'a> {
 }
 
 impl<'a> Dense<'a> {
-    /// Rows `r0 .. r0 + n` as a layer of their own.
+    /// Rows `r0 .. r0 + n` as a layer of their own (rows past the end are
+    /// left out: never a panic path; the plan's callers ask only for rows it has).
     pub fn rows(&self, r0: usize, n: usize) -> Dense<'a> {
         let k = self.p.in_len;
+        let b = super::part(self.b, r0, n);
         Dense {
             p: DenseS16Params {
                 in_len: k,
-                out_len: n,
+                out_len: b.len(),
             },
-            w: &self.w[r0 * k..(r0 + n) * k],
-            b: &self.b[r0..r0 + n],
-            rq: self.rq.sub(r0, n),
+            w: super::part(self.w, r0.wrapping_mul(k), b.len().wrapping_mul(k)),
+            b,
+            rq: self.rq.sub(r0, b.len()),
         }
     }
 }
@@ -322,6 +324,11 @@ impl<'a> R<'_, 'a> {
         leaky: bool,
         name: &'static str,
     ) -> Result<Conv<'a>, PlanError> {
+        // `hw` = (input side, output side); the stride is 1 or 2 (so the
+        // output-size division below cannot divide by zero).
+        if stride != 1 && stride != 2 {
+            return Err(PlanError::Shape(name));
+        }
         let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
         let out_c = bv.len();
         let in_c = wv.len() / (9 * out_c.max(1));
@@ -335,8 +342,12 @@ impl<'a> R<'_, 'a> {
             output_zp: zps.1,
             leaky: leaky.then_some(LEAKY_SLOPE),
         };
+        if hw.0 == 0 {
+            return Err(PlanError::Shape(name));
+        }
         let out = p.out_h() * p.out_w() * out_c;
-        if !p.shapes_ok(hw.0 * hw.0 * in_c, wv.len(), bv.len(), rq.len(), out) || hw.0 != hw.1 {
+        if !p.shapes_ok(hw.0 * hw.0 * in_c, wv.len(), bv.len(), rq.len(), out) || p.out_h() != hw.1
+        {
             return Err(PlanError::Shape(name));
         }
         Ok(Conv {
@@ -478,7 +489,7 @@ impl<'a> Plan<'a> {
         let trunk1 = r.conv(
             Trunk1W,
             Trunk1B,
-            (img, img),
+            (img, feat),
             2,
             (z_img, z_t1),
             true,
@@ -513,7 +524,7 @@ impl<'a> Plan<'a> {
             || trunk2.p.in_c != trunk1.p.out_c
             || td_head.p.in_c != trunk2.p.out_c
             || td_head.p.out_c != d
-            || trunk1.p.out_h() != feat
+            || img * img * cap::IMG_C > super::FRAME_BYTES
         {
             return Err(PlanError::Shape("cnn"));
         }
