@@ -10,8 +10,11 @@
 //!   the wrong way fail its CRC. Because the CRC covers the header, a flipped
 //!   tick or version bit is caught like a flipped payload bit.
 //! - The leading `0x00` ends whatever garbage preceded the frame; empty frames
-//!   (two zeros in a row) are skipped, not counted. postcard's
-//!   [`CobsAccumulator`] does the receive side; [`postcard::to_slice_cobs`] the send side.
+//!   (two zeros in a row) are skipped, not counted. The COBS is this
+//!   module's own ([`cobs_encode`], [`cobs_decode_in_place`]: the same bytes as
+//!   postcard's `to_slice_cobs`/`CobsAccumulator`, tested against them, but with
+//!   no panic path, so the Cortex-M7 firmware can be proven panic-free);
+//!   postcard does the plain serialization.
 //! - Every buffer is an array sized here at compile time: [`HOST_FRAME_MAX`]
 //!   (an observation: 64×64×3 image + 8 joints) and [`FW_FRAME_MAX`].
 //!
@@ -20,15 +23,15 @@
 //! [`GRIPPER_ONE`] = 32768 closed).
 //! Attention points are Q15 `(x, y)` in `[0, 1]²` (`a3rnn_runtime::coords`).
 //!
-//! [`FrameReader`] wraps the accumulator with what a firmware needs beyond it:
-//! an oversized frame is dropped up to its closing zero (postcard's accumulator
-//! would start a new frame in its middle), and each frame ends in exactly one
-//! [`Event`], so counters can be matched to what was sent.
+//! [`FrameReader`] accumulates a frame (as postcard's `CobsAccumulator` does)
+//! and adds what a firmware needs beyond it: an oversized frame is dropped up
+//! to its closing zero (postcard's accumulator would start a new frame in its
+//! middle), and each frame ends in exactly one [`Event`], so counters can be
+//! matched to what was sent.
 use a3rnn_runtime::blob::CRC;
 use a3rnn_runtime::config::{cap, N_DIMS};
 use bitflags::bitflags;
 use core::fmt;
-use postcard::accumulator::{CobsAccumulator, FeedResult};
 use serde::{Deserialize, Serialize};
 
 /// Link protocol version carried by every envelope.
@@ -398,12 +401,73 @@ pub fn encode<'o, M: Serialize>(
         payload,
         crc: frame_crc(dir, LINK_VERSION, tick, payload),
     };
+    // postcard of the envelope = varints of version, tick and the payload's
+    // length, the payload, the varint of the CRC: COBS'd from those parts.
+    let mut head = [0u8; 16];
+    let head = postcard::to_slice(&(env.version, env.tick, payload.len()), &mut head)
+        .map_err(|_| EncodeError)?;
+    let mut tail = [0u8; 8];
+    let tail = postcard::to_slice(&env.crc, &mut tail).map_err(|_| EncodeError)?;
     let (first, rest) = out.split_first_mut().ok_or(EncodeError)?;
     *first = 0;
-    let n = postcard::to_slice_cobs(&env, rest)
-        .map_err(|_| EncodeError)?
-        .len();
-    Ok(&out[..1 + n])
+    let n = cobs_encode(&[head, payload, tail], rest).ok_or(EncodeError)?;
+    out.get(..1 + n).ok_or(EncodeError)
+}
+
+/// COBS of the concatenated `parts` into `out`, with the closing zero; the
+/// bytes written, or `None` if they do not fit. The same bytes as postcard's
+/// COBS flavor (the `cobs` crate's rule: a block closes at a zero or after
+/// 254 non-zero bytes). Never panics.
+pub fn cobs_encode(parts: &[&[u8]], out: &mut [u8]) -> Option<usize> {
+    // `code_at`: where the open block's code goes; `code`: 1 + its bytes.
+    let (mut code_at, mut code, mut n) = (0usize, 1u8, 1usize);
+    *out.get_mut(0)? = 0;
+    for &b in parts.iter().flat_map(|p| p.iter()) {
+        if b != 0 {
+            *out.get_mut(n)? = b;
+            n += 1;
+            code += 1;
+        }
+        if b == 0 || code == 0xFF {
+            *out.get_mut(code_at)? = code;
+            code_at = n;
+            *out.get_mut(n)? = 0;
+            n += 1;
+            code = 1;
+        }
+    }
+    *out.get_mut(code_at)? = code;
+    *out.get_mut(n)? = 0;
+    Some(n + 1)
+}
+
+/// Undo [`cobs_encode`] in place, up to the first zero (or the end): the
+/// decoded length, or `None` for an empty or invalid frame. The `cobs`
+/// crate's `decode_in_place` rule (postcard's `from_bytes_cobs`), so the same
+/// frames are refused. Never panics.
+pub fn cobs_decode_in_place(buf: &mut [u8]) -> Option<usize> {
+    if buf.is_empty() {
+        return None;
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    let (mut src, mut dst) = (0usize, 0usize);
+    while src < end {
+        let code = usize::from(*buf.get(src)?);
+        if src + code > end && code != 1 {
+            return None;
+        }
+        src += 1;
+        for _ in 1..code {
+            *buf.get_mut(dst)? = *buf.get(src)?;
+            src += 1;
+            dst += 1;
+        }
+        if code != 0xFF && src < end {
+            *buf.get_mut(dst)? = 0;
+            dst += 1;
+        }
+    }
+    Some(dst)
 }
 
 // ---- receive ----
@@ -426,11 +490,15 @@ pub enum Event<'a> {
     Rejected(Reject),
 }
 
-/// Receive side: COBS accumulation (postcard's [`CobsAccumulator`] of `N`
-/// bytes), envelope decode, version and CRC check. `N` must hold the longest
-/// frame of the direction read ([`HOST_FRAME_MAX`] or [`FW_FRAME_MAX`]).
+/// Receive side: COBS accumulation (`N` bytes, as postcard's
+/// `CobsAccumulator<N>`), envelope decode, version and CRC check. `N` must
+/// hold the longest frame of the direction read ([`HOST_FRAME_MAX`] or
+/// [`FW_FRAME_MAX`]).
 pub struct FrameReader<const N: usize> {
-    acc: CobsAccumulator<N>,
+    /// The frame so far (COBS bytes).
+    buf: [u8; N],
+    /// Bytes of `buf` in use.
+    len: usize,
     /// Bytes of the current frame were consumed (so a zero closes a frame).
     in_frame: bool,
     /// Inside an oversized frame: drop bytes up to its closing zero.
@@ -442,7 +510,8 @@ impl<const N: usize> FrameReader<N> {
     /// A reader of frames travelling `dir`.
     pub const fn new(dir: Dir) -> Self {
         FrameReader {
-            acc: CobsAccumulator::new(),
+            buf: [0; N],
+            len: 0,
             in_frame: false,
             discarding: false,
             dir,
@@ -463,52 +532,67 @@ impl<const N: usize> FrameReader<N> {
                 Some(n) => {
                     self.discarding = false;
                     self.in_frame = false;
-                    (Some(Event::Rejected(Reject::Oversize)), &input[n + 1..])
+                    let rest = input.get(n + 1..).unwrap_or(&[]);
+                    (Some(Event::Rejected(Reject::Oversize)), rest)
                 }
             };
         }
         if !self.in_frame && zero == Some(0) {
             // An empty frame: a delimiter, nothing to report.
-            return (None, &input[1..]);
+            return (None, input.get(1..).unwrap_or(&[]));
         }
         let dir = self.dir;
-        match self.acc.feed_ref::<Envelope<'s>>(input) {
-            FeedResult::Consumed => {
-                self.in_frame = true;
-                (None, &[])
-            }
-            FeedResult::OverFull(rest) => {
-                self.in_frame = false;
-                if zero.is_some() {
-                    // The whole frame, zero included, was too long; it is over.
-                    (Some(Event::Rejected(Reject::Oversize)), rest)
-                } else {
-                    // The frame goes on past this input: drop up to its zero.
+        let Some(n) = zero else {
+            // The frame goes on past this input: keep it, or, too long, drop
+            // it up to its zero.
+            let start = self.len;
+            match self.buf.get_mut(start..start + input.len()) {
+                Some(dst) => {
+                    dst.iter_mut().zip(input).for_each(|(d, &b)| *d = b);
+                    self.len = start + input.len();
+                    self.in_frame = true;
+                }
+                None => {
+                    self.len = 0;
+                    self.in_frame = false;
                     self.discarding = true;
-                    (None, &[])
                 }
             }
-            FeedResult::DeserError(rest) => {
-                self.in_frame = false;
-                (Some(Event::Rejected(Reject::Decode)), rest)
-            }
-            FeedResult::Success { data, remaining } => {
-                self.in_frame = false;
-                let ev = if data.version != LINK_VERSION {
-                    Event::Rejected(Reject::Version {
-                        found: data.version,
-                    })
-                } else if frame_crc(dir, data.version, data.tick, data.payload) != data.crc {
-                    Event::Rejected(Reject::Crc)
-                } else {
-                    Event::Frame(Frame {
-                        tick: data.tick,
-                        payload: data.payload,
-                    })
-                };
-                (Some(ev), remaining)
-            }
-        }
+            return (None, &[]);
+        };
+        // The frame ends at `n` (its zero included in `take`).
+        let (take, rest) = (
+            input.get(..=n).unwrap_or(input),
+            input.get(n + 1..).unwrap_or(&[]),
+        );
+        let start = core::mem::replace(&mut self.len, 0);
+        self.in_frame = false;
+        let Some(frame) = self.buf.get_mut(..start + take.len()) else {
+            // The whole frame, zero included, was too long; it is over.
+            return (Some(Event::Rejected(Reject::Oversize)), rest);
+        };
+        let new = frame.get_mut(start..).unwrap_or_default();
+        new.iter_mut().zip(take).for_each(|(d, &b)| *d = b);
+        let Some(len) = cobs_decode_in_place(frame) else {
+            return (Some(Event::Rejected(Reject::Decode)), rest);
+        };
+        let frame: &'s [u8] = frame;
+        let Some(Ok(data)) = frame.get(..len).map(postcard::from_bytes::<Envelope<'s>>) else {
+            return (Some(Event::Rejected(Reject::Decode)), rest);
+        };
+        let ev = if data.version != LINK_VERSION {
+            Event::Rejected(Reject::Version {
+                found: data.version,
+            })
+        } else if frame_crc(dir, data.version, data.tick, data.payload) != data.crc {
+            Event::Rejected(Reject::Crc)
+        } else {
+            Event::Frame(Frame {
+                tick: data.tick,
+                payload: data.payload,
+            })
+        };
+        (Some(ev), rest)
     }
 }
 
@@ -687,6 +771,88 @@ mod tests {
         let (got, n) = read_all(&mut r, f, 1000);
         assert_eq!(n, 1);
         assert_eq!(got[0], Some(Err(Reject::Crc)));
+    }
+
+    /// Payloads across the 254-byte COBS block boundary, with and without
+    /// zeros: `encode` gives postcard's `to_slice_cobs` bytes, and the reader
+    /// reads postcard's frames and refuses what `from_bytes_cobs` refuses.
+    #[test]
+    fn cobs_is_postcards_cobs_byte_for_byte() {
+        let lens = [
+            0usize, 1, 2, 200, 240, 244, 245, 246, 247, 248, 253, 254, 255, 256, 500, 508, 509,
+            4000,
+        ];
+        for len in lens {
+            for zeros in [0usize, 1, 7, 300] {
+                let payload: std::vec::Vec<u8> = (0..len)
+                    .map(|i| {
+                        if zeros > 0 && i % zeros == 0 {
+                            0
+                        } else {
+                            (i % 251 + 1) as u8
+                        }
+                    })
+                    .collect();
+                let env = Envelope {
+                    version: LINK_VERSION,
+                    tick: 77_000 + len as u32,
+                    payload: &payload,
+                    crc: frame_crc(Dir::FwToHost, LINK_VERSION, 77_000 + len as u32, &payload),
+                };
+                let mut want = std::vec![0u8; 8000];
+                let k = postcard::to_slice_cobs(&env, &mut want[1..]).unwrap().len();
+                let want = &want[..1 + k];
+                // `encode` of a message whose postcard is `payload`: the raw bytes.
+                struct Raw<'a>(&'a [u8]);
+                impl Serialize for Raw<'_> {
+                    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                        use serde::ser::SerializeTuple;
+                        let mut t = s.serialize_tuple(self.0.len())?;
+                        for b in self.0 {
+                            t.serialize_element(b)?;
+                        }
+                        t.end()
+                    }
+                }
+                let (mut scratch, mut out) = (std::vec![0u8; 8000], std::vec![0u8; 8000]);
+                let got = encode(
+                    Dir::FwToHost,
+                    env.tick,
+                    &Raw(&payload),
+                    &mut scratch,
+                    &mut out,
+                )
+                .unwrap();
+                assert_eq!(got, want, "len {len} zeros every {zeros}");
+                let mut r = FrameReader::<8000>::new(Dir::FwToHost);
+                let (ev, rest) = r.next(&want[1..]);
+                assert!(rest.is_empty());
+                assert_eq!(
+                    ev,
+                    Some(Event::Frame(Frame {
+                        tick: env.tick,
+                        payload: &payload
+                    }))
+                );
+                // Damaged COBS: the same verdict as postcard's decoder.
+                for at in [1, 2, k / 2, k.saturating_sub(2)] {
+                    let mut bad = want[1..].to_vec();
+                    if at + 1 >= bad.len() {
+                        continue;
+                    }
+                    bad[at] = bad[at].wrapping_add(3).max(1);
+                    let mut copy = bad.clone();
+                    let theirs = postcard::from_bytes_cobs::<Envelope>(&mut copy)
+                        .ok()
+                        .map(|e| (e.tick, e.payload.to_vec()));
+                    let mut copy = bad.clone();
+                    let ours = cobs_decode_in_place(&mut copy)
+                        .and_then(|n| postcard::from_bytes::<Envelope>(&copy[..n]).ok())
+                        .map(|e| (e.tick, e.payload.to_vec()));
+                    assert_eq!(ours, theirs, "len {len} zeros every {zeros} byte {at}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -53,7 +53,9 @@ pub fn clamp(
         let lo = r.saturating_sub(MAX_STEP_URAD);
         let hi = r.saturating_add(MAX_STEP_URAD);
         let t = target[j];
-        let rate = t.clamp(lo, hi);
+        // `lo ≤ hi` always; max/min rather than `clamp`, whose `lo ≤ hi`
+        // assertion the compiler cannot see through the saturations.
+        let rate = t.max(lo).min(hi);
         if rate != t {
             status |= Status::CLAMPED_RATE;
         }
