@@ -27,13 +27,28 @@ if python3 scripts/check-no-float.py target/thumbv7em-none-eabihf/release/liba3r
 fi
 echo "== DSP kernels == portable kernels, bit for bit, under QEMU Cortex-M7 (and their insns/MAC)"
 bash scripts/kernel-check-m7.sh
-echo "== panic paths left in the Cortex-M7 firmware may only shrink (budget/m7-panic-paths.txt; and the check can fail)"
-bash scripts/build-m7.sh
-python3 scripts/check-panic-paths.py target/thumbv7em-none-eabihf/release/firmware-m7
-if PANIC_PATHS_FILE=/dev/null python3 scripts/check-panic-paths.py target/thumbv7em-none-eabihf/release/firmware-m7 >/dev/null 2>&1; then
-    echo "check-panic-paths passed against an empty list: the check is broken" >&2
-    exit 1
-fi
+echo "== the Cortex-M7 step and the whole firmware are panic-free at link time (and the proof can fail)"
+# panic_free_step (boot's checks, Plan::new, step) and panic_free (the whole firmware: boot, link, step, safety,
+# bench) have a panic handler that calls a symbol nothing defines, so their release builds (opt-level 3, fat LTO)
+# link only if no panic path is left. Feature deliberate-panic adds one index the compiler cannot prove: that build
+# must fail to link, on that symbol. When a proof fails, scripts/check-panic-paths.py says where (its docs).
+pf_log=$(mktemp)
+for pf in panic_free_step:a3rnn_firmware_m7_step_has_a_panic_path panic_free:a3rnn_firmware_m7_has_a_panic_path; do
+    ex=${pf%%:*}
+    undef=${pf#*:}
+    if bash scripts/build-m7.sh --example "$ex" --features deliberate-panic >"$pf_log" 2>&1; then
+        echo "$ex linked with a deliberate out-of-bounds index: the link-time proof is broken" >&2
+        exit 1
+    fi
+    grep -q "undefined symbol: $undef" "$pf_log" || { cat "$pf_log" >&2; echo "$ex (deliberate-panic) failed for another reason" >&2; exit 1; }
+    if ! bash scripts/build-m7.sh --example "$ex" >"$pf_log" 2>&1; then
+        cat "$pf_log" >&2
+        echo "$ex does not link: a panic path is left (scripts/check-panic-paths.py shows where)" >&2
+        exit 1
+    fi
+    echo "$ex links: no panic path"
+done
+rm -f "$pf_log"
 echo "== Cortex-M7 budget: per-tick instructions, RAM, flash of the default model under QEMU (budget/m7.toml)"
 bash scripts/budget.sh
 echo "== docs"

@@ -82,7 +82,9 @@ pub fn run(
     bufs: (&mut [u8], &mut [u8], &mut [u8]),
 ) -> ! {
     let (img, payload, frame) = bufs;
-    let img = &mut img[..IMAGE_BYTES];
+    let Some(img) = img.get_mut(..IMAGE_BYTES) else {
+        crate::semi::exit(1)
+    };
     let (e, m) = meter::calibrate(1_000_000);
     let _ = writeln!(out, "calibration {e} {m}");
     let mut ok = true;
@@ -97,7 +99,7 @@ pub fn run(
         for t in 1..=n {
             let len = observation(t, img, payload, frame);
             let top = crate::paint_below_sp();
-            let c = feed_one(&mut fw, &frame[..len], &mut meter);
+            let c = feed_one(&mut fw, frame.get(..len).unwrap_or(&[]), &mut meter);
             deepest = deepest.max(crate::painted_depth(top));
             match c {
                 Some(c) => {
@@ -123,7 +125,7 @@ pub fn run(
             if let Some(p) = fw.policy() {
                 before = p.probe().insns;
             }
-            match feed_one(&mut fw, &frame[..len], &mut meter) {
+            match feed_one(&mut fw, frame.get(..len).unwrap_or(&[]), &mut meter) {
                 Some(c) => {
                     let _ = writeln!(out, "probed_tick {t} {}", c.tick_cost);
                 }
@@ -131,8 +133,9 @@ pub fn run(
             }
         }
         if let Some(p) = fw.policy() {
-            for (k, act) in Act::ALL.iter().enumerate() {
-                let d = p.probe().insns[k] - before[k];
+            let insns = p.probe().insns.iter().zip(&before);
+            for (act, (&now, &then)) in Act::ALL.iter().zip(insns) {
+                let d = now.wrapping_sub(then);
                 if d > 0 {
                     let _ = writeln!(out, "layer {} {d}", act.name());
                 }

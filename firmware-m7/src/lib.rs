@@ -34,7 +34,8 @@ pub mod semi;
 use a3rnn_firmware_sim::firmware::{boot_firmware, Firmware, HoldPolicy, Policy};
 use a3rnn_firmware_sim::model::{boot_model, boot_model_probed, StepPolicy};
 use a3rnn_runtime::blob::Act;
-use a3rnn_runtime::step::{Scratch, State};
+use a3rnn_runtime::config::cap;
+use a3rnn_runtime::step::{step, Observation, Plan, Scratch, State, FRAME_BYTES};
 use core::mem::MaybeUninit;
 use meter::{InsnMeter, LayerProbe};
 
@@ -250,6 +251,60 @@ pub fn run() -> ! {
     }
 }
 
+/// The step alone, for `examples/panic_free_step.rs` (the link-time proof
+/// that boot's checks, `Plan::new` and `step` have no panic path): boot the
+/// flashed model (flash image, blob, `Plan::new`; exit 65 if refused), then
+/// for each observation on stdin — the image ([`FRAME_BYTES`]), then the
+/// joints as [`cap::JOINTS`] little-endian `i32` — run [`step`] and write the
+/// command's joints (little-endian `i32`), status and saturations (`u32`) on
+/// stdout; exit 0 at end of input. Call once, from the reset entry.
+pub fn run_step() -> ! {
+    let (Some(stdin), Some(stdout)) = (semi::open(b":tt\0", 0), semi::open(b":tt\0", 4)) else {
+        semi::exit(71)
+    };
+    let Ok(controller) = a3rnn_firmware_sim::Controller::boot_image(model_partition()) else {
+        semi::exit(65)
+    };
+    let Ok(plan) = Plan::new(controller.blob()) else {
+        semi::exit(65)
+    };
+    let (state, scratch) = statics();
+    let (image, rest) = rx_buffer().split_at_mut(FRAME_BYTES);
+    let (raw_joints, _) = rest.split_at_mut(4 * cap::JOINTS);
+    loop {
+        if !read_exact(stdin, image) || !read_exact(stdin, raw_joints) {
+            semi::exit(0)
+        }
+        let mut joints = [0i32; cap::JOINTS];
+        for (j, b) in joints.iter_mut().zip(raw_joints.chunks_exact(4)) {
+            *j = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
+        let cmd = step(&plan, state, scratch, &Observation { image, joints });
+        let mut out = [0u8; 4 * cap::JOINTS + 8];
+        let words = cmd.joints.iter().map(|&j| j as u32);
+        let words = words.chain([u32::from(cmd.status), cmd.saturations]);
+        for (o, w) in out.chunks_exact_mut(4).zip(words) {
+            o.copy_from_slice(&w.to_le_bytes());
+        }
+        if !semi::write(stdout, &out) {
+            semi::exit(74)
+        }
+    }
+}
+
+/// Fill `buf` from `h`; false at end of input.
+fn read_exact(h: semi::Handle, buf: &mut [u8]) -> bool {
+    let mut got = 0;
+    while let Some(rest) = buf.get_mut(got..).filter(|r| !r.is_empty()) {
+        let n = semi::read(h, rest);
+        if n == 0 {
+            return false;
+        }
+        got += n;
+    }
+    true
+}
+
 /// Each activation's instructions since the last call (`seen`), one line each.
 fn print_layers(
     err: &mut Out,
@@ -258,12 +313,12 @@ fn print_layers(
     seen: &mut [u64; meter::ACTS],
 ) {
     use core::fmt::Write;
-    for (k, act) in Act::ALL.iter().enumerate() {
-        let d = insns[k] - seen[k];
+    for (act, (&now, then)) in Act::ALL.iter().zip(insns.iter().zip(seen.iter_mut())) {
+        let d = now.wrapping_sub(*then);
         if d > 0 {
             let _ = writeln!(err, "firmware-m7: tick {tick} layer {} {d}", act.name());
         }
-        seen[k] = insns[k];
+        *then = now;
     }
 }
 
@@ -304,11 +359,15 @@ fn serve<P: Policy>(
             );
             semi::exit(0);
         }
-        fw.feed(&buf[..n], &mut meter, &mut |frame: &[u8]| {
-            if !write_failed && !semi::write(stdout, frame) {
-                write_failed = true;
-            }
-        });
+        fw.feed(
+            buf.get(..n).unwrap_or(&[]),
+            &mut meter,
+            &mut |frame: &[u8]| {
+                if !write_failed && !semi::write(stdout, frame) {
+                    write_failed = true;
+                }
+            },
+        );
         if write_failed {
             let _ = writeln!(err, "firmware-m7: writing the link failed");
             semi::exit(74);

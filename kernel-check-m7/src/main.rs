@@ -58,10 +58,14 @@ impl Rng {
     }
     fn requant(&mut self) -> Requant {
         let mult = (1 << 30) + (self.next() >> 2) as i32;
-        // Mostly the model's range; sometimes the extremes (all-saturating, all-zero).
-        let shift = match self.next() % 8 {
+        // Mostly the model's range; sometimes the extremes (all-saturating,
+        // all-zero) and the shifts where the conv epilogue changes form
+        // (−1: k = 32, the SMMULR form; −2: k = 33, the smallest rounding add).
+        let shift = match self.next() % 10 {
             0 => Requant::MAX_SHIFT,
             1 => Requant::MIN_SHIFT,
+            2 => -1,
+            3 => -2,
             _ => self.range(-20, -4) as i8,
         };
         Requant::new_checked(mult, shift).unwrap_or_default()
@@ -310,7 +314,9 @@ fn main() -> ! {
         sink
     );
     // bu_pool_s16 (16 maps × 1024 positions × 32 channels): softmax-like maps,
-    // maps with negative entries, one-spike maps; random features and zero points.
+    // maps with negative entries, one-spike maps, sharp maps (mostly zeros, as
+    // the BU maps at τ_BU = 0.01: the DSP path skips zero map words); random
+    // features and zero points.
     {
         let shape = MapShape {
             h: 32,
@@ -319,11 +325,18 @@ fn main() -> ! {
         };
         let (mut tp, mut td) = (0u64, 0u64);
         let maps = &mut k.maps;
-        for case in 0..6u32 {
+        for case in 0..8u32 {
             for (i, v) in maps[..16 * 1024].iter_mut().enumerate() {
-                *v = match case % 3 {
+                *v = match case % 4 {
                     0 => (rng.next() % 64) as i16,
                     1 => rng.range(-2000, 2100) as i16,
+                    3 => {
+                        if rng.next() % 16 == 0 {
+                            rng.range(-3, 32767) as i16
+                        } else {
+                            0
+                        }
+                    }
                     _ => {
                         if i % 1024 == (case as usize * 37) % 1024 {
                             32000
@@ -354,8 +367,8 @@ fn main() -> ! {
                 debug::exit(debug::EXIT_FAILURE);
             }
         }
-        hprintln!("6 random bu_pool_s16: DSP == portable");
-        let (ip, id) = (tp * per_tick as u64 / 6, td * per_tick as u64 / 6);
+        hprintln!("8 random bu_pool_s16: DSP == portable");
+        let (ip, id) = (tp * per_tick as u64 / 8, td * per_tick as u64 / 8);
         let macs = 16 * 1024 * 32u64;
         hprintln!(
             "| bu_pool_s16, 16 maps x 1024 x 32 | {} | {}.{:02} | {}.{:02} |",

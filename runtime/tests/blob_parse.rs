@@ -944,6 +944,11 @@ mod blob {
         );
         let m = patch(&b, entry_at(0) + ent::SCALE, &(-1f32).to_le_bytes());
         assert!(matches!(m.parse(), Err(BlobError::BadScale { owner: o, .. }) if o == owner));
+        let why = m.parse().unwrap_err().to_string();
+        assert!(why.contains("has scale -1.000000,"), "{why}");
+        let m = patch(&b, entry_at(0) + ent::SCALE, &f32::NAN.to_le_bytes());
+        let why = m.parse().unwrap_err().to_string();
+        assert!(why.contains("has scale NaN,"), "{why}");
         // An i8 tensor's zero point must fit in i8.
         let m = patch(&b, entry_at(0) + ent::ZERO_POINT, &200i32.to_le_bytes());
         assert_eq!(
@@ -1124,5 +1129,38 @@ mod blob {
             }
             prop_assert!(t.parse().is_err());
         }
+    }
+}
+
+/// Error messages print f32s without core's float formatting (it keeps panic
+/// paths on the firmware); the integer formatter agrees with `{:.6}` truncated.
+#[test]
+fn f32_in_messages_reads_like_the_float_truncated_to_six_decimals() {
+    use a3rnn_runtime::blob::F32Text;
+    let show = |v: f32| F32Text(v).to_string();
+    assert_eq!(show(f32::NAN), "NaN");
+    assert_eq!(show(f32::INFINITY), "inf");
+    assert_eq!(show(f32::NEG_INFINITY), "-inf");
+    assert_eq!(show(-1.0), "-1.000000");
+    assert_eq!(show(0.0), "0.000000");
+    assert_eq!(show(1e-30), "0.000000");
+    assert_eq!(show(f32::MIN_POSITIVE / 2.0), "0.000000");
+    assert_eq!(show(3e9), "(f32 bits 0x4f32d05e)");
+    let mut s = 0x1234_5678u32;
+    for _ in 0..20_000 {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        let v = f32::from_bits(s);
+        if !v.is_finite() || v.abs() >= 2147483648.0 {
+            continue;
+        }
+        // Truncation toward zero at 6 decimals, from the exact f64 value.
+        let x = v as f64;
+        let int = x.abs().trunc();
+        let micro = ((x.abs() - int) * 1e6).floor();
+        let sign = if v.is_sign_negative() { "-" } else { "" };
+        let want = format!("{sign}{}.{:06}", int as u64, micro as u64);
+        assert_eq!(show(v), want, "{v:e}");
     }
 }

@@ -617,6 +617,43 @@ impl fmt::Display for Dims<'_> {
     }
 }
 
+/// An f32 in a message without core's float formatting (whose digit
+/// generation keeps panic paths in the firmware): `NaN`, `inf`, `-inf`, or
+/// the value truncated to six decimals when its magnitude is below 2^31
+/// (otherwise its bits in hex). Integer arithmetic only.
+pub struct F32Text(pub f32);
+
+impl fmt::Display for F32Text {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let bits = self.0.to_bits();
+        let sign = if bits >> 31 == 1 { "-" } else { "" };
+        let e = (bits >> 23) & 0xff;
+        let frac_bits = bits & 0x7f_ffff;
+        if e == 0xff {
+            return f.write_str(match (frac_bits, sign) {
+                (0, "") => "inf",
+                (0, _) => "-inf",
+                _ => "NaN",
+            });
+        }
+        // |x| = m·2^exp, m < 2^24.
+        let m = (frac_bits | if e == 0 { 0 } else { 1 << 23 }) as u128;
+        let exp = e.max(1) as i32 - 150;
+        if exp > 7 {
+            return write!(f, "{sign}(f32 bits {bits:#010x})");
+        }
+        let (int, micro) = if exp >= 0 {
+            (m << exp, 0)
+        } else if -exp < 100 {
+            let sh = (-exp) as u32;
+            (m >> sh, ((m & ((1 << sh) - 1)) * 1_000_000) >> sh)
+        } else {
+            (0, 0)
+        };
+        write!(f, "{sign}{int}.{micro:06}")
+    }
+}
+
 impl fmt::Display for BlobError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         use BlobError::*;
@@ -669,7 +706,9 @@ impl fmt::Display for BlobError {
             ),
             BadBounds { joint, min, max } => write!(
                 f,
-                "joint {joint} bounds [{min}, {max}] are not finite with min <= max; recompute them from the training set"
+                "joint {joint} bounds [{}, {}] are not finite with min <= max; recompute them from the training set",
+                F32Text(min),
+                F32Text(max)
             ),
             TooManyTensors { count, max } => write!(f, "blob has {count} tensors, more than the runtime's capacity of {max}"),
             TooManyActs { count, max } => write!(f, "blob has {count} activation entries, but only {max} activation points exist"),
@@ -737,7 +776,7 @@ impl fmt::Display for BlobError {
                 param.name(),
                 kind.name()
             ),
-            BadScale { owner, scale } => write!(f, "{owner} has scale {scale}, which is not finite and >= 0; {REBUILD}"),
+            BadScale { owner, scale } => write!(f, "{owner} has scale {}, which is not finite and >= 0; {REBUILD}", F32Text(scale)),
             BadZeroPoint { owner, zero_point } => {
                 write!(f, "{owner} has zero point {zero_point}, outside its dtype's range; {REBUILD}")
             }

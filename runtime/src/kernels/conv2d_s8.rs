@@ -54,13 +54,14 @@ pub struct Conv2dS8Params {
 }
 
 impl Conv2dS8Params {
-    /// Output height: `(in_h + 2·1 − 3)/stride + 1`.
+    /// Output height: `(in_h + 2·1 − 3)/stride + 1` (0 for a shape
+    /// [`shapes_ok`](Self::shapes_ok) refuses: no division can fail).
     pub const fn out_h(&self) -> usize {
-        (self.in_h - 1) / self.stride + 1
+        out_len(self.in_h, self.stride)
     }
     /// Output width.
     pub const fn out_w(&self) -> usize {
-        (self.in_w - 1) / self.stride + 1
+        out_len(self.in_w, self.stride)
     }
     /// Required input length (HWC).
     pub const fn input_len(&self) -> usize {
@@ -98,6 +99,23 @@ impl Conv2dS8Params {
             && requant == self.out_c
             && output == self.output_len()
     }
+}
+
+/// Outputs along one axis of `n` inputs at `stride`, padding 1: `(n − 1)/stride + 1`;
+/// 0 for `n = 0` or `stride = 0` (refused by `shapes_ok`).
+const fn out_len(n: usize, stride: usize) -> usize {
+    match (n.wrapping_sub(1)).checked_div(stride) {
+        Some(q) if n > 0 => q + 1,
+        _ => 0,
+    }
+}
+
+/// `v[start..start + len]`, or empty if `v` is shorter: a slice shorter than
+/// the shape (which the caller's one shape check never lets through) reads as
+/// empty, so the kernel has no panic path.
+#[inline(always)]
+fn run_at(v: &[i8], start: usize, len: usize) -> &[i8] {
+    v.get(start..start + len).unwrap_or(&[])
 }
 
 /// `Σ q_w·(q_x − z_x)` over two equally long runs.
@@ -177,6 +195,7 @@ pub fn conv2d_3x3_s8_portable(
     let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
     let (oh, ow, oc) = (p.out_h(), p.out_w(), p.out_c);
     let leaky = p.leaky.map(Requant::prepare);
+    let mut pixels = output.chunks_exact_mut(oc.max(1));
     for oy in 0..oh {
         // Window rows iy = oy·s + ky − 1 that fall inside the image.
         let ky0 = if oy * s == 0 { 1 } else { 0 };
@@ -186,16 +205,17 @@ pub fn conv2d_3x3_s8_portable(
             let kx1 = if ox * s + 1 >= w { 1 } else { 2 };
             let run = (kx1 - kx0 + 1) * c;
             let ix0 = ox * s + kx0 - 1;
-            let out_px = &mut output[(oy * ow + ox) * oc..][..oc];
+            let Some(out_px) = pixels.next() else { return };
             for (o, out) in out_px.iter_mut().enumerate() {
                 let mut acc = 0i32;
                 for ky in ky0..=ky1 {
                     let iy = oy * s + ky - 1;
-                    let xr = &input[(iy * w + ix0) * c..][..run];
-                    let wr = &weights[((o * 3 + ky) * 3 + kx0) * c..][..run];
+                    let xr = run_at(input, (iy * w + ix0) * c, run);
+                    let wr = run_at(weights, ((o * 3 + ky) * 3 + kx0) * c, run);
                     acc += dot_zp(xr, wr, p.input_zp);
                 }
-                *out = finish(acc, bias[o], leaky, requant.at(o).prepare(), p.output_zp);
+                let b = bias.get(o).copied().unwrap_or(0);
+                *out = finish(acc, b, leaky, requant.at(o).prepare(), p.output_zp);
             }
         }
     }
@@ -216,7 +236,7 @@ pub fn conv2d_3x3_s8_portable(
 /// [`finish`], so the outputs are bit-identical.
 #[cfg_attr(not(a3_dsp), allow(dead_code))]
 pub(crate) mod blocked {
-    use super::{finish, Conv2dS8Params, PreparedRequant, Requant, RequantRows};
+    use super::{finish, Conv2dS8Params, Requant, RequantRows};
     use crate::config::cap;
     use crate::kernels::dsp::{conv3x3_2x2, neg_zp_pair, sxtab16, sxtab16_ror8};
 
@@ -257,9 +277,22 @@ pub(crate) mod blocked {
                 d[0] = sxtab16(nz, b);
                 d[1] = sxtab16_ror8(nz, b);
             }
+        } else if c == 3 {
+            // Trunk 1 (RGB): the fourth byte is the zero point, widening to 0.
+            let zb = p.input_zp as i8 as u8;
+            for (d, px) in dst.chunks_exact_mut(2).zip(src.chunks_exact(3)) {
+                let b = u32::from_le_bytes([px[0] as u8, px[1] as u8, px[2] as u8, zb]);
+                d[0] = sxtab16(nz, b);
+                d[1] = sxtab16_ror8(nz, b);
+            }
         } else {
             let zb = p.input_zp as i8 as u8;
-            for (d, px) in dst.chunks_exact_mut(cp / 2).zip(src.chunks_exact(c)) {
+            // `max(1)`: the same chunks for every shape `conv` accepts (c ≥ 1),
+            // and no panic path for the compiler to keep.
+            for (d, px) in dst
+                .chunks_exact_mut((cp / 2).max(1))
+                .zip(src.chunks_exact(c.max(1)))
+            {
                 for (g, d) in d.chunks_exact_mut(2).enumerate() {
                     let at = |i: usize| px.get(4 * g + i).map_or(zb, |&v| v as u8);
                     let b = u32::from_le_bytes([at(0), at(1), at(2), at(3)]);
@@ -307,7 +340,8 @@ pub(crate) mod blocked {
 
     /// Channel `j` of the chunk (output channel `o`) for one output row: `f`
     /// of each pixel's sum into `row_out` (pixels `oc` apart). A closure per
-    /// LeakyReLU case, so the per-output test is compiled out.
+    /// requantization case, so the per-output tests are compiled out; the
+    /// two iterators walk the sums and the outputs with one end test each.
     #[inline(always)]
     fn epilogue_row(
         sums: &[[i32; 4]],
@@ -318,16 +352,110 @@ pub(crate) mod blocked {
         o: usize,
         f: impl Fn(i32) -> i8,
     ) {
-        let (pair, c) = (j / 2, j % 2);
-        for (pp, out) in sums.chunks_exact(pairs).zip(row_out.chunks_mut(2 * oc)) {
-            let Some(a) = pp.get(pair) else { return };
-            if let Some(v) = out.get_mut(o) {
-                *v = f(a[c]);
+        let c = j & 1;
+        let mut outs = row_out.iter_mut().skip(o).step_by(oc.max(1));
+        for a in sums.iter().skip(j / 2).step_by(pairs.max(1)) {
+            match outs.next() {
+                Some(v) => *v = f(a[c]),
+                None => return,
             }
-            if let Some(v) = out.get_mut(oc + o) {
-                *v = f(a[2 + c]);
+            match outs.next() {
+                Some(v) => *v = f(a[2 + c]),
+                None => return,
             }
         }
+    }
+
+    /// A multiplier of the requantization rule ([`Requant::apply`],
+    /// `floor((x·m + 2^(k−1)) / 2^k)`, `k = 31 − shift`) in the cheapest
+    /// exact form for its `k`: the epilogue's per-output arithmetic.
+    #[derive(Clone, Copy)]
+    enum FastRq {
+        /// `k ≥ 33`: the rounding term `2^(k−1)` is a whole multiple of
+        /// `2^32`, so `floor(v / 2^32) = hi(x·m) + 2^(k−33)` exactly and the
+        /// rule is `(hi(x·m) + add) >> sh` with `sh = k − 32` (`SMMUL`, add,
+        /// shift). The sum fits an i32: it is the rule's own `v >> 32`.
+        Hi { m: i32, add: i32, sh: u32 },
+        /// `k = 32`: `hi(x·m + 2^31)`, the rule unshifted (`SMMULR`).
+        Round { m: i32 },
+        /// `k < 32` (scales of 1/2 and more): the rule as it stands.
+        Other,
+    }
+
+    impl FastRq {
+        fn new(r: Requant) -> FastRq {
+            let k = 31 - r.shift as i32;
+            if (33..=62).contains(&k) {
+                FastRq::Hi {
+                    m: r.mult,
+                    add: 1 << (k - 33),
+                    sh: (k - 32) as u32,
+                }
+            } else if k == 32 {
+                FastRq::Round { m: r.mult }
+            } else {
+                FastRq::Other
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn hi(x: i32, m: i32, add: i32, sh: u32) -> i32 {
+        (((x as i64 * m as i64) >> 32) as i32).wrapping_add(add) >> sh
+    }
+
+    #[inline(always)]
+    fn round(x: i32, m: i32) -> i32 {
+        ((x as i64 * m as i64 + (1 << 31)) >> 32) as i32
+    }
+
+    /// `finish` for one channel in the forms of [`FastRq`]: the same rule
+    /// step by step (saturating bias, LeakyReLU below zero, requant, zero
+    /// point, saturation), so the same bits. `None` if a multiplier is of
+    /// the `Other` kind (the caller then runs `finish` itself).
+    // Not inlined: in its own frame the loop keeps every parameter in a
+    // register (inside the layer loop they were spilled and reloaded per output).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn fast_row(
+        sums: &[[i32; 4]],
+        pairs: usize,
+        j: usize,
+        row_out: &mut [i8],
+        oc: usize,
+        o: usize,
+        bias: i32,
+        leaky: Option<FastRq>,
+        rq: FastRq,
+        zp: i32,
+    ) -> bool {
+        let out = |v: i32| v.saturating_add(zp).clamp(-128, 127) as i8;
+        match (leaky, rq) {
+            (None, FastRq::Hi { m, add, sh }) => {
+                epilogue_row(sums, pairs, j, row_out, oc, o, |s| {
+                    out(hi(s.saturating_add(bias), m, add, sh))
+                })
+            }
+            (None, FastRq::Round { m }) => epilogue_row(sums, pairs, j, row_out, oc, o, |s| {
+                out(round(s.saturating_add(bias), m))
+            }),
+            (Some(FastRq::Round { m: l }), FastRq::Hi { m, add, sh }) => {
+                epilogue_row(sums, pairs, j, row_out, oc, o, |s| {
+                    let a = s.saturating_add(bias);
+                    let a = if a >= 0 { a } else { round(a, l) };
+                    out(hi(a, m, add, sh))
+                })
+            }
+            (Some(FastRq::Round { m: l }), FastRq::Round { m }) => {
+                epilogue_row(sums, pairs, j, row_out, oc, o, |s| {
+                    let a = s.saturating_add(bias);
+                    let a = if a >= 0 { a } else { round(a, l) };
+                    out(round(a, m))
+                })
+            }
+            _ => return false,
+        }
+        true
     }
 
     /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
@@ -367,16 +495,19 @@ pub(crate) mod blocked {
         // One output row's sums: per pixel pair, per channel pair, [c0·p0, c1·p0, c0·p1, c1·p1].
         let mut sums = [[0i32; 4]; MAX_OW.div_ceil(2) * CHUNK / 2];
         let leaky = p.leaky.map(Requant::prepare);
+        let fast_leaky = p.leaky.map(FastRq::new);
         for o0 in (0..oc).step_by(CHUNK) {
             let n = (oc - o0).min(CHUNK);
             let pairs = n.div_ceil(2);
             pack_weights(p, weights, cp, o0, n, &mut wbuf);
-            // The chunk's epilogue parameters, read once instead of per output.
-            let mut rq = [PreparedRequant::default(); CHUNK];
+            // The chunk's biases and multipliers (in their epilogue form),
+            // decoded once instead of per row (the rare `Other` multipliers
+            // are prepared where they are used, to keep the stack small).
             let mut b = [0i32; CHUNK];
+            let mut fast = [FastRq::Other; CHUNK];
             for j in 0..n {
-                rq[j] = requant.at(o0 + j).prepare();
                 b[j] = bias.get(o0 + j).copied().unwrap_or(0);
+                fast[j] = FastRq::new(requant.at(o0 + j));
             }
             for oy in 0..oh {
                 for ky in 0..3 {
@@ -395,18 +526,27 @@ pub(crate) mod blocked {
                     }
                 }
                 let rk = [(oy * s) % 3, (oy * s + 1) % 3, (oy * s + 2) % 3];
-                for ox in (0..ow).step_by(2) {
-                    let two = ox + 1 < ow;
-                    let p1 = if two { s * cp / 2 } else { 0 };
-                    let start = ox * s * cp / 2;
-                    let win = [
+                // The row's full pixel pairs in one call (pixel 1 is `s`
+                // pixels after pixel 0, the next pair `2·s` after), then an
+                // odd last pixel alone (pixel 1 = pixel 0, its sums unused).
+                let px = s * cp / 2; // words per stride step
+                let win = |start: usize| {
+                    [
                         rows[rk[0]].get(start..row_words).unwrap_or(&[]),
                         rows[rk[1]].get(start..row_words).unwrap_or(&[]),
                         rows[rk[2]].get(start..row_words).unwrap_or(&[]),
-                    ];
-                    let at = (ox / 2) * pairs;
+                    ]
+                };
+                let wk = wbuf.get(..pairs * 2 * kw).unwrap_or(&[]);
+                let full = ow / 2;
+                if full > 0 {
+                    let acc = sums.get_mut(..full * pairs).unwrap_or(&mut []);
+                    conv3x3_2x2(win(0), (px, 2 * px), wk, (groups, pairs), acc);
+                }
+                if ow % 2 == 1 {
+                    let at = full * pairs;
                     let acc = sums.get_mut(at..at + pairs).unwrap_or(&mut []);
-                    conv3x3_2x2(win, p1, &wbuf[..pairs * 2 * kw], groups, acc);
+                    conv3x3_2x2(win(2 * full * px), (0, 0), wk, (groups, pairs), acc);
                 }
                 // The row's epilogue channel by channel, so each channel's
                 // bias and multiplier stay in registers across its pixels.
@@ -415,8 +555,23 @@ pub(crate) mod blocked {
                     .unwrap_or(&mut []);
                 let sums = sums.get(..ow.div_ceil(2) * pairs).unwrap_or(&[]);
                 for j in 0..n {
-                    let (bj, rqj) = (b[j], rq[j]);
                     let o = o0 + j;
+                    let bj = b[j];
+                    if fast_row(
+                        sums,
+                        pairs,
+                        j,
+                        row_out,
+                        oc,
+                        o,
+                        bj,
+                        fast_leaky,
+                        fast[j],
+                        p.output_zp,
+                    ) {
+                        continue;
+                    }
+                    let rqj = requant.at(o).prepare();
                     match leaky {
                         None => epilogue_row(sums, pairs, j, row_out, oc, o, |sum| {
                             finish(sum, bj, None, rqj, p.output_zp)

@@ -98,6 +98,12 @@ struct Conv2x2Args {
     out: *mut [i32; 4],
     /// Channel pairs still to do, ≥ 1; counted down by the routine. (28)
     pairs: usize,
+    /// Pixel pairs still to do, ≥ 1; counted down by the routine. (32)
+    pix: usize,
+    /// Bytes from one pixel pair's windows to the next pair's. (36)
+    step: usize,
+    /// Channel pairs per pixel pair, ≥ 1 (`pairs` is reset to it). (40)
+    pairs0: usize,
 }
 
 #[cfg(a3_dsp)]
@@ -136,7 +142,12 @@ core::arch::global_asm!(
     ".thumb_func",
     "a3rnn_dsp_conv3x3_2x2:",
     "push {{r0, r4-r11, lr}}",
+    // One pixel pair per iteration of 6: every channel pair from the first
+    // weights, the sums following the previous pixel pair's.
+    "6:",
     "ldr r1, [r0, #16]",
+    "ldr r3, [r0, #40]",
+    "str r3, [r0, #28]",
     // One channel pair per iteration; its weights follow the previous pair's.
     "4:",
     "movs r4, #0",
@@ -179,39 +190,58 @@ core::arch::global_asm!(
     "subs r3, r3, #1",
     "str r3, [r0, #28]",
     "bne 4b",
+    "ldr r3, [r0, #32]",
+    "subs r3, r3, #1",
+    "beq 9f",
+    "str r3, [r0, #32]",
+    "ldr r2, [r0, #36]",
+    "ldm r0, {{r1, r3, r12}}",
+    "add r1, r1, r2",
+    "add r3, r3, r2",
+    "add r12, r12, r2",
+    "stm r0, {{r1, r3, r12}}",
+    "b 6b",
+    "9:",
     "pop {{r0, r4-r11, pc}}",
     ".size a3rnn_dsp_conv3x3_2x2, . - a3rnn_dsp_conv3x3_2x2",
     ".purgem a3rnn_conv_group",
     ".popsection",
 );
 
-/// Sums of a 3×3 window for `out.len()` pairs of output channels × two
-/// pixels, over int16 values packed pairs-by-four (module docs).
+/// Sums of a 3×3 window for `pairs` pairs of output channels × two pixels,
+/// for `out.len() / pairs` pixel pairs in a row, over int16 values packed
+/// pairs-by-four (module docs).
 ///
-/// `rows[ky]` starts at pixel 0's window in kernel row `ky`; pixel 1's window
-/// starts `p1_off` words later (0 = the same pixel again). `w` holds the
-/// pairs' weights one pair after the other (`12·groups` words each), per group
-/// `[c0.lo, c0.hi, c1.lo, c1.hi]`, kernel row after kernel row. Each product is
-/// at most `255·128` in magnitude, so for windows of up to `2^31 / 32 640`
-/// values (far more than any 3×3 layer) the i32 sums are exact and their order
-/// does not matter: they equal the portable kernel's sums. Writes per pair
-/// `[c0·p0, c1·p0, c0·p1, c1·p1]`; slices too short for `groups` give zeros
-/// (the caller sizes them, so this never happens).
+/// `rows[ky]` starts at the first pixel pair's pixel-0 window in kernel row
+/// `ky`; pixel 1's window starts `p1_off` words later (0 = the same pixel
+/// again), and each next pixel pair's windows `step` words after the previous
+/// pair's. `w` holds the pairs' weights one pair after the other
+/// (`12·groups` words each), per group `[c0.lo, c0.hi, c1.lo, c1.hi]`, kernel
+/// row after kernel row. Each product is at most `255·128` in magnitude, so
+/// for windows of up to `2^31 / 32 640` values (far more than any 3×3 layer)
+/// the i32 sums are exact and their order does not matter: they equal the
+/// portable kernel's sums. Writes, pixel pair after pixel pair, per channel
+/// pair `[c0·p0, c1·p0, c0·p1, c1·p1]`; slices too short for the shape give
+/// zeros (the caller sizes them, so this never happens).
 #[inline]
 pub(crate) fn conv3x3_2x2(
     rows: [&[u32]; 3],
-    p1_off: usize,
+    (p1_off, step): (usize, usize),
     w: &[u32],
-    groups: usize,
+    (groups, pairs): (usize, usize),
     out: &mut [[i32; 4]],
 ) {
     let win = 2 * groups;
+    let pix = out.len().checked_div(pairs).unwrap_or(0);
     if groups == 0
-        || out.is_empty()
-        || w.len() < 12 * groups * out.len()
-        || rows.iter().any(|r| r.len() < p1_off + win)
+        || pix == 0
+        || out.len() != pix * pairs
+        || w.len() < 12 * groups * pairs
+        || rows
+            .iter()
+            .any(|r| r.len() < (pix - 1) * step + p1_off + win)
     {
-        debug_assert!(false, "conv3x3_2x2: slices shorter than the window");
+        debug_assert!(false, "conv3x3_2x2: slices shorter than the windows");
         out.iter_mut().for_each(|a| *a = [0; 4]);
         return;
     }
@@ -223,35 +253,43 @@ pub(crate) fn conv3x3_2x2(
             w: w.as_ptr(),
             groups,
             out: out.as_mut_ptr(),
-            pairs: out.len(),
+            pairs,
+            pix,
+            step: 4 * step,
+            pairs0: pairs,
         };
-        // SAFETY: per pair the routine reads `2·groups` words from each
-        // `rows[ky]` and from `rows[ky] + p1_off` (checked above to lie inside
-        // each slice) and `12·groups` words of `w` (all pairs: checked), and
-        // writes one `[i32; 4]` of `out` (`pairs = out.len()`) and the fields
-        // of `args`. All pointers come from slices of u32, so they are word
-        // aligned as LDRD/STM need. It saves and restores r4–r11 and returns
-        // through the saved lr (AAPCS) with the stack as it found it.
+        // SAFETY: for pixel pair q < pix and each channel pair the routine
+        // reads `2·groups` words from each `rows[ky] + q·step` and from
+        // `rows[ky] + q·step + p1_off` (checked above to lie inside each
+        // slice: the last pair's window ends at `(pix−1)·step + p1_off + win`)
+        // and `12·groups` words of `w` per channel pair (all pairs: checked),
+        // and writes `pix·pairs = out.len()` `[i32; 4]` of `out` in order, and
+        // the fields of `args`. All pointers come from slices of u32, so they
+        // are word aligned as LDRD/LDM/STM need. It saves and restores r4–r11
+        // and returns through the saved lr (AAPCS) with the stack as it found it.
         unsafe { a3rnn_dsp_conv3x3_2x2(&mut args) };
     }
     #[cfg(not(a3_dsp))]
     {
         let _ = core::mem::size_of::<Conv2x2Args>();
-        for (pair, acc) in out.iter_mut().enumerate() {
-            *acc = [0; 4];
-            let wp = &w[pair * 12 * groups..];
-            for (ky, row) in rows.iter().enumerate() {
-                for g in 0..groups {
-                    let wg = &wp[(ky * groups + g) * 4..][..4];
-                    for half in 0..2 {
-                        let x0 = halves(row[2 * g + half]);
-                        let x1 = halves(row[p1_off + 2 * g + half]);
-                        let c0 = halves(wg[half]);
-                        let c1 = halves(wg[2 + half]);
-                        acc[0] += x0.0 * c0.0 + x0.1 * c0.1;
-                        acc[1] += x0.0 * c1.0 + x0.1 * c1.1;
-                        acc[2] += x1.0 * c0.0 + x1.1 * c0.1;
-                        acc[3] += x1.0 * c1.0 + x1.1 * c1.1;
+        for (q, accs) in out.chunks_exact_mut(pairs).enumerate() {
+            for (pair, acc) in accs.iter_mut().enumerate() {
+                *acc = [0; 4];
+                let wp = &w[pair * 12 * groups..];
+                for (ky, row) in rows.iter().enumerate() {
+                    let row = &row[q * step..];
+                    for g in 0..groups {
+                        let wg = &wp[(ky * groups + g) * 4..][..4];
+                        for half in 0..2 {
+                            let x0 = halves(row[2 * g + half]);
+                            let x1 = halves(row[p1_off + 2 * g + half]);
+                            let c0 = halves(wg[half]);
+                            let c1 = halves(wg[2 + half]);
+                            acc[0] += x0.0 * c0.0 + x0.1 * c0.1;
+                            acc[1] += x0.0 * c1.0 + x0.1 * c1.1;
+                            acc[2] += x1.0 * c0.0 + x1.1 * c0.1;
+                            acc[3] += x1.0 * c1.0 + x1.1 * c1.1;
+                        }
                     }
                 }
             }
@@ -321,7 +359,8 @@ pub(crate) fn dot4_s8_s16(w: &[i8], x: &[i16]) -> i32 {
 /// `p` of `map`, `feat` starting at the group's first channel of position 0
 /// and `D` bytes per position. Per two positions: one word of the map
 /// (m[p], m[p+1]), one word of features per position split by `SXTB16`,
-/// eight `SMLAxy` (16 × 16 + 32) on the halves directly. Wrapping i32 sums,
+/// eight `SMLAxy` (16 × 16 + 32) on the halves directly; a map word of two
+/// zeros (most of a sharp BU map) adds nothing and skips its features. Wrapping i32 sums,
 /// the same bits as the portable kernel's in any order. Slices too short give
 /// zeros (the caller sizes them).
 #[inline]
@@ -337,13 +376,17 @@ pub(crate) fn pool4_s16_s8<const D: usize>(map: &[i16], feat: &[i8]) -> [i32; 4]
     if pairs > 0 {
         let [mut c0, mut c1, mut c2, mut c3] = acc;
         // SAFETY: reads `2·pairs ≤ n` halfwords of `map` and, per position
-        // p < 2·pairs, the word at byte p·D of `feat` (in bounds: checked
+        // p < 2·pairs whose map word is not zero, the word at byte p·D of
+        // `feat` (the zero skip only advances the pointer; in bounds: checked
         // above); writes only the named registers. Word loads at halfword
         // or byte addresses are allowed on Armv7-M (CCR.UNALIGN_TRP is not set).
         unsafe {
             core::arch::asm!(
                 "2:",
                 "ldr {m}, [{pm}], #4",
+                // Both map entries 0 (most of a sharp map): nothing to add.
+                "cmp {m}, #0",
+                "beq 5f",
                 "ldr {f}, [{pf}], #{d}",
                 "sxtb16 {a}, {f}",
                 "sxtb16 {f}, {f}, ror #8",
@@ -360,10 +403,17 @@ pub(crate) fn pool4_s16_s8<const D: usize>(map: &[i16], feat: &[i8]) -> [i32; 4]
                 "smlatt {c3}, {f}, {m}, {c3}",
                 "subs {n}, {n}, #1",
                 "bne 2b",
+                "b 6f",
+                "5:",
+                "add {pf}, {pf}, #{d2}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                "6:",
                 pm = inout(reg) map.as_ptr() => _,
                 pf = inout(reg) feat.as_ptr() => _,
                 n = inout(reg) pairs => _,
                 d = const D,
+                d2 = const 2 * D,
                 m = out(reg) _,
                 f = out(reg) _,
                 a = out(reg) _,

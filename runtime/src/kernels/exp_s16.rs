@@ -38,6 +38,12 @@ pub const EXP_OUT_FRAC: u32 = 31;
 /// `exp(0)` in the output format: `2^31`.
 pub const EXP_ONE: u32 = 1 << EXP_OUT_FRAC;
 
+/// `exp_neg_q26(x)` is exactly 0 for every `x ≤ EXP_ZERO_AT` (`x ≤ −23`):
+/// there the integer part `k ≥ 23` selects `T0[k] = round(e^−k·2^31) = 0`,
+/// and the last product is `round(f·0) = 0`. A softmax uses it to skip the
+/// exp of differences known to land there.
+pub const EXP_ZERO_AT: i32 = -(23 << EXP_IN_FRAC);
+
 /// `exp(−a)` in i128 Q62 for `a ∈ [0, 1]` given in Q62, by its Taylor series.
 /// 30 terms leave a truncation error far below 2^−62.
 const fn exp_neg_q62(a: i128) -> i128 {
@@ -135,6 +141,18 @@ mod tests {
     fn exp_of_zero_is_exactly_one_and_of_minus_32_is_zero() {
         assert_eq!(exp_neg_q26(0), EXP_ONE);
         assert_eq!(exp_neg_q26(i32::MIN), 0);
+    }
+
+    #[test]
+    fn exp_is_exactly_zero_from_exp_zero_at_down() {
+        assert!(T0[23..].iter().all(|&t| t == 0) && T0[22] != 0);
+        let mut rng = SmallRng::seed_from_u64(12);
+        for _ in 0..100_000 {
+            assert_eq!(exp_neg_q26(rng.gen_range(i32::MIN..=EXP_ZERO_AT)), 0);
+        }
+        for q in (EXP_ZERO_AT - 4096)..=EXP_ZERO_AT {
+            assert_eq!(exp_neg_q26(q), 0);
+        }
     }
 
     #[test]

@@ -30,7 +30,7 @@
 //! p → 1). Contributions: exp ≤ 4·2^−31 absolute, Q26 rounding of the
 //! exponent ≤ 2^−27 relative, the reciprocal ≤ 2^−30 relative.
 
-use super::exp_s16::{exp_neg_q26, EXP_IN_FRAC};
+use super::exp_s16::{exp_neg_q26, EXP_IN_FRAC, EXP_ZERO_AT};
 use crate::fixed::{round_shift_i64, Requant};
 
 /// Pre-shift of int8 logit differences (|d| ≤ 255 → < 2^28).
@@ -54,6 +54,33 @@ pub fn logit_requant(real_per_unit: f64, pre_shift: u32) -> Option<Requant> {
 #[inline(always)]
 pub fn exp_of_diff(d: i32, pre_shift: u32, rq: Requant) -> u32 {
     exp_neg_q26(rq.apply(d << pre_shift))
+}
+
+/// The largest logit difference `d ∈ [lo, 0]` whose exp is exactly 0
+/// (`rq.apply(d << pre_shift) ≤ EXP_ZERO_AT`), by bisection, once per
+/// softmax: every `d ≤` it has exp 0 too, because the requant is monotone in
+/// `d` (a multiplier ≥ 0, one floor, saturation) and no shift of a difference
+/// in `[lo, 0]` overflows (checked). So `d ≤ cut → 0` skips exps without
+/// changing a bit. `None` when `lo` itself has a nonzero exp (nothing to cut).
+pub fn zero_cut(lo: i32, pre_shift: u32, rq: Requant) -> Option<i32> {
+    if lo > 0 || pre_shift > 31 || ((lo as i64) << pre_shift) < i32::MIN as i64 {
+        return None;
+    }
+    let zero = |d: i64| rq.apply((d as i32) << pre_shift) <= EXP_ZERO_AT;
+    if !zero(lo as i64) {
+        return None;
+    }
+    // zero(a) holds, zero(b) does not (apply(0) = 0).
+    let (mut a, mut b) = (lo as i64, 0i64);
+    while b - a > 1 {
+        let mid = a + (b - a) / 2;
+        if zero(mid) {
+            a = mid;
+        } else {
+            b = mid;
+        }
+    }
+    Some(a as i32)
 }
 
 /// `floor(num/den + 1/2)` for `den > 0`: the half-up rule of
@@ -221,6 +248,51 @@ mod tests {
         assert!(logit_requant(-1.0, PRE_SHIFT_I8).is_none());
         assert!(logit_requant(500.0, PRE_SHIFT_I8).is_some());
         assert!(logit_requant(1.0, 27).is_none());
+    }
+
+    #[test]
+    fn zero_cut_is_the_last_difference_whose_exp_is_zero() {
+        let mut rng = SmallRng::seed_from_u64(4);
+        let mut cuts = 0;
+        for case in 0..3000 {
+            let (pre, lo, r) = match case % 3 {
+                0 => (
+                    PRE_SHIFT_I8,
+                    -rng.gen_range(0..=255),
+                    10f64.powf(rng.gen_range(-2.0..2.5)),
+                ),
+                1 => (
+                    PRE_SHIFT_I16,
+                    -rng.gen_range(0..=65535),
+                    10f64.powf(rng.gen_range(-5.0..0.0)),
+                ),
+                _ => (
+                    PRE_SHIFT_I32,
+                    -rng.gen_range(0..=i32::MAX),
+                    10f64.powf(rng.gen_range(-9.0..-3.0)),
+                ),
+            };
+            let rq = logit_requant(r, pre).unwrap();
+            let e = |d: i32| exp_of_diff(d, pre, rq);
+            match zero_cut(lo, pre, rq) {
+                Some(c) => {
+                    cuts += 1;
+                    assert!(lo <= c && c < 0, "case {case}");
+                    assert_eq!(e(c), 0);
+                    assert_eq!(e(lo), 0);
+                    // The last difference the requant puts at or below EXP_ZERO_AT
+                    // (its exp may still round to 0 above it: the cut is safe, not tight).
+                    let z = |d: i32| rq.apply(d << pre);
+                    assert!(z(c) <= EXP_ZERO_AT && z(c + 1) > EXP_ZERO_AT, "case {case}");
+                    for _ in 0..20 {
+                        assert_eq!(e(rng.gen_range(lo..=c)), 0, "case {case}");
+                    }
+                }
+                // Nothing at or below EXP_ZERO_AT (an exp may still round to 0).
+                None => assert!(rq.apply(lo << pre) > EXP_ZERO_AT, "case {case}: lo {lo}"),
+            }
+        }
+        assert!(cuts > 500, "only {cuts} cuts");
     }
 
     #[test]

@@ -14,12 +14,17 @@
 //!   convention, `x = col/(W−1)`, `y = row/(H−1)`, 32767 ≙ 1.0).
 //!
 //! # Method
-//! Per channel: max; one pass of exps (Q0.31, kept in the caller's `exps`
-//! scratch) accumulating `S = Σe`, `Sx = Σe·pos_q15(col)`, `Sy = Σe·pos_q15(row)`
-//! in u64; `x = round(Sx/S)`, `y = round(Sy/S)` (two u64 divisions); then the map
+//! Per channel: max (and min); one pass of exps (Q0.31) accumulating
+//! `S = Σe`, `Sx = Σe·pos_q15(col)`, `Sy = Σe·pos_q15(row)` in u64;
+//! `x = round(Sx/S)`, `y = round(Sy/S)` (two u64 divisions); then the map
 //! through one [`Normalizer`]. The points are computed from the Q0.31 exps,
 //! not from the rounded Q15 map, so a near-uniform map (p ≈ 32 LSB) loses
-//! nothing to the map's rounding.
+//! nothing to the map's rounding. The exp of a position depends only on its
+//! difference to the max, so a map spanning fewer than [`TABLE_SPAN`] values
+//! (every int8 map) takes one exp and one normalisation per *distinct* value,
+//! into a table, and one lookup per position; wider spans (the TD scores) take
+//! one exp per position, kept in the caller's `exps` scratch. Both give the
+//! same bits (tested on random maps, [`softmax_map_direct`] the reference).
 //!
 //! # Error bound
 //! Against f64 on the same int8 map with the exact real scale: each
@@ -29,7 +34,7 @@
 //! Each map entry within 0.5 + 2^−6 LSB of `round(p·2^15)`.
 
 use super::softmax_s16::{
-    div_round_u64, exp_of_diff, logit_requant, Normalizer, PRE_SHIFT_I32, PRE_SHIFT_I8,
+    div_round_u64, exp_of_diff, logit_requant, zero_cut, Normalizer, PRE_SHIFT_I32, PRE_SHIFT_I8,
 };
 use crate::coords::pos_q15;
 use crate::fixed::Requant;
@@ -79,11 +84,26 @@ pub fn map_requant_i32(real_per_unit: f64) -> Option<Requant> {
     logit_requant(real_per_unit, PRE_SHIFT_I32)
 }
 
+/// Logit spans (`max − min`) below this run [`softmax_map`]'s table path:
+/// every int8 map (spans ≤ 255), so the BU maps take one exp per distinct
+/// value instead of one per position.
+pub const TABLE_SPAN: usize = 256;
+
 /// Softmax over one `h × w` map whose logit at position `i = row·w + col` is
 /// `logit(i)`, with differences entering the exponent as
 /// `rq.apply(d << pre_shift)` (see [`super::softmax_s16`]). Writes the Q15 map
 /// (row-major) to `map` and returns the soft-argmax point. `exps` is scratch
 /// of at least `h·w` words. Error bound: module docs.
+///
+/// When the logits span fewer than [`TABLE_SPAN`] values (and `exps` holds
+/// at least [`TABLE_SPAN`] words, the table's place), the exp of each
+/// difference `d = −k` and then its Q15 value are computed once into a table
+/// of `span + 1` entries and looked up per position (the int8 BU maps: one
+/// exp per distinct value, not per position; exps known to be 0 by
+/// [`zero_cut`] are not computed).
+/// The table entry is the same function of the same `d` as the per-position
+/// exp, and the sums are the same exact u64 sums, so both ways give the same
+/// bits.
 pub fn softmax_map(
     h: usize,
     w: usize,
@@ -98,23 +118,127 @@ pub fn softmax_map(
     if n == 0 || exps.len() < n || map.len() < n {
         return PointQ15::default();
     }
-    let max = (0..n).map(&logit).max().unwrap_or(0);
+    let (mut max, mut min) = (i32::MIN, i32::MAX);
+    for i in 0..n {
+        let v = logit(i);
+        max = max.max(v);
+        min = min.min(v);
+    }
+    let span = max.abs_diff(min) as usize;
+    if span < TABLE_SPAN {
+        if let Some(tab) = exps.first_chunk_mut::<TABLE_SPAN>() {
+            return softmax_map_table(h, w, &logit, max, span, pre_shift, rq, tab, map);
+        }
+    }
+    softmax_map_direct(h, w, &logit, (min, max), pre_shift, rq, exps, map)
+}
+
+/// [`softmax_map`] with one exp per position, given the logits' `(min, max)`:
+/// the path of wide spans (the TD scores), and the reference the table path
+/// is tested against. `exps` is scratch of `h·w` words. Differences at or
+/// below [`zero_cut`] get their exact exp, 0, without computing it.
+#[allow(clippy::too_many_arguments)]
+pub fn softmax_map_direct(
+    h: usize,
+    w: usize,
+    logit: &impl Fn(usize) -> i32,
+    (min, max): (i32, i32),
+    pre_shift: u32,
+    rq: Requant,
+    exps: &mut [u32],
+    map: &mut [i16],
+) -> PointQ15 {
+    let n = h * w;
+    let (Some(exps), Some(map)) = (exps.get_mut(..n), map.get_mut(..n)) else {
+        return PointQ15::default();
+    };
+    if n == 0 {
+        return PointQ15::default();
+    }
+    let cut = zero_cut(min.saturating_sub(max), pre_shift, rq);
     let (mut s, mut sx, mut sy) = (0u64, 0u64, 0u64);
+    let mut slots = exps.iter_mut();
     for row in 0..h {
         let mut row_sum = 0u64;
         for col in 0..w {
-            let i = row * w + col;
-            let e = exp_of_diff(logit(i).saturating_sub(max), pre_shift, rq);
-            exps[i] = e;
+            let d = logit(row * w + col).saturating_sub(max);
+            let e = if cut.is_some_and(|c| d <= c) {
+                0
+            } else {
+                exp_of_diff(d, pre_shift, rq)
+            };
+            if let Some(x) = slots.next() {
+                *x = e;
+            }
             row_sum += e as u64;
-            sx += e as u64 * pos_q15(col, w) as u64;
+            sx += e as u64 * pos_q15(col, w) as u16 as u64;
         }
         s += row_sum;
-        sy += row_sum * pos_q15(row, h) as u64;
+        sy += row_sum * pos_q15(row, h) as u16 as u64;
     }
     let norm = Normalizer::new(s);
-    for (m, &e) in map[..n].iter_mut().zip(&exps[..n]) {
+    for (m, &e) in map.iter_mut().zip(exps.iter()) {
         *m = norm.q15(e);
+    }
+    PointQ15 {
+        x: div_round_u64(sx, s) as i16,
+        y: div_round_u64(sy, s) as i16,
+    }
+}
+
+/// [`softmax_map`] for logits within `span < TABLE_SPAN` of `max`: position
+/// `i` has difference `d = −k`, `k = max − logit(i) ∈ 0..=span`, so
+/// `tab[k] = exp_of_diff(−k)` (in the caller's `exps` scratch) is exactly the per-position exp (no
+/// saturation: `|d| ≤ span`). `tab` is then rewritten in place with each
+/// entry's Q15 value, and the map (which held each position's `k` since the
+/// sums' pass) is looked up from it. The index is masked to the table (a no-op
+/// for `k ≤ span`), so no access can be out of bounds.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn softmax_map_table(
+    h: usize,
+    w: usize,
+    logit: &impl Fn(usize) -> i32,
+    max: i32,
+    span: usize,
+    pre_shift: u32,
+    rq: Requant,
+    tab: &mut [u32; TABLE_SPAN],
+    map: &mut [i16],
+) -> PointQ15 {
+    const MASK: usize = TABLE_SPAN - 1;
+    // Entries past the cut are exactly 0 ([`zero_cut`]), as are those past the span.
+    let live = match zero_cut(-(span as i32), pre_shift, rq) {
+        Some(cut) => cut.unsigned_abs() as usize,
+        None => span + 1,
+    };
+    tab.fill(0);
+    for (k, e) in tab.iter_mut().enumerate().take(live) {
+        *e = exp_of_diff(-(k as i32), pre_shift, rq);
+    }
+    let (mut s, mut sx, mut sy) = (0u64, 0u64, 0u64);
+    // The map holds each position's index `k` until the last pass.
+    let mut ks = map.iter_mut();
+    for row in 0..h {
+        let mut row_sum = 0u64;
+        for col in 0..w {
+            let k = (max.wrapping_sub(logit(row * w + col)) as usize) & MASK;
+            if let Some(m) = ks.next() {
+                *m = k as i16;
+            }
+            let e = tab[k];
+            row_sum += e as u64;
+            sx += e as u64 * pos_q15(col, w) as u16 as u64;
+        }
+        s += row_sum;
+        sy += row_sum * pos_q15(row, h) as u16 as u64;
+    }
+    let norm = Normalizer::new(s);
+    for e in tab.iter_mut().take(span + 1) {
+        *e = norm.q15(*e) as u16 as u32;
+    }
+    for m in map.iter_mut().take(h * w) {
+        *m = tab[*m as usize & MASK] as u16 as i16;
     }
     PointQ15 {
         x: div_round_u64(sx, s) as i16,
@@ -280,6 +404,112 @@ pub(crate) mod tests {
         // The sweep covered both regimes: a near-uniform map (peak < 4/1024)
         // and a near-one-hot one (peak > 0.99).
         assert!(peaks.0 < 4.0 / 1024.0 && peaks.1 > 0.99, "peaks {peaks:?}");
+    }
+
+    /// The plain method of the module docs, nothing skipped: the reference
+    /// of the table path and the zero cut.
+    fn one_exp_per_position(
+        h: usize,
+        w: usize,
+        logits: &[i32],
+        pre: u32,
+        rq: Requant,
+        map: &mut [i16],
+    ) -> PointQ15 {
+        let max = *logits.iter().max().unwrap();
+        let e: Vec<u32> = logits
+            .iter()
+            .map(|&l| exp_of_diff(l.saturating_sub(max), pre, rq))
+            .collect();
+        let s: u64 = e.iter().map(|&v| v as u64).sum();
+        let sx: u64 = (0..h * w)
+            .map(|i| e[i] as u64 * pos_q15(i % w, w) as u64)
+            .sum();
+        let sy: u64 = (0..h * w)
+            .map(|i| e[i] as u64 * pos_q15(i / w, h) as u64)
+            .sum();
+        let norm = Normalizer::new(s);
+        for (m, &v) in map.iter_mut().zip(&e) {
+            *m = norm.q15(v);
+        }
+        PointQ15 {
+            x: div_round_u64(sx, s) as i16,
+            y: div_round_u64(sy, s) as i16,
+        }
+    }
+
+    /// Wide-span maps (TD-like i32 scores) take one exp per position with
+    /// the zero cut: the same bits as nothing skipped, at temperatures where
+    /// most, some or no positions fall below the cut.
+    #[test]
+    fn zero_cut_of_the_direct_path_changes_no_bit() {
+        let mut rng = SmallRng::seed_from_u64(23);
+        for case in 0..300 {
+            let (h, w) = (rng.gen_range(1..=32), rng.gen_range(1..=32));
+            let n = h * w;
+            let spread: i32 = rng.gen_range(300..=1 << 24);
+            let logits: Vec<i32> = (0..n).map(|_| rng.gen_range(-spread..=spread)).collect();
+            let real_spread = 10f64.powf(rng.gen_range(-1.0..3.0));
+            let rq = map_requant_i32(real_spread / (2 * spread) as f64).unwrap();
+            let mut exps = std::vec![0u32; n];
+            let (mut got, mut want) = (std::vec![0i16; n], std::vec![1i16; n]);
+            let pg = softmax_map(h, w, |i| logits[i], PRE_SHIFT_I32, rq, &mut exps, &mut got);
+            let pw = one_exp_per_position(h, w, &logits, PRE_SHIFT_I32, rq, &mut want);
+            assert_eq!((pg, &got), (pw, &want), "case {case} {h}x{w}");
+        }
+    }
+
+    /// The table path (spans below [`TABLE_SPAN`]) against one exp per
+    /// position: the same map and point bits on random int8 maps of every
+    /// kind, random scales and temperatures, spans up to the full 255, and
+    /// int16-range logits whose span straddles the table limit.
+    #[test]
+    fn table_path_gives_the_bits_of_one_exp_per_position() {
+        let mut rng = SmallRng::seed_from_u64(22);
+        let mut tabled = 0;
+        for case in 0..600 {
+            let (h, w) = (rng.gen_range(1..=33), rng.gen_range(1..=33));
+            let n = h * w;
+            let logits: Vec<i32> = if case % 3 == 2 {
+                let base: i32 = rng.gen_range(-20_000..20_000);
+                let spread: i32 = rng.gen_range(0..=300);
+                (0..n).map(|_| base + rng.gen_range(0..=spread)).collect()
+            } else {
+                let f = make_map(&mut rng, h, w, 1, (case % 3) as u8);
+                let mut f: Vec<i32> = f.into_iter().map(i32::from).collect();
+                if case % 7 == 0 {
+                    f[0] = -128;
+                    f[n - 1] = 127;
+                }
+                f
+            };
+            let (pre, rq) = if case % 3 == 2 {
+                let r = 10f64.powf(rng.gen_range(-4.0..0.5));
+                (
+                    super::super::softmax_s16::PRE_SHIFT_I16,
+                    super::super::softmax_s16::logit_requant(
+                        r,
+                        super::super::softmax_s16::PRE_SHIFT_I16,
+                    )
+                    .unwrap(),
+                )
+            } else {
+                let tau = 10f64.powf(rng.gen_range(-4.0..0.0));
+                let s_in = 10f64.powf(rng.gen_range(-2.7..-1.0));
+                (PRE_SHIFT_I8, spatial_requant(s_in, tau).unwrap())
+            };
+            let max = *logits.iter().max().unwrap();
+            let min = *logits.iter().min().unwrap();
+            let span = (max - min) as usize;
+            tabled += usize::from(span < TABLE_SPAN);
+            let logit = |i: usize| logits[i];
+            let mut exps = std::vec![0u32; n.max(TABLE_SPAN)];
+            let (mut got, mut want) = (std::vec![0i16; n], std::vec![1i16; n]);
+            let pg = softmax_map(h, w, logit, pre, rq, &mut exps, &mut got);
+            let pw = one_exp_per_position(h, w, &logits, pre, rq, &mut want);
+            assert_eq!((pg, &got), (pw, &want), "case {case} {h}x{w} span {span}");
+        }
+        assert!(tabled > 300, "only {tabled} cases took the table path");
     }
 
     #[test]

@@ -6,17 +6,15 @@ use super::{ActData, Part, Probe};
 use crate::blob::Act;
 use crate::kernels::conv2d_s8::conv2d_3x3_s8;
 
-/// Run one planned convolution from `input` into the front of `output`.
+/// Run one planned convolution from `input` into the front of `output`;
+/// returns the output length. Buffers shorter than the shape (which
+/// `Plan::new` never allows) run nothing and return 0, so no slice can fail.
 pub(super) fn conv(c: &Conv, input: &[i8], output: &mut [i8]) -> usize {
     let n = c.p.output_len();
-    conv2d_3x3_s8(
-        &c.p,
-        &input[..c.p.input_len()],
-        c.w,
-        c.b,
-        c.rq,
-        &mut output[..n],
-    );
+    let (Some(input), Some(output)) = (input.get(..c.p.input_len()), output.get_mut(..n)) else {
+        return 0;
+    };
+    conv2d_3x3_s8(&c.p, input, c.w, c.b, c.rq, output);
     n
 }
 
@@ -30,20 +28,24 @@ pub(super) fn trunk_and_td_head<P: Probe>(
     probe: &mut P,
 ) {
     let n = plan.frame_len;
+    let a8: &mut [i8] = bytemuck::cast_slice_mut(a);
+    let b8: &mut [i8] = bytemuck::cast_slice_mut(b);
     {
-        let x: &mut [i8] = bytemuck::cast_slice_mut(&mut a[..n]);
+        // Plan sizes the regions; a region too short would read as empty.
+        let x = a8.get_mut(..n).unwrap_or_default();
         // The image's zero point is −128 (Plan checks it): q = v − 128 exactly.
         for (q, &v) in x.iter_mut().zip(image) {
             *q = (v ^ 0x80) as i8;
         }
         probe.act(Act::Image, Part::whole(n), ActData::I8(x));
     }
-    let a8: &mut [i8] = bytemuck::cast_slice_mut(a);
-    let b8: &mut [i8] = bytemuck::cast_slice_mut(b);
     let k = conv(&plan.trunk1, a8, b8);
-    probe.act(Act::Trunk1, Part::whole(k), ActData::I8(&b8[..k]));
+    let out = b8.get(..k).unwrap_or_default();
+    probe.act(Act::Trunk1, Part::whole(k), ActData::I8(out));
     let k = conv(&plan.trunk2, b8, a8);
-    probe.act(Act::Trunk2, Part::whole(k), ActData::I8(&a8[..k]));
+    let out = a8.get(..k).unwrap_or_default();
+    probe.act(Act::Trunk2, Part::whole(k), ActData::I8(out));
     let k = conv(&plan.td_head, a8, b8);
-    probe.act(Act::TdFeat, Part::whole(k), ActData::I8(&b8[..k]));
+    let out = b8.get(..k).unwrap_or_default();
+    probe.act(Act::TdFeat, Part::whole(k), ActData::I8(out));
 }
