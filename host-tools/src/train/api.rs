@@ -1,4 +1,4 @@
-//! The seam between the model (forward/backward, `model.rs` and `ops/`) and the
+//! The seam between the model (forward/backward, `model/` and `ops/`) and the
 //! training harness (optimizer, checkpoints, CLI, metrics, plots, eval).
 //!
 //! The harness only sees these types, so either side can change inside.

@@ -9,7 +9,7 @@
 //! state type [`StepState`]); `tests::forward_step_matches_the_training_graph`
 //! pins the two together over whole sequences for every variant.
 use super::api::ParamStore;
-use super::model::{A3Model, StepState, LOG_TAU_TD};
+use super::model::{A3Model, CellState, StepState, LOG_TAU_TD};
 use super::ops::activations::{leaky_relu, relu};
 use super::ops::conv2d::{self, ConvGeom, ConvWs};
 use super::ops::mha::{self, MhaDims};
@@ -170,21 +170,23 @@ impl A3Model {
             u(c.n_td),
             u(c.heads),
         );
-        let (h, hs, nj) = (u(c.lstm_hidden), u(c.shared_hidden), u(c.joints));
+        let (h, hs) = (u(c.lstm_hidden), u(c.shared_hidden));
         let bu = c.variant.has_bu();
         let w = W { ps: params };
-        let fl = img * img * 3;
-        if state.hc[0].is_empty() {
-            state.hc = [h, h, h, h, h, h, hs, hs].map(|k| vec![0.0; k]);
+        if state.td.h.is_empty() {
+            for (cell, k) in [
+                (&mut state.td, h),
+                (&mut state.bu, h),
+                (&mut state.j, h),
+                (&mut state.shared, hs),
+            ] {
+                *cell = CellState {
+                    h: vec![0.0; k],
+                    c: vec![0.0; k],
+                };
+            }
         }
-        if self.blind_frames && state.tick == 0 {
-            state.first_frame = image[..fl].to_vec();
-        }
-        let shown = if self.blind_frames && state.tick < self.blind_ticks {
-            &state.first_frame[..fl]
-        } else {
-            &image[..fl]
-        };
+        let shown = self.shown_frame(state, image);
         let x: Vec<f32> = shown.iter().map(|&v| v as f32 / 255.0).collect();
         probe(Act::Image, &x);
         let mut ws = ConvWs::default();
@@ -246,7 +248,7 @@ impl A3Model {
             attention_pool::forward(&m, &ftd, nbu, hw, d, &mut qbu);
             probe(Act::BuQueries, &qbu);
         }
-        let hsh = state.hc[6].clone();
+        let hsh = state.shared.h.clone();
         let mut q1 = lin(&hsh, 1, w.p(Param::QueryW1), w.p(Param::QueryB1));
         leaky_relu(&mut q1);
         probe(Act::QueryHidden, &q1);
@@ -290,12 +292,33 @@ impl A3Model {
         probe(Act::TdMap, &atd);
         probe(Act::TdPoints, &pttd);
 
+        self.hlstm_step(&w, state, &pttd, &ptbu, hsh, joints, probe)
+    }
+
+    /// The H-LSTM of one tick on this tick's points and joints and the previous
+    /// shared state `hsh`, and the joint head.
+    #[allow(clippy::too_many_arguments)]
+    fn hlstm_step(
+        &self,
+        w: &W,
+        state: &mut StepState,
+        pttd: &[f32],
+        ptbu: &[f32],
+        hsh: Vec<f32>,
+        joints: &[f32],
+        probe: &mut dyn FnMut(Act, &[f32]),
+    ) -> FTick {
+        let nj = self.cfg.joints as usize;
+        let bu = self.cfg.variant.has_bu();
         // H-LSTM.
-        let [htd, ctd, hbu, cbu, hj, cj, hsv, csv] = &mut state.hc;
+        let (htd, ctd) = (&mut state.td.h, &mut state.td.c);
+        let (hbu, cbu) = (&mut state.bu.h, &mut state.bu.c);
+        let (hj, cj) = (&mut state.j.h, &mut state.j.c);
+        let (hsv, csv) = (&mut state.shared.h, &mut state.shared.c);
         cell(
-            &w,
+            w,
             [Param::LstmTdWih, Param::LstmTdWhh, Param::LstmTdB],
-            &[pttd.clone(), hsh.clone()].concat(),
+            &[pttd, &hsh[..]].concat(),
             htd,
             ctd,
         );
@@ -303,9 +326,9 @@ impl A3Model {
         probe(Act::LstmTdHidden, htd);
         if bu {
             cell(
-                &w,
+                w,
                 [Param::LstmBuWih, Param::LstmBuWhh, Param::LstmBuB],
-                &[ptbu.clone(), hsh.clone()].concat(),
+                &[ptbu, &hsh[..]].concat(),
                 hbu,
                 cbu,
             );
@@ -320,7 +343,7 @@ impl A3Model {
         };
         probe(Act::Joints, &jin);
         cell(
-            &w,
+            w,
             [Param::LstmJWih, Param::LstmJWhh, Param::LstmJB],
             &[jin, hsh].concat(),
             hj,
@@ -334,7 +357,7 @@ impl A3Model {
             [htd.clone(), hj.clone()].concat()
         };
         cell(
-            &w,
+            w,
             [Param::LstmSWih, Param::LstmSWhh, Param::LstmSB],
             &xs,
             hsv,
@@ -348,8 +371,8 @@ impl A3Model {
         state.tick += 1;
         FTick {
             joints_next: jp,
-            td_points: points(&pttd),
-            bu_points: points(&ptbu),
+            td_points: points(pttd),
+            bu_points: points(ptbu),
         }
     }
 

@@ -315,72 +315,7 @@ fn train_in_pool<M: Trainable>(
     threads: usize,
 ) -> Result<TrainOutcome> {
     // Everything is checked before the run folder is touched.
-    let len = check_dataset(data, opts.batch)?;
-    cfg.check()?;
-    ensure!(
-        cfg.blind_ticks < len,
-        "--blind-ticks {} but the episodes have {len} ticks",
-        cfg.blind_ticks
-    );
-    ensure!(
-        opts.adam.lr.is_finite() && opts.adam.lr > 0.0 && opts.adam.lr <= 1.0,
-        "--lr {}: a learning rate must be a number in (0, 1]",
-        opts.adam.lr
-    );
-    if let Some(plan) = &opts.snapshots {
-        ensure!(
-            plan.episode < data.episodes.len(),
-            "--snapshot-episode {} but the dataset has {} episodes",
-            plan.episode,
-            data.episodes.len()
-        );
-        let ep_len = data.episodes[plan.episode].len();
-        if let Some(f) = plan.frames.iter().find(|&&f| f >= ep_len) {
-            bail!(
-                "--snapshot-frames {f} is past the episode's last tick {}",
-                ep_len - 1
-            );
-        }
-    }
-    if opts.resume.is_none() && !opts.force && is_run_folder(&opts.out_dir) {
-        bail!(
-            "{} already holds a run (a checkpoint or losses.csv): pass --resume {} to continue \
-             it, --force to start over in it, or another --out",
-            opts.out_dir.display(),
-            opts.out_dir.join(CKPT_NAME).display()
-        );
-    }
-    let init = match &opts.init_from {
-        Some(path) => {
-            ensure!(
-                opts.resume.is_none(),
-                "--init-from starts a new run; --resume continues one: pass one of them"
-            );
-            Some(Checkpoint::load(path)?)
-        }
-        None => None,
-    };
-    let resumed = match &opts.resume {
-        Some(path) => {
-            let c = Checkpoint::load(path)?;
-            let diff = resume_differences(&c, cfg, opts);
-            if !diff.is_empty() {
-                bail!(
-                    "{} was trained with another recipe; resume with the same flags:\n  {}",
-                    path.display(),
-                    diff.join("\n  ")
-                );
-            }
-            ensure!(
-                opts.epochs >= c.epoch,
-                "the checkpoint has {} epochs done, more than --epochs {}",
-                c.epoch,
-                opts.epochs
-            );
-            Some(c)
-        }
-        None => None,
-    };
+    let (len, init, resumed) = check_run(data, cfg, opts)?;
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating run folder {}", opts.out_dir.display()))?;
     let run = RunInfo {
@@ -487,42 +422,7 @@ fn train_in_pool<M: Trainable>(
     let mut rows = Vec::new();
     let started = Instant::now();
     for epoch in done + 1..=opts.epochs {
-        let t0 = Instant::now();
-        let order = epoch_order(opts.seed, epoch, n);
-        let recipe = cfg.at_epoch(epoch);
-        let mut acc = (LossTerms::default(), AttnMetrics::default());
-        for (b, idx) in order.chunks(opts.batch).enumerate() {
-            let batch = Batch {
-                episodes: idx.iter().map(|&i| &data.episodes[i]).collect(),
-                bounds: data.bounds,
-            };
-            params.zero_grad();
-            let (l, a) = model.forward_backward(
-                &mut params,
-                &batch,
-                &recipe,
-                noise_seed(opts.seed, epoch, b as u64),
-            );
-            ensure!(
-                l.total.is_finite(),
-                "epoch {epoch} batch {b}: the loss is {} — lower --lr or check the data",
-                l.total
-            );
-            adam.update(&mut params);
-            if let Some((name, i, v)) = first_non_finite(&params) {
-                bail!(
-                    "epoch {epoch} batch {b}: parameter `{name}` element {i} became {v} after \
-                     the Adam step — lower --lr; the last checkpoint written is untouched"
-                );
-            }
-            add_scaled(&mut acc, &l, &a, idx.len() as f32 / n as f32);
-        }
-        let row = EpochRow {
-            epoch,
-            loss: acc.0,
-            attn: acc.1,
-            seconds: t0.elapsed().as_secs_f64(),
-        };
+        let row = train_epoch(model, data, cfg, opts, epoch, &mut params, &mut adam)?;
         log.append(&row)?;
         bar.set_message(progress_message(&row.loss, &row.attn));
         bar.inc(1);
@@ -542,32 +442,172 @@ fn train_in_pool<M: Trainable>(
         save(&params, &adam, done)?;
         plot_losses(&all_rows, &opts.out_dir.join("losses.png"))?;
     }
-    let seconds = started.elapsed().as_secs_f64();
-    let last = all_rows.last().copied().unwrap_or_default();
-    let ticks = rows.len() as f64 * (n * len) as f64;
-    // Throughput over the epochs' own time (checkpoints and snapshots excluded).
-    let train_seconds: f64 = rows.iter().map(|r| r.seconds).sum();
     Ok(TrainOutcome {
-        summary: TrainSummary {
-            epochs: opts.epochs,
-            epochs_this_run: rows.len() as u64,
-            body: last.loss.body,
-            total: last.loss.total,
-            td_px_dist: last.attn.td_px_dist,
-            td_within_3px: last.attn.td_within_3px,
-            td_entropy: last.attn.td_entropy,
-            seconds,
-            seq_ticks_per_s: if train_seconds > 0.0 {
-                ticks / train_seconds
-            } else {
-                0.0
-            },
-            checkpoint: ckpt_path,
-        },
+        summary: summary(opts, &rows, &all_rows, started, n * len, ckpt_path),
         params,
         adam,
         rows,
     })
+}
+
+/// The checks of a run before its folder is touched: the dataset, the recipe,
+/// the options, and the `--init-from` / `--resume` checkpoints (loaded). Returns
+/// the episode length and those checkpoints.
+fn check_run(
+    data: &Dataset,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+) -> Result<(usize, Option<Checkpoint>, Option<Checkpoint>)> {
+    let len = check_dataset(data, opts.batch)?;
+    cfg.check()?;
+    ensure!(
+        cfg.blind_ticks < len,
+        "--blind-ticks {} but the episodes have {len} ticks",
+        cfg.blind_ticks
+    );
+    ensure!(
+        opts.adam.lr.is_finite() && opts.adam.lr > 0.0 && opts.adam.lr <= 1.0,
+        "--lr {}: a learning rate must be a number in (0, 1]",
+        opts.adam.lr
+    );
+    if let Some(plan) = &opts.snapshots {
+        ensure!(
+            plan.episode < data.episodes.len(),
+            "--snapshot-episode {} but the dataset has {} episodes",
+            plan.episode,
+            data.episodes.len()
+        );
+        let ep_len = data.episodes[plan.episode].len();
+        if let Some(f) = plan.frames.iter().find(|&&f| f >= ep_len) {
+            bail!(
+                "--snapshot-frames {f} is past the episode's last tick {}",
+                ep_len - 1
+            );
+        }
+    }
+    if opts.resume.is_none() && !opts.force && is_run_folder(&opts.out_dir) {
+        bail!(
+            "{} already holds a run (a checkpoint or losses.csv): pass --resume {} to continue \
+             it, --force to start over in it, or another --out",
+            opts.out_dir.display(),
+            opts.out_dir.join(CKPT_NAME).display()
+        );
+    }
+    let init = match &opts.init_from {
+        Some(path) => {
+            ensure!(
+                opts.resume.is_none(),
+                "--init-from starts a new run; --resume continues one: pass one of them"
+            );
+            Some(Checkpoint::load(path)?)
+        }
+        None => None,
+    };
+    let resumed = match &opts.resume {
+        Some(path) => {
+            let c = Checkpoint::load(path)?;
+            let diff = resume_differences(&c, cfg, opts);
+            if !diff.is_empty() {
+                bail!(
+                    "{} was trained with another recipe; resume with the same flags:\n  {}",
+                    path.display(),
+                    diff.join("\n  ")
+                );
+            }
+            ensure!(
+                opts.epochs >= c.epoch,
+                "the checkpoint has {} epochs done, more than --epochs {}",
+                c.epoch,
+                opts.epochs
+            );
+            Some(c)
+        }
+        None => None,
+    };
+    Ok((len, init, resumed))
+}
+
+/// One epoch: forward + BPTT and an Adam step per batch of the epoch's order;
+/// its row holds the loss terms and metrics weighted by batch size.
+fn train_epoch<M: Trainable>(
+    model: &M,
+    data: &Dataset,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+    epoch: u64,
+    params: &mut ParamStore,
+    adam: &mut Adam,
+) -> Result<EpochRow> {
+    let t0 = Instant::now();
+    let n = data.episodes.len();
+    let order = epoch_order(opts.seed, epoch, n);
+    let recipe = cfg.at_epoch(epoch);
+    let mut acc = (LossTerms::default(), AttnMetrics::default());
+    for (b, idx) in order.chunks(opts.batch).enumerate() {
+        let batch = Batch {
+            episodes: idx.iter().map(|&i| &data.episodes[i]).collect(),
+            bounds: data.bounds,
+        };
+        params.zero_grad();
+        let (l, a) = model.forward_backward(
+            params,
+            &batch,
+            &recipe,
+            noise_seed(opts.seed, epoch, b as u64),
+        );
+        ensure!(
+            l.total.is_finite(),
+            "epoch {epoch} batch {b}: the loss is {} — lower --lr or check the data",
+            l.total
+        );
+        adam.update(params);
+        if let Some((name, i, v)) = first_non_finite(params) {
+            bail!(
+                "epoch {epoch} batch {b}: parameter `{name}` element {i} became {v} after \
+                 the Adam step — lower --lr; the last checkpoint written is untouched"
+            );
+        }
+        add_scaled(&mut acc, &l, &a, idx.len() as f32 / n as f32);
+    }
+    Ok(EpochRow {
+        epoch,
+        loss: acc.0,
+        attn: acc.1,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// The report of a run: the last epoch's row, wall time since `started`, and the
+/// throughput over this invocation's `rows` (`ep_ticks` sequence-ticks each).
+fn summary(
+    opts: &TrainOptions,
+    rows: &[EpochRow],
+    all_rows: &[EpochRow],
+    started: Instant,
+    ep_ticks: usize,
+    ckpt_path: PathBuf,
+) -> TrainSummary {
+    let seconds = started.elapsed().as_secs_f64();
+    let last = all_rows.last().copied().unwrap_or_default();
+    let ticks = rows.len() as f64 * ep_ticks as f64;
+    // Throughput over the epochs' own time (checkpoints and snapshots excluded).
+    let train_seconds: f64 = rows.iter().map(|r| r.seconds).sum();
+    TrainSummary {
+        epochs: opts.epochs,
+        epochs_this_run: rows.len() as u64,
+        body: last.loss.body,
+        total: last.loss.total,
+        td_px_dist: last.attn.td_px_dist,
+        td_within_3px: last.attn.td_within_3px,
+        td_entropy: last.attn.td_entropy,
+        seconds,
+        seq_ticks_per_s: if train_seconds > 0.0 {
+            ticks / train_seconds
+        } else {
+            0.0
+        },
+        checkpoint: ckpt_path,
+    }
 }
 
 #[cfg(test)]
