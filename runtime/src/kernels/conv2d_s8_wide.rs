@@ -17,7 +17,7 @@
 //! every step test, which runs this path on the host).
 
 use super::conv2d_s8::{finish, Conv2dS8Params};
-use super::x86::{window_2x4, Finish8};
+use super::x86::{conv3x3, window_2x4, Finish8};
 use crate::config::cap;
 use crate::fixed::{PreparedRequant, Requant, RequantRows};
 
@@ -41,6 +41,131 @@ const fn round16(n: usize) -> usize {
 /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
 /// or the slices do not fit it, so the caller runs the portable kernel.
 pub(crate) fn conv(
+    p: &Conv2dS8Params,
+    input: &[i8],
+    weights: &[i8],
+    bias: &[i32],
+    requant: RequantRows,
+    output: &mut [i8],
+) -> bool {
+    conv_bcast(p, input, weights, bias, requant, output)
+        || conv_dot(p, input, weights, bias, requant, output)
+}
+
+/// Values of one padded, widened input row at most (`(w + 2)·cp`: the
+/// model's 32-wide rows of 32 channels; trunk 1's 64 × 4 is less).
+const MAX_ROW: usize = (cap::FEAT + 2) * MAX_CP;
+
+/// The broadcast path (`x86::conv3x3`, AVX2): `4` or a multiple of 8 output
+/// channels, every multiplier in [`Finish8`]'s form. Input rows are widened
+/// into a ring of three as the output rows need them (6.5 KB, not the whole
+/// padded map), weights packed once per call (≤ 18 KB). `false` (nothing
+/// written) where it does not apply.
+#[inline(never)]
+fn conv_bcast(
+    p: &Conv2dS8Params,
+    input: &[i8],
+    weights: &[i8],
+    bias: &[i32],
+    requant: RequantRows,
+    output: &mut [i8],
+) -> bool {
+    let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
+    let cp = (c + 3) & !3;
+    let (ow, oc) = (p.out_w(), p.out_c);
+    let Some(wlen) = conv3x3::packed_len(cp, oc) else {
+        return false;
+    };
+    if cp > MAX_CP
+        || (w + 2) * cp > MAX_ROW
+        || oc > MAX_OC
+        || !(-128..=127).contains(&p.input_zp)
+        || !p.shapes_ok(
+            input.len(),
+            weights.len(),
+            bias.len(),
+            requant.len(),
+            output.len(),
+        )
+    {
+        return false;
+    }
+    // The epilogues first: without AVX2 or with a multiplier outside the
+    // form there are none, and the dot path runs instead.
+    let mut fins: heapless::Vec<Finish8, { MAX_OC / 8 }> = heapless::Vec::new();
+    for g in 0..oc.div_ceil(8) {
+        // For 4 channels the one epilogue is of two pixels: 0–3, 0–3.
+        let ch = |j: usize| if oc == 4 { j % 4 } else { 8 * g + j };
+        let f = Finish8::new(
+            core::array::from_fn(|j| bias.get(ch(j)).copied().unwrap_or(0)),
+            core::array::from_fn(|j| requant.at(ch(j))),
+            p.leaky,
+            p.output_zp,
+        );
+        match f {
+            Some(f) if fins.push(f).is_ok() => {}
+            _ => return false,
+        }
+    }
+    let mut ws = [0i16; MAX_OC * 9 * MAX_CP];
+    let Some(ws) = ws.get_mut(..wlen) else {
+        return false;
+    };
+    if !conv3x3::pack_weights(weights, c, cp, oc, ws) {
+        return false;
+    }
+    let g = conv3x3::RowGeom {
+        cp,
+        stride: s,
+        ow,
+        oc,
+    };
+    let row_len = (w + 2) * cp;
+    let zp = p.input_zp as i16;
+    // Padded row r (0 and h + 1 are the zero padding) lives in ring[r % 3].
+    let mut ring = [[0i16; MAX_ROW]; 3];
+    let mut next = 0;
+    for (oy, out_row) in output.chunks_exact_mut(ow * oc).enumerate() {
+        while next <= oy * s + 2 {
+            let Some(dst) = ring.get_mut(next % 3).and_then(|r| r.get_mut(..row_len)) else {
+                return false;
+            };
+            match next
+                .checked_sub(1)
+                .and_then(|y| input.get(y * w * c..(y + 1) * w * c))
+            {
+                Some(src) if next <= h => {
+                    // Padding pixels and channels are never written: zeros.
+                    let inner = dst.get_mut(cp..).unwrap_or_default();
+                    if c == cp {
+                        for (d, &v) in inner.iter_mut().zip(src) {
+                            *d = v as i16 - zp;
+                        }
+                    } else {
+                        let px = inner.chunks_exact_mut(cp);
+                        for (d, x) in px.zip(src.chunks_exact(c)) {
+                            for (d, &v) in d.iter_mut().zip(x) {
+                                *d = v as i16 - zp;
+                            }
+                        }
+                    }
+                }
+                _ => dst.fill(0),
+            }
+            next += 1;
+        }
+        let r = |ky: usize| ring.get((oy * s + ky) % 3).map_or(&[][..], |r| &r[..]);
+        if !conv3x3::conv_row([r(0), r(1), r(2)], g, ws, &fins, out_row) {
+            return false;
+        }
+    }
+    true
+}
+
+/// The dot-product path (`x86::window_2x4`: SSE2, or AVX2 where it runs):
+/// every shape within the buffers.
+#[inline(never)]
+fn conv_dot(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
@@ -208,6 +333,100 @@ mod tests {
                 "case {case} {p:?}"
             );
             assert_eq!(got, want, "case {case} {p:?}");
+            // The dot path on its own too (the dispatch takes the broadcast
+            // path for 4 or 8k channels where AVX2 runs).
+            let mut got = std::vec![0x55i8; p.output_len()];
+            assert!(conv_dot(&p, &x, &w, &b, rq[..].into(), &mut got));
+            assert_eq!(got, want, "dot path, case {case} {p:?}");
+        }
+    }
+
+    /// The broadcast path against the portable kernel: 4 or 8k output
+    /// channels (every block width: 4, 8, 16, 16 + 8, 32), odd widths and
+    /// channel counts, both strides, zero points at both ends, weights at
+    /// −128, inputs at both ends, extreme biases, multipliers from 1e−9 to
+    /// just under 1/2 (the epilogue's form; ≥ 1/2 must be refused), LeakyReLU
+    /// on and off.
+    #[test]
+    fn broadcast_path_is_bit_identical_to_portable_kernel() {
+        let mut rng = SmallRng::seed_from_u64(22);
+        let model = [
+            (64, 64, 3, 16, 2),
+            (32, 32, 16, 32, 1),
+            (32, 32, 32, 32, 1),
+            (32, 32, 32, 4, 1),
+        ];
+        let (mut took, mut refused) = (0, 0);
+        for case in 0..400 {
+            let (in_h, in_w, in_c, out_c, stride) = match model.get(case) {
+                Some(&m) => m,
+                None => (
+                    rng.gen_range(1..14),
+                    rng.gen_range(1..20),
+                    rng.gen_range(1..=32),
+                    [4, 8, 16, 24, 32][rng.gen_range(0..5)],
+                    1 + case % 2,
+                ),
+            };
+            let ext = case % 5 == 1;
+            let p = Conv2dS8Params {
+                in_h,
+                in_w,
+                in_c,
+                out_c,
+                stride,
+                input_zp: match case % 4 {
+                    0 => -128,
+                    1 => 127,
+                    _ => rng.gen_range(-128..=127),
+                },
+                output_zp: match case % 3 {
+                    0 => -128,
+                    1 => 127,
+                    _ => rng.gen_range(-128..=127),
+                },
+                leaky: (case % 2 == 0).then(|| Requant::from_f64(0.1).unwrap()),
+            };
+            let x: Vec<i8> = (0..p.input_len())
+                .map(|_| {
+                    if ext {
+                        [-128, 127][rng.gen_range(0..2)]
+                    } else {
+                        rng.gen()
+                    }
+                })
+                .collect();
+            let w: Vec<i8> = (0..p.weight_len())
+                .map(|_| if ext { -128 } else { rng.gen() })
+                .collect();
+            let b: Vec<i32> = (0..p.out_c)
+                .map(|_| match rng.gen_range(0..4) {
+                    0 => i32::MAX - rng.gen_range(0..1000),
+                    1 => i32::MIN + rng.gen_range(0..1000),
+                    _ => rng.gen_range(-2_000_000..2_000_000),
+                })
+                .collect();
+            let top = if case % 50 == 7 { 0.0 } else { -0.302 };
+            let rq: Vec<Requant> = (0..p.out_c)
+                .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..top))).unwrap())
+                .collect();
+            let mut want = std::vec![0i8; p.output_len()];
+            let mut got = std::vec![0x55i8; p.output_len()];
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            if conv_bcast(&p, &x, &w, &b, rq[..].into(), &mut got) {
+                took += 1;
+                assert_eq!(got, want, "case {case} {p:?}");
+            } else {
+                refused += 1;
+                assert!(got.iter().all(|&v| v == 0x55), "refused, nothing written");
+            }
+            let mut got = std::vec![0x55i8; p.output_len()];
+            assert!(conv(&p, &x, &w, &b, rq[..].into(), &mut got));
+            assert_eq!(got, want, "dispatch, case {case} {p:?}");
+        }
+        std::println!("broadcast path took {took}, refused {refused} of 400");
+        if super::super::x86::avx2_runs() {
+            assert!(took > 350 && refused > 0, "took {took}, refused {refused}");
         }
     }
 

@@ -19,6 +19,8 @@ use core::arch::x86_64::{
 };
 use core::sync::atomic::{AtomicU8, Ordering};
 
+pub(crate) mod conv3x3;
+
 /// Run-time AVX2 support: 0 not yet probed, 1 no, 2 yes.
 static AVX2: AtomicU8 = AtomicU8::new(0);
 
@@ -39,6 +41,12 @@ fn avx2() -> bool {
             yes
         }
     }
+}
+
+/// [`avx2`] for the tests of the paths that use it.
+#[cfg(test)]
+pub(crate) fn avx2_runs() -> bool {
+    avx2()
 }
 
 /// XCR0, the OS's mask of saved register states.
@@ -298,7 +306,17 @@ fn requant8(x: __m256i, q: &Rq8) -> __m256i {
 
 #[target_feature(enable = "avx2")]
 fn finish8_avx2(f: &Finish8, sums: &[i32; 8]) -> [i32; 8] {
-    let a = load8_i32(sums);
+    let y = finish8_v(f, load8_i32(sums));
+    let mut out = [0i32; 8];
+    // SAFETY: `out` is 32 writable bytes; `storeu` has no alignment requirement.
+    unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), y) };
+    out
+}
+
+/// [`Finish8`] on sums in a register: outputs in `[-128, 127]` as i32 lanes.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn finish8_v(f: &Finish8, a: __m256i) -> __m256i {
     let b = load8_i32(&f.bias);
     // Saturating add: overflow iff both operands differ in sign from the sum.
     let s = _mm256_add_epi32(a, b);
@@ -320,14 +338,10 @@ fn finish8_avx2(f: &Finish8, sums: &[i32; 8]) -> [i32; 8] {
         _mm256_set1_epi32(1024),
     );
     let y = _mm256_add_epi32(y, _mm256_set1_epi32(f.zp));
-    let y = _mm256_min_epi32(
+    _mm256_min_epi32(
         _mm256_max_epi32(y, _mm256_set1_epi32(-128)),
         _mm256_set1_epi32(127),
-    );
-    let mut out = [0i32; 8];
-    // SAFETY: `out` is 32 writable bytes; `storeu` has no alignment requirement.
-    unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), y) };
-    out
+    )
 }
 
 #[cfg(test)]
