@@ -67,7 +67,17 @@ pub fn bu_pool_s16(
     rq: Requant,
     out: &mut [i16],
 ) {
-    bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, cfg!(a3_dsp))
+    bu_pool(
+        maps,
+        n_maps,
+        feat,
+        shape,
+        feat_zp,
+        rq,
+        out,
+        cfg!(a3_dsp),
+        true,
+    )
 }
 
 /// The portable [`bu_pool_s16`]: its reference and the host's path.
@@ -80,7 +90,19 @@ pub fn bu_pool_s16_portable(
     rq: Requant,
     out: &mut [i16],
 ) {
-    bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, false)
+    bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, false, false)
+}
+
+/// The host's AVX2 sums for 32 channels (`x86::pool::pool32`) where `on` and
+/// the CPU runs them; `None` elsewhere.
+#[inline(always)]
+fn x86_pool32(on: bool, map: &[i16], feat: &[i8]) -> Option<[i32; cap::MAX_D]> {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    if on {
+        return super::x86::pool::pool32(map, feat);
+    }
+    let _ = (on, map, feat);
+    None
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -94,6 +116,7 @@ fn bu_pool(
     rq: Requant,
     out: &mut [i16],
     dsp: bool,
+    x86: bool,
 ) {
     let (hw, d) = (shape.hw(), shape.c);
     debug_assert!(maps.len() >= n_maps * hw && feat.len() >= hw * d && out.len() >= n_maps * d);
@@ -124,6 +147,8 @@ fn bu_pool(
                     let f = feat.get(k0 + 4 * j..).unwrap_or(&[]);
                     a.copy_from_slice(&super::dsp::pool4_s16_s8::<32>(map, f));
                 }
+            } else if let Some(sums) = x86_pool32(x86 && d == 32, map, feat) {
+                acc = sums;
             } else {
                 for (&m, px) in map.iter().zip(feat.chunks_exact(d)) {
                     let row = px.get(k0..k0 + kc).unwrap_or(&[]);
@@ -250,9 +275,51 @@ mod tests {
             let zp = rng.gen_range(-128..=127);
             let mut want = std::vec![0i16; 4 * 32];
             let mut got = std::vec![1i16; 4 * 32];
-            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut want, false);
-            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, true);
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut want, false, false);
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, true, false);
             assert_eq!(got, want, "{h}x{w}");
+            // The host's AVX2 sums (x86::pool::pool32, where it runs).
+            let mut got = std::vec![1i16; 4 * 32];
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, false, true);
+            assert_eq!(got, want, "x86, {h}x{w}");
+        }
+    }
+
+    /// The host's AVX2 sums against the portable loop on extremes: features
+    /// at −128/127, zero points at both ends, peaked, flat and mixed-sign
+    /// maps, the model's 32×32 and odd position counts; other widths than
+    /// 32 must take the portable loop and agree too.
+    #[test]
+    fn bu_pool_x86_path_equals_portable_path_on_extremes() {
+        let mut rng = SmallRng::seed_from_u64(34);
+        for case in 0..60 {
+            let (h, w) = [(32, 32), (1, 1), (3, 5), (7, 9)][case % 4];
+            let d = if case % 10 == 9 { 16 } else { 32 };
+            let hw = h * w;
+            let shape = MapShape { h, w, c: d };
+            let maps: Vec<i16> = (0..2 * hw)
+                .map(|i| match case % 3 {
+                    0 => i16::from(i % hw == case % hw) * i16::MAX,
+                    1 => (32768 / hw) as i16,
+                    _ => rng.gen_range(-3000..6000),
+                })
+                .collect();
+            let feat: Vec<i8> = (0..hw * d)
+                .map(|_| {
+                    if case % 2 == 0 {
+                        [-128, 127][rng.gen_range(0..2)]
+                    } else {
+                        rng.gen()
+                    }
+                })
+                .collect();
+            let zp = [-128, 127, 0][case % 3];
+            let rq = bu_pool_requant(0.02, [1e-3, 1e-5][case % 2]).unwrap();
+            let mut want = std::vec![0i16; 2 * d];
+            let mut got = std::vec![1i16; 2 * d];
+            bu_pool(&maps, 2, &feat, shape, zp, rq, &mut want, false, false);
+            bu_pool(&maps, 2, &feat, shape, zp, rq, &mut got, false, true);
+            assert_eq!(got, want, "case {case}");
         }
     }
 

@@ -20,6 +20,7 @@ use core::arch::x86_64::{
 use core::sync::atomic::{AtomicU8, Ordering};
 
 pub(crate) mod conv3x3;
+pub(crate) mod pool;
 
 /// Run-time AVX2 support: 0 not yet probed, 1 no, 2 yes.
 static AVX2: AtomicU8 = AtomicU8::new(0);
