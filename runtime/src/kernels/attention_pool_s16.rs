@@ -198,6 +198,26 @@ pub fn td_attention_s16(
     maps: &mut [i16],
     points: &mut [PointQ15],
 ) {
+    // The same code built for AVX2 on the host where it runs (same bits).
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    if super::x86::on_avx2(|| td_attention_s16_body(queries, feat, p, scores, exps, maps, points))
+        .is_some()
+    {
+        return;
+    }
+    td_attention_s16_body(queries, feat, p, scores, exps, maps, points)
+}
+
+#[inline(always)]
+fn td_attention_s16_body(
+    queries: &[i16],
+    feat: &[i8],
+    p: &TdParams,
+    scores: &mut [i32],
+    exps: &mut [u32],
+    maps: &mut [i16],
+    points: &mut [PointQ15],
+) {
     let TdParams {
         n_q,
         shape,

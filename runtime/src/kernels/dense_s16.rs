@@ -130,6 +130,23 @@ pub fn dense_s16(
     requant: RequantRows,
     output: &mut [i16],
 ) {
+    // The same code built for AVX2 on the host where it runs (same bits).
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    if super::x86::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output)).is_some() {
+        return;
+    }
+    dense_s16_body(p, input, weights, bias, requant, output)
+}
+
+#[inline(always)]
+fn dense_s16_body(
+    p: &DenseS16Params,
+    input: &[i16],
+    weights: &[i8],
+    bias: &[i32],
+    requant: RequantRows,
+    output: &mut [i16],
+) {
     debug_assert!(p.shapes_ok(
         input.len(),
         weights.len(),

@@ -140,6 +140,16 @@ fn gate(w: &LstmS16Weights, r: usize, x: &[i16], h: &[i16]) -> i16 {
 /// Error bound in the module docs. Shapes per [`LstmS16Weights::shapes_ok`]
 /// (debug-asserted).
 pub fn lstm_s16_step(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]) {
+    // The same code built for AVX2 on the host where it runs (same bits).
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    if super::x86::on_avx2(|| lstm_s16_step_body(w, x, h, c)).is_some() {
+        return;
+    }
+    lstm_s16_step_body(w, x, h, c)
+}
+
+#[inline(always)]
+fn lstm_s16_step_body(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]) {
     debug_assert!(w.shapes_ok(x.len(), h.len(), c.len()));
     let hd = w.hidden;
     let k = w.cell_frac_bits;

@@ -83,6 +83,23 @@ pub fn mha_s16(
     scratch: &mut [i64],
     out: &mut [i16],
 ) {
+    // The same code built for AVX2 on the host where it runs (same bits).
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    if super::x86::on_avx2(|| mha_s16_body(q, k, v, p, scratch, out)).is_some() {
+        return;
+    }
+    mha_s16_body(q, k, v, p, scratch, out)
+}
+
+#[inline(always)]
+fn mha_s16_body(
+    q: &[i16],
+    k: &[i16],
+    v: &[i16],
+    p: &MhaParams,
+    scratch: &mut [i64],
+    out: &mut [i16],
+) {
     let (n_q, n_k, d) = (p.n_q, p.n_k, p.d);
     let hd = p.head_dim();
     let ok = p.heads > 0

@@ -50,6 +50,28 @@ pub(crate) fn avx2_runs() -> bool {
     avx2()
 }
 
+/// Run `f` compiled for AVX2 where the CPU and OS run it (`None` elsewhere):
+/// the host's multiversioning of plain integer kernels. `f` is inlined into
+/// an AVX2 function, so LLVM vectorizes its loops with 256-bit integer
+/// instructions; integer code means the same thing at any width, so the
+/// results are the baseline build's bits.
+#[inline(always)]
+pub(crate) fn on_avx2<R>(f: impl FnOnce() -> R) -> Option<R> {
+    if !avx2() {
+        return None;
+    }
+    // SAFETY: the CPU and the OS run AVX2 (probed just above).
+    Some(unsafe { run_avx2(f) })
+}
+
+/// # Safety
+/// Only where AVX2 runs.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn run_avx2<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
 /// XCR0, the OS's mask of saved register states.
 ///
 /// # Safety
@@ -215,7 +237,10 @@ pub(crate) struct Finish8 {
 #[derive(Clone, Copy)]
 struct Rq8 {
     mult: [i32; 8],
-    lo: [i64; 8],
+    /// `lo` of lanes 0, 2, 4, 6, then of lanes 1, 3, 5, 7: the order the
+    /// products come in, so each is one vector load (gathering them at run
+    /// time stalls on store forwarding, which cost more than the arithmetic).
+    lo: [[i64; 4]; 2],
     r: [i32; 8],
     sh: [i32; 8],
 }
@@ -224,7 +249,7 @@ impl Rq8 {
     fn new(rq: [Requant; 8]) -> Option<Rq8> {
         let mut q = Rq8 {
             mult: [0; 8],
-            lo: [0; 8],
+            lo: [[0; 4]; 2],
             r: [0; 8],
             sh: [0; 8],
         };
@@ -234,7 +259,7 @@ impl Rq8 {
                 return None;
             }
             q.mult[i] = rq.mult;
-            q.lo[i] = if k == 32 { 1 << 31 } else { 0 };
+            q.lo[i % 2][i / 2] = if k == 32 { 1 << 31 } else { 0 };
             q.r[i] = if k >= 33 { 1 << (k - 33) } else { 0 };
             q.sh[i] = k - 32;
         }
@@ -283,7 +308,7 @@ fn load8_i32(v: &[i32; 8]) -> __m256i {
 
 #[target_feature(enable = "avx2")]
 #[inline]
-fn load4_i64(v: [i64; 4]) -> __m256i {
+fn load4_i64(v: &[i64; 4]) -> __m256i {
     // SAFETY: 4 i64 = 32 readable bytes; `loadu` has no alignment requirement.
     unsafe { _mm256_loadu_si256(v.as_ptr().cast()) }
 }
@@ -293,12 +318,12 @@ fn load4_i64(v: [i64; 4]) -> __m256i {
 #[inline]
 fn requant8(x: __m256i, q: &Rq8) -> __m256i {
     let m = load8_i32(&q.mult);
-    let l = q.lo;
+    let [le, lo] = &q.lo;
     // Products of the even lanes, then of the odd lanes (moved down), as i64.
-    let pe = _mm256_add_epi64(_mm256_mul_epi32(x, m), load4_i64([l[0], l[2], l[4], l[6]]));
+    let pe = _mm256_add_epi64(_mm256_mul_epi32(x, m), load4_i64(le));
     let po = _mm256_add_epi64(
         _mm256_mul_epi32(_mm256_srli_epi64::<32>(x), _mm256_srli_epi64::<32>(m)),
-        load4_i64([l[1], l[3], l[5], l[7]]),
+        load4_i64(lo),
     );
     // High halves back in lane order: even ones moved down, odd ones in place.
     let hi = _mm256_blend_epi32::<0b1010_1010>(_mm256_srli_epi64::<32>(pe), po);
