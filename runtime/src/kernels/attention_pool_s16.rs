@@ -199,11 +199,10 @@ pub fn td_attention_s16(
     points: &mut [PointQ15],
 ) {
     // The same code built for AVX2 on the host where it runs (same bits).
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    if super::x86::on_avx2(|| td_attention_s16_body(queries, feat, p, scores, exps, maps, points))
-        .is_some()
+    if let Some(r) =
+        super::on_avx2(|| td_attention_s16_body(queries, feat, p, scores, exps, maps, points))
     {
-        return;
+        return r;
     }
     td_attention_s16_body(queries, feat, p, scores, exps, maps, points)
 }

@@ -131,9 +131,8 @@ pub fn dense_s16(
     output: &mut [i16],
 ) {
     // The same code built for AVX2 on the host where it runs (same bits).
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    if super::x86::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output)).is_some() {
-        return;
+    if let Some(r) = super::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output)) {
+        return r;
     }
     dense_s16_body(p, input, weights, bias, requant, output)
 }

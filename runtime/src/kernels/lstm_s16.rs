@@ -141,9 +141,8 @@ fn gate(w: &LstmS16Weights, r: usize, x: &[i16], h: &[i16]) -> i16 {
 /// (debug-asserted).
 pub fn lstm_s16_step(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]) {
     // The same code built for AVX2 on the host where it runs (same bits).
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    if super::x86::on_avx2(|| lstm_s16_step_body(w, x, h, c)).is_some() {
-        return;
+    if let Some(r) = super::on_avx2(|| lstm_s16_step_body(w, x, h, c)) {
+        return r;
     }
     lstm_s16_step_body(w, x, h, c)
 }

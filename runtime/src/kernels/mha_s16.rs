@@ -84,9 +84,8 @@ pub fn mha_s16(
     out: &mut [i16],
 ) {
     // The same code built for AVX2 on the host where it runs (same bits).
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    if super::x86::on_avx2(|| mha_s16_body(q, k, v, p, scratch, out)).is_some() {
-        return;
+    if let Some(r) = super::on_avx2(|| mha_s16_body(q, k, v, p, scratch, out)) {
+        return r;
     }
     mha_s16_body(q, k, v, p, scratch, out)
 }

@@ -22,3 +22,20 @@ pub mod spatial_softmax_s16;
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 #[allow(unsafe_code)]
 mod x86;
+
+/// Run `f` compiled for AVX2 on an x86-64 host whose CPU runs it; `None` (`f`
+/// not run) elsewhere, and the caller runs the same code as built. Only for
+/// integer code, whose results do not depend on the vector width: the bits
+/// are the same. `f` should be the only caller of an `#[inline(always)]`
+/// body, so that it is inlined into the AVX2 function (a closure with two
+/// callers is not, and stays baseline code).
+#[inline(always)]
+pub(crate) fn on_avx2<R>(f: impl FnOnce() -> R) -> Option<R> {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    return x86::on_avx2(f);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+    {
+        let _ = f;
+        None
+    }
+}

@@ -50,11 +50,11 @@ pub(crate) fn avx2_runs() -> bool {
     avx2()
 }
 
-/// Run `f` compiled for AVX2 where the CPU and OS run it (`None` elsewhere):
-/// the host's multiversioning of plain integer kernels. `f` is inlined into
-/// an AVX2 function, so LLVM vectorizes its loops with 256-bit integer
-/// instructions; integer code means the same thing at any width, so the
-/// results are the baseline build's bits.
+/// Run `f` compiled for AVX2 where the CPU and OS run it (`None`, `f` not
+/// run, elsewhere): the host's multiversioning of plain integer kernels
+/// (`kernels::on_avx2`). `f` is inlined into an AVX2 function, so LLVM
+/// vectorizes its loops with 256-bit integer instructions; integer code means
+/// the same thing at any width, so the results are the baseline build's bits.
 #[inline(always)]
 pub(crate) fn on_avx2<R>(f: impl FnOnce() -> R) -> Option<R> {
     if !avx2() {

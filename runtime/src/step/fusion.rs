@@ -17,6 +17,7 @@ use crate::fixed::{leaky_relu_acc, requant_to_i16, sat_i16, sat_i32, Requant, LE
 use crate::kernels::dense_s16::{dense_s16, dot_s8_s16, DENSE_S16_MAX_IN};
 use crate::kernels::layernorm_s16::layernorm_s16;
 use crate::kernels::mha_s16::mha_s16;
+use crate::kernels::on_avx2;
 
 const TOK_BU: usize = cap::MAX_N_BU * cap::MAX_D;
 const TOK_TD: usize = cap::MAX_N_TD * cap::MAX_D;
@@ -57,6 +58,15 @@ fn rows<'l>(l: &'l Dense) -> impl Iterator<Item = (&'l [i8], i32, Requant)> + 'l
 
 /// A dense layer with LeakyReLU on the accumulator.
 fn dense_leaky(l: &Dense, x: &[i16], out: &mut [i16]) {
+    // Built for AVX2 too on the host where it runs (same bits).
+    if let Some(r) = on_avx2(|| dense_leaky_body(l, x, out)) {
+        return r;
+    }
+    dense_leaky_body(l, x, out)
+}
+
+#[inline(always)]
+fn dense_leaky_body(l: &Dense, x: &[i16], out: &mut [i16]) {
     for (o, (w, b, rq)) in out.iter_mut().zip(rows(l)) {
         *o = requant_to_i16(leaky_relu_acc(row_acc(w, b, x), LEAKY_SLOPE), rq);
     }
@@ -80,6 +90,15 @@ struct Bufs<'t> {
 /// `x ← res_rq(x) + rq(W·branch)` row by row, saturated and counted: the
 /// output projection (or FFN2) of each token with its residual.
 fn project_add(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], sat: &mut u32) {
+    // Built for AVX2 too on the host where it runs (same bits).
+    if let Some(r) = on_avx2(|| project_add_body(l, res_rq, branch, x, sat)) {
+        return r;
+    }
+    project_add_body(l, res_rq, branch, x, sat)
+}
+
+#[inline(always)]
+fn project_add_body(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], sat: &mut u32) {
     for (xr, (w, b, rq)) in x.iter_mut().zip(rows(l)) {
         let branch = requant_to_i16(row_acc(w, b, branch), rq) as i32;
         *xr = add_sat(branch, res_rq.apply(*xr as i32), sat);
