@@ -130,27 +130,13 @@ fn conv_bcast(
             let Some(dst) = ring.get_mut(next % 3).and_then(|r| r.get_mut(..row_len)) else {
                 return false;
             };
-            match next
+            let src = next
                 .checked_sub(1)
                 .and_then(|y| input.get(y * w * c..(y + 1) * w * c))
-            {
-                Some(src) if next <= h => {
-                    // Padding pixels and channels are never written: zeros.
-                    let inner = dst.get_mut(cp..).unwrap_or_default();
-                    if c == cp {
-                        for (d, &v) in inner.iter_mut().zip(src) {
-                            *d = v as i16 - zp;
-                        }
-                    } else {
-                        let px = inner.chunks_exact_mut(cp);
-                        for (d, x) in px.zip(src.chunks_exact(c)) {
-                            for (d, &v) in d.iter_mut().zip(x) {
-                                *d = v as i16 - zp;
-                            }
-                        }
-                    }
-                }
-                _ => dst.fill(0),
+                .filter(|_| next <= h);
+            // Built for AVX2 too where it runs (the same values).
+            if super::on_avx2(|| widen_row(dst, src, c, cp, zp)).is_none() {
+                widen_row(dst, src, c, cp, zp);
             }
             next += 1;
         }
@@ -160,6 +146,30 @@ fn conv_bcast(
         }
     }
     true
+}
+
+/// Padded row `dst` (`(w + 2)·cp` values) from input row `src` (`w·c`), or
+/// zeros for a padding row (`None`): `q_x − z_x` at pixels 1..=w, channels
+/// below `c`; the padding pixels and channels are never written, so they stay
+/// the zeros the ring starts with.
+#[inline(always)]
+fn widen_row(dst: &mut [i16], src: Option<&[i8]>, c: usize, cp: usize, zp: i16) {
+    let Some(src) = src else {
+        dst.fill(0);
+        return;
+    };
+    let inner = dst.get_mut(cp..).unwrap_or_default();
+    if c == cp {
+        for (d, &v) in inner.iter_mut().zip(src) {
+            *d = v as i16 - zp;
+        }
+    } else {
+        for (d, x) in inner.chunks_exact_mut(cp).zip(src.chunks_exact(c)) {
+            for (d, &v) in d.iter_mut().zip(x) {
+                *d = v as i16 - zp;
+            }
+        }
+    }
 }
 
 /// The dot-product path (`x86::window_2x4`: SSE2, or AVX2 where it runs):

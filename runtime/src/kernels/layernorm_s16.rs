@@ -99,6 +99,15 @@ pub fn inv_sqrt_requant(v: u64, frac: u32) -> Option<Requant> {
 /// [`LayerNormS16Params::shapes_ok`] (debug-asserted). A constant token
 /// with `ε_q = 0` normalises to 0 (output = bias).
 pub fn layernorm_s16(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) {
+    // The same code built for AVX2 on the host where it runs (same bits).
+    if let Some(r) = super::on_avx2(|| layernorm_s16_body(p, input, output)) {
+        return r;
+    }
+    layernorm_s16_body(p, input, output)
+}
+
+#[inline(always)]
+fn layernorm_s16_body(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) {
     debug_assert!(p.shapes_ok(input.len(), output.len()));
     // An empty token has nothing to normalise (and shapes_ok refuses it).
     let Some(du) = core::num::NonZeroU64::new(input.len() as u64) else {

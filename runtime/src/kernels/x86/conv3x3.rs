@@ -110,20 +110,22 @@ pub(crate) fn pack_weights(
     if c == 0 || c > cp || packed_len(cp, oc) != Some(out.len()) || weights.len() != oc * 9 * c {
         return false;
     }
-    let mut dst = out.iter_mut();
+    // Lanes 2m, 2m + 1 of a vector are one channel's four inputs 4q..4q + 4
+    // in order: the packing copies runs of four (zeros past `c`).
+    let mut dst = out.chunks_exact_mut(4);
     let mut o0 = 0;
     while o0 < oc {
         let nv = block_of(oc, o0);
         for t in 0..9 {
             for q in 0..cp / 4 {
                 for v in 0..nv {
-                    for lane in 0..8 {
-                        let o = o0 + lane_channel(nv, v, lane / 2);
-                        let row = weights.get((o * 9 + t) * c..(o * 9 + t + 1) * c);
-                        let ci = 4 * q + 2 * (lane % 2);
-                        for r in 0..2 {
-                            let w = row.and_then(|row| row.get(ci + r)).map_or(0, |&w| w);
-                            if let Some(d) = dst.next() {
+                    for m in 0..4 {
+                        let o = o0 + lane_channel(nv, v, m);
+                        let at = (o * 9 + t) * c + 4 * q;
+                        let src = weights.get(at..at + c.saturating_sub(4 * q).min(4));
+                        if let Some(d) = dst.next() {
+                            d.fill(0);
+                            for (d, &w) in d.iter_mut().zip(src.unwrap_or(&[])) {
                                 *d = w as i16;
                             }
                         }
