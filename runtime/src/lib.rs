@@ -16,8 +16,9 @@
 #![deny(missing_docs)]
 // `deny`, not `forbid`: two modules are allowed unsafe code, each block with
 // its safety argument: `kernels::dsp`, the Cortex-M DSP instructions (`asm!`;
-// the `core::arch::arm` intrinsics are unstable), and `kernels::x86`, the SSE2
-// multiply-add of the host's conv path. Nothing else may use it.
+// the `core::arch::arm` intrinsics are unstable), and `kernels::x86` (with its
+// submodules), the SSE2/AVX2 intrinsics of the host's conv and pooling paths
+// and its AVX2 multiversioning. Nothing else may use it.
 #![deny(unsafe_code)]
 
 pub mod blob;

@@ -1,20 +1,30 @@
-//! The x86-64 host path of [`conv2d_3x3_s8`](super::conv2d_s8::conv2d_3x3_s8):
-//! activations and weights widened once to int16, then two pixels × four
-//! output channels at a time through `PMADDWD` (AVX2 where the CPU has it, else
-//! SSE2; [`super::x86`]).
+//! The x86-64 host path of [`conv2d_3x3_s8`](super::conv2d_s8::conv2d_3x3_s8),
+//! activations and weights widened to int16 for `PMADDWD`. Two paths:
 //!
-//! Compiled for x86-64 only: its buffers (~100 KB) live on the stack, which a
-//! microcontroller does not have to spare (Armv7E-M takes the DSP path; other
-//! targets the portable kernel).
+//! - **broadcast** (`conv_bcast`, AVX2, what runs on the model's layers): 4
+//!   or a multiple of 8 output channels, every multiplier in the AVX2
+//!   epilogue's form ([`Finish8`]). Input rows are widened into a ring of
+//!   three as the output rows need them; weights packed once per call;
+//!   `x86::conv3x3` then sums a block of pixels × output channels in
+//!   registers by broadcasting four inputs at a time against packed weight
+//!   vectors, and runs the epilogue there.
+//! - **dot** (`conv_dot`, SSE2, or AVX2 where it runs): every other shape
+//!   within the buffers. The whole padded input is widened once, weight rows
+//!   are padded to 16 values, and `x86::window_2x4` sums two pixels × four
+//!   channels as dot products.
+//!
+//! Compiled for x86-64 only: the buffers (the dot path's ~100 KB, the broadcast
+//! path's ~25 KB) live on the stack, which a microcontroller does not have to
+//! spare (Armv7E-M takes the DSP path; other targets the portable kernel).
 //!
 //! # Bit-exactness
 //! The input is widened to `q_x − z_x` with real zeros around it (padding 1)
-//! and channels padded to a multiple of 4 with zeros; each weight row `(o,
-//! ky)` to `3·cp` values padded with zeros to a multiple of 16. Every extra
-//! term is an exact `0·x`, the integer sums are those of the portable kernel
-//! (no overflow either way: module docs of `conv2d_s8`), and the epilogue is
-//! the same `finish`, so the outputs are bit-identical (tested below, and in
-//! every step test, which runs this path on the host).
+//! and channels padded to a multiple of 4 with zeros; the padded weights are
+//! zeros too. Every extra term is an exact `0·x`, the integer sums are those
+//! of the portable kernel (no overflow either way: module docs of
+//! `conv2d_s8`), and the epilogue is `finish` or its exact AVX2 rewrite, so
+//! the outputs are bit-identical (tested below against the portable kernel,
+//! and on the whole step: `tests/step_default_model.rs`).
 
 use super::conv2d_s8::{finish, Conv2dS8Params};
 use super::x86::{conv3x3, window_2x4, Finish8};

@@ -16,9 +16,10 @@ pub mod layernorm_s16;
 pub mod lstm_s16;
 pub mod mha_s16;
 pub mod sigmoid_tanh_s16;
-// The second module with unsafe code: SSE2 intrinsics for the host (see lib.rs).
 pub mod softmax_s16;
 pub mod spatial_softmax_s16;
+// The second module with unsafe code: SSE2/AVX2 intrinsics for the host (see
+// lib.rs).
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 #[allow(unsafe_code)]
 mod x86;

@@ -1,12 +1,20 @@
-//! x86-64 primitive of the host's conv path (`PMADDWD`, SSE2 or AVX2): with
-//! [`dsp`](super::dsp), the only unsafe code of the runtime.
+//! x86-64 primitives of the host (SSE2 or AVX2): with [`dsp`](super::dsp),
+//! the only unsafe code of the runtime.
+//!
+//! - [`window_2x4`]: the conv's dot path (`PMADDWD`, two pixels × four
+//!   channels), for shapes the broadcast path does not take;
+//! - [`conv3x3`]: one conv output row by broadcasting, blocks of pixels ×
+//!   channels summed in registers (AVX2), with [`Finish8`], the AVX2
+//!   epilogue, applied there;
+//! - [`pool`]: BU pooling's 32-channel sums (AVX2);
+//! - [`on_avx2`]: plain integer kernels compiled a second time for AVX2.
 //!
 //! LLVM vectorizes a single int16 dot product into `PMADDWD` by itself, but
 //! not a register-blocked one (several pixels × channels sharing loads), which
 //! is where the speed is; hence the intrinsics. SSE2 is part of the x86-64
 //! baseline; AVX2 (twice the lanes) is detected once at run time with
 //! `CPUID`/`XGETBV`, as `std`'s `is_x86_feature_detected!` would (this crate
-//! is `no_std`). Both give the same exact integer sums.
+//! is `no_std`). Every path gives the same exact integer sums.
 
 use crate::fixed::Requant;
 use core::arch::x86_64::{
