@@ -30,6 +30,8 @@ fn bench_conv(c: &mut Criterion) {
         ("trunk1_64x64x3_to_32x32x16_s2", 64, 3, 16, 2, slope),
         ("trunk2_32x32x16_to_32x32x32", 32, 16, 32, 1, slope),
         ("bu_head_32x32x32_to_16", 32, 32, 16, 1, None),
+        // The step runs the BU head as groups of 4 channels (its RAM plan).
+        ("bu_head_group_32x32x32_to_4", 32, 32, 4, 1, None),
         ("td_head_32x32x32_to_32", 32, 32, 32, 1, slope),
     ];
     for (name, side, ci, co, stride, leaky) in shapes {
@@ -49,8 +51,9 @@ fn bench_conv(c: &mut Criterion) {
         let r: Vec<Requant> = (0..co).map(|_| rq(&mut rng)).collect();
         let mut out = vec![0i8; p.output_len()];
         g.throughput(Throughput::Elements(p.macs() as u64));
-        // The dispatched kernel (on this host the int16 path LLVM vectorizes)
-        // beside the portable reference it is bit-identical to.
+        // The dispatched kernel (on an x86-64 host with AVX2 the broadcast
+        // path, `conv2d_s8_wide`) beside the portable reference it is
+        // bit-identical to.
         g.bench_function(name, |bch| {
             bch.iter(|| conv2d_3x3_s8(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out)))
         });

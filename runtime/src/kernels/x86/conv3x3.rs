@@ -353,3 +353,59 @@ fn pack8(y: __m256i) -> __m128i {
     let b = _mm256_packs_epi16(_mm256_packs_epi32(y, y), _mm256_setzero_si256());
     _mm_unpacklo_epi32(_mm256_castsi256_si128(b), _mm256_extracti128_si256::<1>(b))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixed::Requant;
+    extern crate std;
+    use std::vec::Vec;
+
+    /// Lengths that do not fit the shape are refused (nothing written, no
+    /// panic): short rows, short weights, too few epilogues, a wrong output
+    /// length, shapes the kernel does not take.
+    #[test]
+    fn conv_row_and_packing_refuse_what_does_not_fit() {
+        let Some(f) = Finish8::new([0; 8], [Requant::from_f64(0.01).unwrap(); 8], None, 0) else {
+            std::println!("no AVX2 on this CPU: conv3x3 is not used here");
+            return;
+        };
+        let g = RowGeom {
+            cp: 8,
+            stride: 2,
+            ow: 5,
+            oc: 16,
+        };
+        let row: Vec<i16> = std::vec![1; g.row_len()];
+        let ws: Vec<i16> = std::vec![1; packed_len(8, 16).unwrap()];
+        let mut out = std::vec![7i8; 5 * 16];
+        let r = &row[..];
+        assert!(conv_row([r, r, r], g, &ws, &[f, f], &mut out));
+        let short = &row[..g.row_len() - 1];
+        // (row 1, weights, epilogues, output length, shape)
+        type Case<'a> = (&'a [i16], &'a [i16], usize, usize, RowGeom);
+        let bad: [Case; 6] = [
+            (short, &ws, 2, 80, g),
+            (r, &ws[1..], 2, 80, g),
+            (r, &ws, 1, 80, g),
+            (r, &ws, 2, 79, g),
+            (r, &ws, 2, 5 * 12, RowGeom { oc: 12, ..g }),
+            (r, &ws, 2, 80, RowGeom { cp: 6, ..g }),
+        ];
+        for (i, (row, ws, nf, n, g)) in bad.into_iter().enumerate() {
+            let mut out = std::vec![7i8; n];
+            assert!(
+                !conv_row([r, row, r], g, ws, &[f, f][..nf], &mut out),
+                "case {i}"
+            );
+            assert!(out.iter().all(|&v| v == 7), "case {i}: nothing written");
+        }
+        let w = std::vec![1i8; 16 * 9 * 5];
+        let mut packed = std::vec![0i16; packed_len(8, 16).unwrap()];
+        assert!(pack_weights(&w, 5, 8, 16, &mut packed));
+        assert!(!pack_weights(&w[1..], 5, 8, 16, &mut packed));
+        assert!(!pack_weights(&w, 5, 8, 16, &mut packed[1..]));
+        assert!(!pack_weights(&w, 9, 8, 16, &mut packed));
+        assert!(packed_len(8, 12).is_none() && packed_len(6, 16).is_none());
+    }
+}
