@@ -149,9 +149,10 @@ pub(crate) fn finish(
 ///
 /// On Armv7E-M (Cortex-M4/M7) this runs the DSP path (SMLAD, register-blocked
 /// two output channels × two pixels), bit-identical to
-/// [`conv2d_3x3_s8_portable`]; on x86-64 hosts an SSE2 path (int16
-/// `PMADDWD`, two pixels × four channels; `conv2d_s8_wide`), bit-identical too;
-/// elsewhere, and for shapes beyond either path's buffers (more than 32
+/// [`conv2d_3x3_s8_portable`]; on x86-64 hosts `conv2d_s8_wide` (with AVX2,
+/// the broadcast conv of `x86::conv3x3`, blocks of pixels × channels in
+/// registers; otherwise int16 `PMADDWD` over two pixels × four channels),
+/// bit-identical too; elsewhere, and for shapes beyond either path's buffers (more than 32
 /// input or output channels, maps larger than the model's), the portable
 /// kernel.
 ///
