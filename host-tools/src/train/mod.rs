@@ -4,7 +4,6 @@
 pub mod adam;
 pub mod api;
 pub mod checkpoint;
-pub mod fstep;
 #[cfg(test)]
 mod gradcheck;
 pub mod init;

@@ -59,6 +59,14 @@ pub(super) fn last_tick<S: Scalar>(dm: &Dims, s: &Shown<S>) -> TickView {
 
 /// Mean cosine similarity of each amalgamated query with the BU pseudo-queries (Fig. 3).
 fn query_bu_cos<S: Scalar>(qa: &[S], qbu: &[S], d: usize) -> Vec<f32> {
+    let mut out = Vec::new();
+    query_bu_cos_into(qa, qbu, d, &mut out);
+    out
+}
+
+/// [`query_bu_cos`] into `out` (cleared), so the closed-loop step reuses its buffer.
+pub(super) fn query_bu_cos_into<S: Scalar>(qa: &[S], qbu: &[S], d: usize, out: &mut Vec<f32>) {
+    out.clear();
     let norm = |v: &[S]| {
         v.iter()
             .map(|x| x.to_f64() * x.to_f64())
@@ -66,22 +74,20 @@ fn query_bu_cos<S: Scalar>(qa: &[S], qbu: &[S], d: usize) -> Vec<f32> {
             .sqrt()
             .max(1e-12)
     };
-    qa.chunks_exact(d)
-        .map(|q| {
-            let nq = norm(q);
-            let s: f64 = qbu
-                .chunks_exact(d)
-                .map(|u| {
-                    q.iter()
-                        .zip(u)
-                        .map(|(a, b)| a.to_f64() * b.to_f64())
-                        .sum::<f64>()
-                        / (nq * norm(u))
-                })
-                .sum();
-            (s / (qbu.len() / d).max(1) as f64) as f32
-        })
-        .collect()
+    out.extend(qa.chunks_exact(d).map(|q| {
+        let nq = norm(q);
+        let s: f64 = qbu
+            .chunks_exact(d)
+            .map(|u| {
+                q.iter()
+                    .zip(u)
+                    .map(|(a, b)| a.to_f64() * b.to_f64())
+                    .sum::<f64>()
+                    / (nq * norm(u))
+            })
+            .sum();
+        (s / (qbu.len() / d).max(1) as f64) as f32
+    }));
 }
 
 /// Distance in image pixels from an attention point (`[0,1]²` map coordinates)

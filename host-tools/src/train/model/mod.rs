@@ -240,7 +240,7 @@ pub struct RunOut {
     pub total: f64,
     /// Attention metrics.
     pub metrics: AttnMetrics,
-    /// Views of the last tick (used by `step`, B = 1).
+    /// Views of the last tick (closed loop, B = 1: the reference of the step's bit-identity test).
     pub last: TickView,
 }
 fn zeros<S: Scalar>(n: usize) -> Vec<S> {
@@ -888,7 +888,8 @@ impl Trainable for A3Model {
         image: &[u8],
         joints: &[f32],
     ) -> TickView {
-        self.step_once(params, state, image, joints)
+        self.forward_step(params, state, image, joints, &mut |_, _| {})
+            .clone()
     }
 }
 
