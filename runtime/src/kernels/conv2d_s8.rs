@@ -656,6 +656,26 @@ pub(crate) mod tests {
         (p, x, w, b, rq)
     }
 
+    /// Biases for the fast paths' tests: a quarter near `i32::MAX`, a quarter
+    /// near `i32::MIN` (the saturating bias add), the rest moderate.
+    pub(crate) fn extreme_biases(rng: &mut SmallRng, n: usize) -> Vec<i32> {
+        (0..n)
+            .map(|_| match rng.gen_range(0..4) {
+                0 => i32::MAX - rng.gen_range(0..1000),
+                1 => i32::MIN + rng.gen_range(0..1000),
+                _ => rng.gen_range(-2_000_000..2_000_000),
+            })
+            .collect()
+    }
+
+    /// Multipliers `10^u`, `u` uniform in `[−9, top)`: from all-zero outputs
+    /// to saturating ones.
+    pub(crate) fn wide_requants(rng: &mut SmallRng, n: usize, top: f64) -> Vec<Requant> {
+        (0..n)
+            .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..top))).unwrap())
+            .collect()
+    }
+
     #[test]
     fn conv_equals_requant_of_exact_integer_sum_without_activation() {
         let mut rng = SmallRng::seed_from_u64(11);
@@ -821,16 +841,8 @@ pub(crate) mod tests {
             p.out_c = rng.gen_range(1..=20);
             let x: Vec<i8> = (0..p.input_len()).map(|_| rng.gen()).collect();
             let w: Vec<i8> = (0..p.weight_len()).map(|_| rng.gen()).collect();
-            let b: Vec<i32> = (0..p.out_c)
-                .map(|_| match rng.gen_range(0..4) {
-                    0 => i32::MAX - rng.gen_range(0..1000),
-                    1 => i32::MIN + rng.gen_range(0..1000),
-                    _ => rng.gen_range(-2_000_000..2_000_000),
-                })
-                .collect();
-            let rq: Vec<Requant> = (0..p.out_c)
-                .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..1.0))).unwrap())
-                .collect();
+            let b = extreme_biases(&mut rng, p.out_c);
+            let rq = wide_requants(&mut rng, p.out_c, 1.0);
             let mut want = std::vec![0i8; p.output_len()];
             let mut got = std::vec![0x55i8; p.output_len()];
             conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);

@@ -217,13 +217,10 @@ fn conv_dot(
     }
     let mut xs = [0i16; MAX_IN + MAX_K];
     let xs = &mut xs[..padded_len];
-    for (y, row) in input.chunks_exact(w * c).enumerate() {
-        let dst = &mut xs[((y + 1) * pw + 1) * cp..][..w * cp];
-        for (d, px) in dst.chunks_exact_mut(cp).zip(row.chunks_exact(c)) {
-            for (d, &v) in d.iter_mut().zip(px) {
-                *d = (v as i32 - p.input_zp) as i16;
-            }
-        }
+    // Padded rows 1..=h are the input rows, widened as the broadcast path's.
+    let rows = xs.chunks_exact_mut(pw * cp).skip(1);
+    for (dst, src) in rows.zip(input.chunks_exact(w * c)) {
+        widen_row(dst, Some(src), c, cp, p.input_zp as i16);
     }
     // Weights of the output channels rounded up to whole blocks (the extra
     // channels are zeros whose sums are dropped).
@@ -297,6 +294,7 @@ fn conv_dot(
 #[cfg(test)]
 mod tests {
     use super::super::conv2d_s8::conv2d_3x3_s8_portable;
+    use super::super::conv2d_s8::tests::{extreme_biases, wide_requants};
     use super::*;
     extern crate std;
     use rand::{rngs::SmallRng, Rng, SeedableRng};
@@ -335,16 +333,8 @@ mod tests {
             };
             let x: Vec<i8> = (0..p.input_len()).map(|_| rng.gen()).collect();
             let w: Vec<i8> = (0..p.weight_len()).map(|_| rng.gen()).collect();
-            let b: Vec<i32> = (0..p.out_c)
-                .map(|_| match rng.gen_range(0..4) {
-                    0 => i32::MAX - rng.gen_range(0..1000),
-                    1 => i32::MIN + rng.gen_range(0..1000),
-                    _ => rng.gen_range(-2_000_000..2_000_000),
-                })
-                .collect();
-            let rq: Vec<Requant> = (0..p.out_c)
-                .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..1.0))).unwrap())
-                .collect();
+            let b = extreme_biases(&mut rng, p.out_c);
+            let rq = wide_requants(&mut rng, p.out_c, 1.0);
             let mut want = std::vec![0i8; p.output_len()];
             let mut got = std::vec![0x55i8; p.output_len()];
             conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
@@ -419,17 +409,9 @@ mod tests {
             let w: Vec<i8> = (0..p.weight_len())
                 .map(|_| if ext { -128 } else { rng.gen() })
                 .collect();
-            let b: Vec<i32> = (0..p.out_c)
-                .map(|_| match rng.gen_range(0..4) {
-                    0 => i32::MAX - rng.gen_range(0..1000),
-                    1 => i32::MIN + rng.gen_range(0..1000),
-                    _ => rng.gen_range(-2_000_000..2_000_000),
-                })
-                .collect();
+            let b = extreme_biases(&mut rng, p.out_c);
             let top = if case % 50 == 7 { 0.0 } else { -0.302 };
-            let rq: Vec<Requant> = (0..p.out_c)
-                .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-9.0..top))).unwrap())
-                .collect();
+            let rq = wide_requants(&mut rng, p.out_c, top);
             let mut want = std::vec![0i8; p.output_len()];
             let mut got = std::vec![0x55i8; p.output_len()];
             conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
