@@ -1,4 +1,4 @@
-//! Model blob writer (format v2): the `std` side of `a3rnn_runtime::blob`.
+//! Model blob writer (format v3): the `std` side of `a3rnn_runtime::blob`.
 //!
 //! The layout has one definition, the runtime's [`blob::write_into`]; this
 //! module only sizes the `Vec`, derives every shape from the config (so a
@@ -103,7 +103,7 @@ pub enum BlobWriteError {
     Invalid(BlobError),
 }
 
-/// Lay `spec` out as a format v2 blob and check the runtime accepts it.
+/// Lay `spec` out as a format v3 blob and check the runtime accepts it.
 pub fn write_blob(spec: &BlobSpec) -> Result<Vec<u8>, BlobWriteError> {
     let mut reprs = Vec::with_capacity(spec.tensors.len());
     for t in &spec.tensors {

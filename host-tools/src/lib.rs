@@ -1,6 +1,6 @@
 //! Host side of a3rnn-edge: everything that needs `std`.
 //!
-//! - [`blob_writer`]: builds model blobs (format v2) on the runtime's own types.
+//! - [`blob_writer`]: builds model blobs (format v3) on the runtime's own types.
 //! - [`cli`]: the `a3` subcommands.
 //! - [`cmd`]: one module per subcommand (`inspect`, …).
 //! - [`plant`]: the simulator bridge (robosuite Lift in a Python process, plant protocol v1).

@@ -11,7 +11,7 @@
 //! - [`kernels`]: one fixed-point kernel per file, each tested against f64.
 //! - [`reference`](mod@reference): the f32 path of the same kernels.
 //! - [`units`]: raw joint units (micro-radians, Q15 gripper), Q14 normalised joints.
-//! - [`blob`]: model blob format v2: checked view over flash bytes.
+//! - [`blob`]: model blob format v3: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]
 // `deny`, not `forbid`: two modules are allowed unsafe code, each block with

@@ -1,4 +1,4 @@
-//! Model blob format v2: round trip, refusal of every corruption with its own
+//! Model blob format v3: round trip, refusal of every corruption with its own
 //! error, and `Blob::parse` never panicking on arbitrary bytes.
 use a3rnn_runtime::blob::layout::{self, entry as ent, hdr};
 use a3rnn_runtime::blob::{
@@ -413,23 +413,26 @@ mod blob {
             e,
             BlobError::UnsupportedVersion {
                 found: 1,
-                supported: 2
+                supported: layout::VERSION
             }
         );
         let msg = e.to_string();
         assert!(
             msg.contains("version 1")
-                && msg.contains("version 2")
+                && msg.contains("version 3")
                 && msg.contains("re-run `a3 quantize`"),
             "{msg}"
         );
-        // Also when it is the valid v2 blob relabelled as v1.
+        // Also when it is the valid v3 blob relabelled as v1 or v2 (v2 has
+        // v3's layout, but an int8 BU head the step does not run).
         let (_, b) = valid();
-        let m = patch(&b, hdr::VERSION, &1u16.to_le_bytes());
-        assert!(matches!(
-            m.parse(),
-            Err(BlobError::UnsupportedVersion { found: 1, .. })
-        ));
+        for old in [1u16, 2] {
+            let m = patch(&b, hdr::VERSION, &old.to_le_bytes());
+            assert!(
+                matches!(m.parse(), Err(BlobError::UnsupportedVersion { found, .. }) if found == old),
+                "version {old}"
+            );
+        }
     }
 
     #[test]

@@ -53,7 +53,7 @@ fn default_model_commands_equal_the_portable_kernels_bits() {
     assert_eq!(h, EXPECTED, "commands differ from the portable kernels'");
 }
 
-/// Recorded at commit e1e8abd with its conv dispatch forced to
-/// `conv2d_3x3_s8_portable` (every kernel portable; its SSE2/AVX2 dot path
-/// gave the same hash).
-const EXPECTED: u64 = 0x56c6_ecea_f982_04f3;
+/// Recorded 2026-12-19 (blob v3, the int16 BU head) with the conv dispatch
+/// forced to `conv2d_3x3_s8_portable` and the AVX2 pooling off (every kernel
+/// portable); the AVX2/SSE2 paths give the same hash.
+const EXPECTED: u64 = 0x7a02_8604_9ad8_1b80;

@@ -33,7 +33,7 @@ use a3rnn_runtime::config::{cap, Fusion, JointBounds};
 use a3rnn_runtime::fixed::Requant;
 use a3rnn_runtime::kernels::attention_pool_s16::{bu_pool_requant, td_requant};
 use a3rnn_runtime::kernels::mha_s16::MhaParams;
-use a3rnn_runtime::kernels::spatial_softmax_s16::spatial_requant;
+use a3rnn_runtime::kernels::spatial_softmax_s16::spatial_requant_i16;
 use a3rnn_runtime::params::Param;
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::BTreeMap;
@@ -169,7 +169,7 @@ pub fn why(act: Act) -> &'static str {
     match act {
         Image => "int8: the camera's 8 bits, exact",
         Trunk1 | Trunk2 | TdFeat => "int8 affine: CNN maps, min/max calibrated",
-        BuFeat => "int8 affine, 40 tau_BU below the lowest channel peak to the max (lower values clip on purpose)",
+        BuFeat => "int16: BU logits, softmax at tau_BU (an int8 step was ~4 tau); from 40 tau_BU below the lowest channel peak (lower values clip on purpose)",
         BuMap | TdMap => "Q15: softmax maps",
         BuPoints | TdPoints => "Q15: coordinates in [0,1]",
         Joints => "Q14: normalised joints (room to leave [0,1])",
@@ -203,16 +203,20 @@ pub fn choose_formats(model: &A3Model, cal: &Calibration) -> Result<BTreeMap<Act
                 scale: 1.0 / 255.0,
                 zero_point: -128,
             },
-            Trunk1 | Trunk2 | BuFeat | TdFeat => {
-                let (mut lo, hi) = (r.min.min(0.0), r.max.max(0.0));
-                if a == BuFeat {
-                    // The BU softmax (τ_BU) sees only values within a few tens of
-                    // τ of each channel's peak; anything lower contributes below
-                    // e^-BU_WINDOW_TAUS and may clip. The int8 steps then resolve
-                    // the peaks, which is what moves the BU points.
-                    let floor = r.min_peak - BU_WINDOW_TAUS * model.cfg.tau_bu as f64;
-                    lo = lo.max(floor.min(hi - 1e-6));
-                }
+            BuFeat => {
+                // The BU softmax (τ_BU) sees only values within a few tens of
+                // τ of each channel's peak; anything lower contributes below
+                // e^-BU_WINDOW_TAUS and may clip. int16 (symmetric) then
+                // resolves the peaks far below τ, which is what moves the BU
+                // points; the headroom keeps a brighter peak than calibration
+                // saw from saturating into a tie.
+                let hi = r.max.max(0.0);
+                let floor = r.min_peak - BU_WINDOW_TAUS * model.cfg.tau_bu as f64;
+                let lo = r.min.min(0.0).max(floor.min(hi - 1e-6));
+                Format::i16((hi.max(-lo) * HEADROOM_I16 / 32767.0).max(1e-8))
+            }
+            Trunk1 | Trunk2 | TdFeat => {
+                let (lo, hi) = (r.min.min(0.0), r.max.max(0.0));
                 let scale = ((hi - lo) / 255.0).max(1e-8);
                 let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
                 Format {
@@ -541,7 +545,7 @@ pub fn build_spec(
         bl.conv(BuHeadW, BuHeadB, Act::Trunk2, Act::BuFeat)?;
         act_rq.insert(
             Act::BuMap,
-            spatial_requant(s(Act::BuFeat)?, cfg.tau_bu as f64)
+            spatial_requant_i16(s(Act::BuFeat)?, cfg.tau_bu as f64)
                 .ok_or_else(|| anyhow!("BU softmax multiplier out of range"))?,
         );
         act_rq.insert(

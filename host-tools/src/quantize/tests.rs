@@ -119,13 +119,15 @@ fn fixed_step_tracks_the_f32_step_over_whole_held_out_sequences_for_every_varian
             "{v:?}: joint RMSE {:?}",
             f.joint_rmse_pct
         );
+        // The goal for the points, 0.5 px mean (the int16 BU head
+        // holds the BU points to ≤ 0.14 px on these models).
         assert!(
-            f.td_point_err_px < 1.0,
+            f.td_point_err_px < 0.5,
             "{v:?}: TD {} px",
             f.td_point_err_px
         );
         assert!(
-            f.bu_point_err_px < 1.0,
+            f.bu_point_err_px < 0.5,
             "{v:?}: BU {} px",
             f.bu_point_err_px
         );

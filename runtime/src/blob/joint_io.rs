@@ -1,4 +1,4 @@
-//! The joint I/O table of the blob header (format v2): per joint dimension,
+//! The joint I/O table of the blob header (format v2 and later): per joint dimension,
 //! the integer affine maps between raw joint units ([`crate::units`]) and the
 //! model's Q14 normalised joints, so the fixed-point step never touches a
 //! float. The quantizer computes them ([`JointIo::from_bounds`]); the step

@@ -1,19 +1,21 @@
-//! Byte offsets of format v2: the one definition the parser, the writer,
+//! Byte offsets of format v3: the one definition the parser, the writer,
 //! `a3 inspect` and the corruption tests share. All integers little-endian;
 //! offsets of header fields are from the blob start, offsets of entry fields
-//! from the entry start. `ARCHITECTURE.md` ("Model blob, format v2") draws
+//! from the entry start. `ARCHITECTURE.md` ("Model blob, format v3") draws
 //! the same table.
 //!
 //! v2 = v1 plus the joint I/O table ([`joint_io`]) between the fixed header
-//! and the tensor table; v1 blobs are refused (re-run `a3 quantize`).
+//! and the tensor table. v3 = v2's layout with the BU head's output
+//! (`cnn.bu_head`) stored int16 instead of int8, which the step requires, so
+//! a v2 blob would not run: v1 and v2 blobs are refused (re-run `a3 quantize`).
 
 /// `b"A3RB"`: A3RNN blob.
 pub const MAGIC: [u8; 4] = *b"A3RB";
 /// The only format version this runtime reads and writes.
-pub const VERSION: u16 = 2;
+pub const VERSION: u16 = 3;
 /// Header flag: hold the episode's first frame during the blind ticks.
 pub const FLAG_HOLD_FIRST_FRAME: u16 = 1 << 0;
-/// Every header flag format v2 defines.
+/// Every header flag format v3 defines.
 pub const KNOWN_FLAGS: u16 = FLAG_HOLD_FIRST_FRAME;
 /// Every weight tensor starts at a multiple of this (from the blob start), and
 /// the blob buffer itself must start at such an address: i16/i32 weights are

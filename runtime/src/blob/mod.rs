@@ -1,4 +1,4 @@
-//! The model blob, format v2: what the quantizer writes, `a3 flash` puts in
+//! The model blob, format v3: what the quantizer writes, `a3 flash` puts in
 //! flash, and the runtime reads its weights from — in place.
 //!
 //! The shape follows smoltcp: [`Blob::parse`] is the checked constructor. It
@@ -352,7 +352,7 @@ pub enum BlobError {
         /// The one this runtime reads.
         supported: u16,
     },
-    /// Flag bits that v2 does not define.
+    /// Flag bits that v3 does not define.
     UnknownFlags {
         /// The flags field.
         found: u16,
@@ -673,7 +673,7 @@ impl fmt::Display for BlobError {
                 "blob format version {found} is not supported (this runtime reads only version {supported}); re-run `a3 quantize` from the same source tree to rebuild the blob{}",
                 if found < supported { " (older blobs lack the joint I/O table)" } else { "" }
             ),
-            UnknownFlags { found } => write!(f, "blob sets flags {found:#06x}, which format v2 does not define; {REBUILD}"),
+            UnknownFlags { found } => write!(f, "blob sets flags {found:#06x}, which format v3 does not define; {REBUILD}"),
             BadTotalLen { found } => write!(
                 f,
                 "blob header says total length {found}, which is below the {} byte minimum or not a multiple of 4; the file is corrupt",
@@ -950,7 +950,7 @@ pub struct Blob<'a> {
 }
 
 impl<'a> Blob<'a> {
-    /// Validate `bytes` as a format v2 blob (trailing bytes past `total_len`
+    /// Validate `bytes` as a format v3 blob (trailing bytes past `total_len`
     /// are ignored) and return the checked view. Never panics.
     pub fn parse(bytes: &'a [u8]) -> Result<Blob<'a>, BlobError> {
         let len = bytes.len();

@@ -1,4 +1,5 @@
-//! `conv2d_3x3_s8`: 3×3 convolution, stride 1 or 2, padding 1, int8 in/out.
+//! `conv2d_3x3_s8`: 3×3 convolution, stride 1 or 2, padding 1, int8 in,
+//! int8 or int16 out ([`ConvOut`]).
 //!
 //! # Layouts
 //! - Activations are **HWC** (channels-last): element `(y, x, c)` of an
@@ -15,7 +16,10 @@
 //! output `y = s_y·(q_y − z_y)`. The kernel forms the exact integer sum
 //! `acc = q_b + Σ q_w·(q_x − z_x)` in i32, optionally applies the fused
 //! LeakyReLU in the integer domain ([`leaky_relu_acc`]), then
-//! `q_y = requant_to_i8(acc, rq[o], z_y)` with `rq[o] ≈ s_x·s_w[o]/s_y`.
+//! `q_y = sat(rq[o](acc) + z_y)` with `rq[o] ≈ s_x·s_w[o]/s_y`, saturated to
+//! the output type: int8 for the CNN maps ([`requant_to_i8`]), int16 where
+//! int8 steps are too coarse (the BU logits, which a softmax at τ_BU = 0.01
+//! sharpens a hundredfold).
 //! Padding pixels are real zeros (`q_x = z_x`), so they are skipped.
 //!
 //! # Overflow
@@ -30,7 +34,45 @@
 //! slope is rounded once more, so the result is within **1 LSB** of
 //! `round(0.3·acc·rq)`.
 
-use crate::fixed::{leaky_relu_acc, requant_to_i8, PreparedRequant, Requant, RequantRows};
+#[cfg(doc)]
+use crate::fixed::requant_to_i8;
+use crate::fixed::{leaky_relu_acc, PreparedRequant, Requant, RequantRows};
+
+/// An output element of the conv: `i8` or `i16`. Every path saturates its
+/// requantized value to `[MIN, MAX]` and stores it with [`ConvOut::narrow`],
+/// so one rule serves both widths.
+pub trait ConvOut: Copy + Default + sealed::Sealed + 'static {
+    /// Smallest value.
+    const MIN: i32;
+    /// Largest value.
+    const MAX: i32;
+    /// A value already in `[MIN, MAX]` as this type.
+    fn narrow(v: i32) -> Self;
+}
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for i8 {}
+    impl Sealed for i16 {}
+}
+
+impl ConvOut for i8 {
+    const MIN: i32 = i8::MIN as i32;
+    const MAX: i32 = i8::MAX as i32;
+    #[inline(always)]
+    fn narrow(v: i32) -> i8 {
+        v as i8
+    }
+}
+
+impl ConvOut for i16 {
+    const MIN: i32 = i16::MIN as i32;
+    const MAX: i32 = i16::MAX as i32;
+    #[inline(always)]
+    fn narrow(v: i32) -> i16 {
+        v as i16
+    }
+}
 
 /// Shape and quantization parameters of one 3×3, padding-1 convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -127,20 +169,21 @@ fn dot_zp(x: &[i8], w: &[i8], zp: i32) -> i32 {
         .sum()
 }
 
-/// The epilogue both paths share: saturating bias, fused LeakyReLU, requant.
+/// The epilogue every path shares: saturating bias, fused LeakyReLU,
+/// requant, zero point, saturation to `T` (for `i8`, [`requant_to_i8`]).
 #[inline(always)]
-pub(crate) fn finish(
+pub(crate) fn finish<T: ConvOut>(
     sum: i32,
     bias: i32,
     leaky: Option<PreparedRequant>,
     rq: PreparedRequant,
     zp: i32,
-) -> i8 {
+) -> T {
     let mut acc = sum.saturating_add(bias);
     if let Some(slope) = leaky {
         acc = leaky_relu_acc(acc, slope);
     }
-    requant_to_i8(acc, rq, zp)
+    T::narrow(rq.apply(acc).saturating_add(zp).clamp(T::MIN, T::MAX))
 }
 
 /// 3×3 convolution, padding 1, stride 1 or 2, HWC int8 activations, OHWI int8
@@ -157,13 +200,13 @@ pub(crate) fn finish(
 /// kernel.
 ///
 /// Shapes must satisfy [`Conv2dS8Params::shapes_ok`] (debug-asserted).
-pub fn conv2d_3x3_s8(
+pub fn conv2d_3x3_s8<T: ConvOut>(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
     requant: RequantRows,
-    output: &mut [i8],
+    output: &mut [T],
 ) {
     #[cfg(a3_dsp)]
     if blocked::conv(p, input, weights, bias, requant, output) {
@@ -178,13 +221,13 @@ pub fn conv2d_3x3_s8(
 
 /// The portable kernel: the reference the DSP path is tested against, and the
 /// host's path. Same contract as [`conv2d_3x3_s8`].
-pub fn conv2d_3x3_s8_portable(
+pub fn conv2d_3x3_s8_portable<T: ConvOut>(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
     requant: RequantRows,
-    output: &mut [i8],
+    output: &mut [T],
 ) {
     debug_assert!(p.shapes_ok(
         input.len(),
@@ -237,7 +280,7 @@ pub fn conv2d_3x3_s8_portable(
 /// [`finish`], so the outputs are bit-identical.
 #[cfg_attr(not(a3_dsp), allow(dead_code))]
 pub(crate) mod blocked {
-    use super::{finish, Conv2dS8Params, Requant, RequantRows};
+    use super::{finish, Conv2dS8Params, ConvOut, Requant, RequantRows};
     use crate::config::cap;
     use crate::kernels::dsp::{conv3x3_2x2, neg_zp_pair, sxtab16, sxtab16_ror8};
 
@@ -344,14 +387,14 @@ pub(crate) mod blocked {
     /// requantization case, so the per-output tests are compiled out; the
     /// two iterators walk the sums and the outputs with one end test each.
     #[inline(always)]
-    fn epilogue_row(
+    fn epilogue_row<T: ConvOut>(
         sums: &[[i32; 4]],
         pairs: usize,
         j: usize,
-        row_out: &mut [i8],
+        row_out: &mut [T],
         oc: usize,
         o: usize,
-        f: impl Fn(i32) -> i8,
+        f: impl Fn(i32) -> T,
     ) {
         let c = j & 1;
         let mut outs = row_out.iter_mut().skip(o).step_by(oc.max(1));
@@ -418,11 +461,11 @@ pub(crate) mod blocked {
     // register (inside the layer loop they were spilled and reloaded per output).
     #[allow(clippy::too_many_arguments)]
     #[inline(never)]
-    fn fast_row(
+    fn fast_row<T: ConvOut>(
         sums: &[[i32; 4]],
         pairs: usize,
         j: usize,
-        row_out: &mut [i8],
+        row_out: &mut [T],
         oc: usize,
         o: usize,
         bias: i32,
@@ -430,7 +473,7 @@ pub(crate) mod blocked {
         rq: FastRq,
         zp: i32,
     ) -> bool {
-        let out = |v: i32| v.saturating_add(zp).clamp(-128, 127) as i8;
+        let out = |v: i32| T::narrow(v.saturating_add(zp).clamp(T::MIN, T::MAX));
         match (leaky, rq) {
             (None, FastRq::Hi { m, add, sh }) => {
                 epilogue_row(sums, pairs, j, row_out, oc, o, |s| {
@@ -461,13 +504,13 @@ pub(crate) mod blocked {
 
     /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
     /// or the slices do not fit it, so the caller runs the portable kernel.
-    pub(crate) fn conv(
+    pub(crate) fn conv<T: ConvOut>(
         p: &Conv2dS8Params,
         input: &[i8],
         weights: &[i8],
         bias: &[i32],
         requant: RequantRows,
-        output: &mut [i8],
+        output: &mut [T],
     ) -> bool {
         let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
         let cp = (c + 3) & !3;
@@ -851,6 +894,84 @@ pub(crate) mod tests {
                 "case {case} {p:?}"
             );
             assert_eq!(got, want, "case {case} {p:?}");
+        }
+    }
+
+    /// A case for the int16 output (the BU logits' kernel): the model's BU
+    /// head group shape first, then random shapes; output zero points at both
+    /// int16 ends; multipliers from 1e−9 to just under 1/2 (`top`), so the
+    /// outputs run from all-zero to saturating both int16 ends; LeakyReLU on
+    /// every other case.
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn i16_case(
+        rng: &mut SmallRng,
+        case: usize,
+        out_cs: &[usize],
+    ) -> (Conv2dS8Params, Vec<i8>, Vec<i8>, Vec<i32>, Vec<Requant>) {
+        let (in_h, in_w, in_c, out_c, stride) = match case {
+            0 => (32, 32, 32, 4, 1),
+            1 => (32, 32, 32, 16, 1),
+            _ => (
+                rng.gen_range(1..14),
+                rng.gen_range(1..20),
+                rng.gen_range(1..=32),
+                out_cs[rng.gen_range(0..out_cs.len())],
+                1 + case % 2,
+            ),
+        };
+        let p = Conv2dS8Params {
+            in_h,
+            in_w,
+            in_c,
+            out_c,
+            stride,
+            input_zp: rng.gen_range(-128..=127),
+            output_zp: match case % 4 {
+                0 => 0,
+                1 => -32768,
+                2 => 32767,
+                _ => rng.gen_range(-32768..=32767),
+            },
+            leaky: (case % 2 == 1).then_some(crate::fixed::LEAKY_SLOPE),
+        };
+        let x = (0..p.input_len()).map(|_| rng.gen()).collect();
+        let w = (0..p.weight_len()).map(|_| rng.gen()).collect();
+        let b = extreme_biases(rng, p.out_c);
+        let rq = wide_requants(rng, p.out_c, -0.302);
+        (p, x, w, b, rq)
+    }
+
+    /// int16 outputs: the requantization rule on the exact integer sum,
+    /// saturated to int16 (0 LSB without LeakyReLU), by the portable kernel
+    /// and by the host's dispatch; the blocked (DSP) path's packing and
+    /// epilogue bit-identical to them.
+    #[test]
+    fn int16_outputs_are_the_rule_on_the_exact_sum_on_every_path() {
+        let mut rng = SmallRng::seed_from_u64(31);
+        for case in 0..120 {
+            let (p, x, w, b, rq) = i16_case(&mut rng, case, &[1, 3, 4, 8, 16]);
+            let mut want = std::vec![0i16; p.output_len()];
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            if p.leaky.is_none() {
+                for oy in 0..p.out_h() {
+                    for ox in 0..p.out_w() {
+                        for o in 0..p.out_c {
+                            let acc = exact_sum(&p, &x, &w, &b, oy, ox, o)
+                                .clamp(i32::MIN as i64, i32::MAX as i64);
+                            let exact = (exact_requant(acc, rq[o]) + p.output_zp as i64)
+                                .clamp(-32768, 32767);
+                            let got = want[(oy * p.out_w() + ox) * p.out_c + o] as i64;
+                            assert_eq!(got, exact, "case {case} {p:?} at ({oy},{ox},{o})");
+                        }
+                    }
+                }
+            }
+            let mut got = std::vec![0x5555i16; p.output_len()];
+            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut got);
+            assert_eq!(got, want, "dispatch, case {case} {p:?}");
+            let mut got = std::vec![0x5555i16; p.output_len()];
+            assert!(blocked::conv(&p, &x, &w, &b, rq[..].into(), &mut got));
+            assert_eq!(got, want, "blocked, case {case} {p:?}");
         }
     }
 

@@ -26,7 +26,7 @@
 //! the outputs are bit-identical (tested below against the portable kernel,
 //! and on the whole step: `tests/step_default_model.rs`).
 
-use super::conv2d_s8::{finish, Conv2dS8Params};
+use super::conv2d_s8::{finish, Conv2dS8Params, ConvOut};
 use super::x86::{conv3x3, window_2x4, Finish8};
 use crate::config::cap;
 use crate::fixed::{PreparedRequant, Requant, RequantRows};
@@ -50,13 +50,13 @@ const fn round16(n: usize) -> usize {
 
 /// Run the layer; `false` (nothing written) if the shape exceeds the buffers
 /// or the slices do not fit it, so the caller runs the portable kernel.
-pub(crate) fn conv(
+pub(crate) fn conv<T: ConvOut>(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
     requant: RequantRows,
-    output: &mut [i8],
+    output: &mut [T],
 ) -> bool {
     conv_bcast(p, input, weights, bias, requant, output)
         || conv_dot(p, input, weights, bias, requant, output)
@@ -72,13 +72,13 @@ const MAX_ROW: usize = (cap::FEAT + 2) * MAX_CP;
 /// padded map), weights packed once per call (≤ 18 KB). `false` (nothing
 /// written) where it does not apply.
 #[inline(never)]
-fn conv_bcast(
+fn conv_bcast<T: ConvOut>(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
     requant: RequantRows,
-    output: &mut [i8],
+    output: &mut [T],
 ) -> bool {
     let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
     let cp = (c + 3) & !3;
@@ -102,7 +102,7 @@ fn conv_bcast(
     }
     // The epilogues first: without AVX2 or with a multiplier outside the
     // form there are none, and the dot path runs instead.
-    let mut fins: heapless::Vec<Finish8, { MAX_OC / 8 }> = heapless::Vec::new();
+    let mut fins: heapless::Vec<Finish8<T>, { MAX_OC / 8 }> = heapless::Vec::new();
     for g in 0..oc.div_ceil(8) {
         // For 4 channels the one epilogue is of two pixels: 0–3, 0–3.
         let ch = |j: usize| if oc == 4 { j % 4 } else { 8 * g + j };
@@ -185,13 +185,13 @@ fn widen_row(dst: &mut [i16], src: Option<&[i8]>, c: usize, cp: usize, zp: i16) 
 /// The dot-product path (`x86::window_2x4`: SSE2, or AVX2 where it runs):
 /// every shape within the buffers.
 #[inline(never)]
-fn conv_dot(
+fn conv_dot<T: ConvOut>(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
     bias: &[i32],
     requant: RequantRows,
-    output: &mut [i8],
+    output: &mut [T],
 ) -> bool {
     let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
     let cp = (c + 3) & !3;
@@ -242,7 +242,7 @@ fn conv_dot(
     }
     // The epilogue eight channels at a time where AVX2 runs and the channels'
     // multipliers allow it (`x86::Finish8`), else `finish` per output.
-    let mut fin8: [Option<Finish8>; MAX_OC / 8] = [None; MAX_OC / 8];
+    let mut fin8: [Option<Finish8<T>>; MAX_OC / 8] = [None; MAX_OC / 8];
     for (g, f) in fin8.iter_mut().enumerate().take(oc.div_ceil(8)) {
         // Lanes past the last channel repeat it; their results are dropped.
         let ch = |j: usize| (8 * g + j).min(oc - 1);
@@ -294,7 +294,7 @@ fn conv_dot(
 #[cfg(test)]
 mod tests {
     use super::super::conv2d_s8::conv2d_3x3_s8_portable;
-    use super::super::conv2d_s8::tests::{extreme_biases, wide_requants};
+    use super::super::conv2d_s8::tests::{extreme_biases, i16_case, wide_requants};
     use super::*;
     extern crate std;
     use rand::{rngs::SmallRng, Rng, SeedableRng};
@@ -429,6 +429,31 @@ mod tests {
         std::println!("broadcast path took {took}, refused {refused} of 400");
         if super::super::x86::avx2_runs() {
             assert!(took > 350 && refused > 0, "took {took}, refused {refused}");
+        }
+    }
+
+    /// Both x86 paths with int16 outputs (the BU logits) against the portable
+    /// kernel: the BU head's group shape, random shapes, output zero points at
+    /// both int16 ends, outputs saturating both ends.
+    #[test]
+    fn int16_outputs_are_bit_identical_to_portable_kernel() {
+        let mut rng = SmallRng::seed_from_u64(23);
+        let mut took = 0;
+        for case in 0..160 {
+            let (p, x, w, b, rq) = i16_case(&mut rng, case, &[4, 8, 16, 24, 32]);
+            let mut want = std::vec![0i16; p.output_len()];
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            let mut got = std::vec![0x5555i16; p.output_len()];
+            if conv_bcast(&p, &x, &w, &b, rq[..].into(), &mut got) {
+                took += 1;
+                assert_eq!(got, want, "broadcast, case {case} {p:?}");
+            }
+            let mut got = std::vec![0x5555i16; p.output_len()];
+            assert!(conv_dot(&p, &x, &w, &b, rq[..].into(), &mut got));
+            assert_eq!(got, want, "dot, case {case} {p:?}");
+        }
+        if super::super::x86::avx2_runs() {
+            assert!(took > 150, "broadcast took {took} of 160");
         }
     }
 

@@ -34,7 +34,8 @@
 //! Each map entry within 0.5 + 2^−6 LSB of `round(p·2^15)`.
 
 use super::softmax_s16::{
-    div_round_u64, exp_of_diff, logit_requant, zero_cut, Normalizer, PRE_SHIFT_I32, PRE_SHIFT_I8,
+    div_round_u64, exp_of_diff, logit_requant, zero_cut, Normalizer, PRE_SHIFT_I16, PRE_SHIFT_I32,
+    PRE_SHIFT_I8,
 };
 use crate::coords::pos_q15;
 use crate::fixed::Requant;
@@ -78,6 +79,16 @@ pub fn spatial_requant(s_in: f64, tau: f64) -> Option<Requant> {
     logit_requant(s_in / tau, PRE_SHIFT_I8)
 }
 
+/// Host side: the Requant of [`softmax_map`] for int16 logits of scale `s_in`
+/// at temperature `tau`, entering with [`PRE_SHIFT_I16`] (the step's BU maps:
+/// an int16 BU head, so the logits' steps are far below τ_BU).
+pub fn spatial_requant_i16(s_in: f64, tau: f64) -> Option<Requant> {
+    if tau.is_nan() || tau <= 0.0 {
+        return None;
+    }
+    logit_requant(s_in / tau, PRE_SHIFT_I16)
+}
+
 /// Host side: the Requant of [`softmax_map`] for int32 logits worth
 /// `real_per_unit` each in the exponent.
 pub fn map_requant_i32(real_per_unit: f64) -> Option<Requant> {
@@ -85,8 +96,8 @@ pub fn map_requant_i32(real_per_unit: f64) -> Option<Requant> {
 }
 
 /// Logit spans (`max − min`) below this run [`softmax_map`]'s table path:
-/// every int8 map (spans ≤ 255), so the BU maps take one exp per distinct
-/// value instead of one per position.
+/// every int8 map (spans ≤ 255) takes one exp per distinct value instead of
+/// one per position.
 pub const TABLE_SPAN: usize = 256;
 
 /// Softmax over one `h × w` map whose logit at position `i = row·w + col` is
@@ -177,8 +188,10 @@ pub fn softmax_map_direct(
         sy += row_sum * pos_q15(row, h) as u16 as u64;
     }
     let norm = Normalizer::new(s);
+    // A cut exp is 0 and so is its Q15 value (`q15(0) = 0`): at τ_BU most
+    // positions of a BU map are, and skipping their multiply changes no bit.
     for (m, &e) in map.iter_mut().zip(exps.iter()) {
-        *m = norm.q15(e);
+        *m = if e == 0 { 0 } else { norm.q15(e) };
     }
     PointQ15 {
         x: div_round_u64(sx, s) as i16,

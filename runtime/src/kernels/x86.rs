@@ -16,6 +16,7 @@
 //! `CPUID`/`XGETBV`, as `std`'s `is_x86_feature_detected!` would (this crate
 //! is `no_std`). Every path gives the same exact integer sums.
 
+use super::conv2d_s8::ConvOut;
 use crate::fixed::Requant;
 use core::arch::x86_64::{
     __cpuid, __cpuid_count, __m128i, __m256i, _mm256_add_epi32, _mm256_add_epi64, _mm256_and_si256,
@@ -25,6 +26,7 @@ use core::arch::x86_64::{
     _mm256_srli_epi64, _mm256_storeu_si256, _mm256_xor_si256, _mm_add_epi32, _mm_cvtsi128_si32,
     _mm_loadu_si128, _mm_madd_epi16, _mm_setzero_si128, _mm_shuffle_epi32, _xgetbv,
 };
+use core::marker::PhantomData;
 use core::sync::atomic::{AtomicU8, Ordering};
 
 pub(crate) mod conv3x3;
@@ -226,19 +228,24 @@ fn window_2x4_avx2(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
 }
 
 /// The conv epilogue (`conv2d_s8::finish`: saturating bias add, LeakyReLU,
-/// requantization, zero point, int8 saturation) of eight output channels at
+/// requantization, zero point, saturation to `T`) of eight output channels at
 /// once, in AVX2. Made only where AVX2 runs and every multiplier has
 /// `k = 31 − shift ≥ 32` (scales below 1/2: every conv of a quantized model),
 /// where the rule `((x·m + 2^(k−1)) >> 32) >> (k − 32)` is exactly
 /// `(hi32(x·m + lo) + r) >> (k − 32)` with `lo = 2^31` for `k = 32` (else 0)
 /// and `r = 2^(k−33)` for `k ≥ 33` (else 0): the rounding term's part above
 /// bit 32 passes the floor unchanged. So the bits are `finish`'s (tested).
+///
+/// `T` is the output type (`i8`, or `i16` for the BU logits): its bounds are
+/// the final saturation, and the type ties an epilogue to the stores of that
+/// width.
 #[derive(Clone, Copy)]
-pub(crate) struct Finish8 {
+pub(crate) struct Finish8<T> {
     bias: [i32; 8],
     rq: Rq8,
     slope: Option<Rq8>,
     zp: i32,
+    out: PhantomData<T>,
 }
 
 /// One requantization rule per lane, in the form above.
@@ -275,7 +282,7 @@ impl Rq8 {
     }
 }
 
-impl Finish8 {
+impl<T: ConvOut> Finish8<T> {
     /// `None` where this CPU has no AVX2, or a multiplier or the zero point
     /// is outside the form above (the caller then runs `finish`).
     pub(crate) fn new(
@@ -283,8 +290,8 @@ impl Finish8 {
         rq: [Requant; 8],
         slope: Option<Requant>,
         zp: i32,
-    ) -> Option<Finish8> {
-        if !avx2() || !(-128..=127).contains(&zp) {
+    ) -> Option<Finish8<T>> {
+        if !avx2() || !(T::MIN..=T::MAX).contains(&zp) {
             return None;
         }
         let slope = match slope {
@@ -296,14 +303,15 @@ impl Finish8 {
             rq: Rq8::new(rq)?,
             slope,
             zp,
+            out: PhantomData,
         })
     }
 
-    /// The eight int8 outputs of eight accumulators.
-    pub(crate) fn run(&self, sums: &[i32; 8]) -> [i8; 8] {
+    /// The eight outputs of eight accumulators.
+    pub(crate) fn run(&self, sums: &[i32; 8]) -> [T; 8] {
         // SAFETY: a `Finish8` exists only where AVX2 runs (`new` probes it).
         let y = unsafe { finish8_avx2(self, sums) };
-        y.map(|v| v as i8)
+        y.map(T::narrow)
     }
 }
 
@@ -339,7 +347,7 @@ fn requant8(x: __m256i, q: &Rq8) -> __m256i {
 }
 
 #[target_feature(enable = "avx2")]
-fn finish8_avx2(f: &Finish8, sums: &[i32; 8]) -> [i32; 8] {
+fn finish8_avx2<T: ConvOut>(f: &Finish8<T>, sums: &[i32; 8]) -> [i32; 8] {
     let y = finish8_v(f, load8_i32(sums));
     let mut out = [0i32; 8];
     // SAFETY: `out` is 32 writable bytes; `storeu` has no alignment requirement.
@@ -347,10 +355,10 @@ fn finish8_avx2(f: &Finish8, sums: &[i32; 8]) -> [i32; 8] {
     out
 }
 
-/// [`Finish8`] on sums in a register: outputs in `[-128, 127]` as i32 lanes.
+/// [`Finish8`] on sums in a register: outputs in `[T::MIN, T::MAX]` as i32 lanes.
 #[target_feature(enable = "avx2")]
 #[inline]
-fn finish8_v(f: &Finish8, a: __m256i) -> __m256i {
+fn finish8_v<T: ConvOut>(f: &Finish8<T>, a: __m256i) -> __m256i {
     let b = load8_i32(&f.bias);
     // Saturating add: overflow iff both operands differ in sign from the sum.
     let s = _mm256_add_epi32(a, b);
@@ -365,16 +373,18 @@ fn finish8_v(f: &Finish8, a: __m256i) -> __m256i {
         acc = _mm256_blendv_epi8(acc, requant8(acc, slope), neg);
     }
     let y = requant8(acc, &f.rq);
-    // Clamping to ±1024 first keeps `sat_i8(y.saturating_add(zp))` exact for
-    // |zp| ≤ 128 without a saturating add: both ends saturate either way.
+    // Clamping to ±8·2^bits first (±1024 for int8) keeps the saturating
+    // `y + zp` exact for |zp| ≤ 2^bits without a saturating add: past the
+    // pre-clamp both ends saturate either way.
+    let pre = 8 * (T::MAX + 1);
     let y = _mm256_min_epi32(
-        _mm256_max_epi32(y, _mm256_set1_epi32(-1024)),
-        _mm256_set1_epi32(1024),
+        _mm256_max_epi32(y, _mm256_set1_epi32(-pre)),
+        _mm256_set1_epi32(pre),
     );
     let y = _mm256_add_epi32(y, _mm256_set1_epi32(f.zp));
     _mm256_min_epi32(
-        _mm256_max_epi32(y, _mm256_set1_epi32(-128)),
-        _mm256_set1_epi32(127),
+        _mm256_max_epi32(y, _mm256_set1_epi32(T::MIN)),
+        _mm256_set1_epi32(T::MAX),
     )
 }
 
@@ -442,6 +452,7 @@ mod tests {
     #[test]
     fn avx2_epilogue_equals_finish() {
         use crate::kernels::conv2d_s8::finish;
+        const LEAKY: Requant = crate::fixed::LEAKY_SLOPE;
         if !avx2() {
             std::println!("no AVX2 on this CPU: the epilogue is not used here");
             return;
@@ -462,29 +473,41 @@ mod tests {
                 _ => rng.gen_range(-2_000_000..2_000_000),
             });
             let sums = [0; 8].map(|_| rng.gen_range(-(1 << 24)..1 << 24));
-            let slope = (case % 2 == 0).then(|| Requant::from_f64(0.3).unwrap());
+            let slope = (case % 2 == 0).then_some(LEAKY);
             let zp = match case % 5 {
                 0 => -128,
                 1 => 127,
                 _ => rng.gen_range(-128..=127),
             };
-            let Some(f) = Finish8::new(bias, rq, slope, zp) else {
+            // The int16 epilogue (the BU logits) on the same sums, its zero
+            // point at both int16 ends too.
+            let zp16 = match case % 7 {
+                0 => -32768,
+                1 => 32767,
+                2 => 0,
+                _ => zp * 200,
+            };
+            let (Some(f), Some(f16)) = (
+                Finish8::<i8>::new(bias, rq, slope, zp),
+                Finish8::<i16>::new(bias, rq, slope, zp16),
+            ) else {
                 continue;
             };
             made += 1;
-            let want: [i8; 8] = core::array::from_fn(|i| {
-                finish(
-                    sums[i],
-                    bias[i],
-                    slope.map(Requant::prepare),
-                    rq[i].prepare(),
-                    zp,
-                )
-            });
+            let slope = slope.map(Requant::prepare);
+            let want: [i8; 8] =
+                core::array::from_fn(|i| finish(sums[i], bias[i], slope, rq[i].prepare(), zp));
+            let want16: [i16; 8] =
+                core::array::from_fn(|i| finish(sums[i], bias[i], slope, rq[i].prepare(), zp16));
             assert_eq!(
                 f.run(&sums),
                 want,
                 "case {case}: {rq:?} {bias:?} {sums:?} {zp}"
+            );
+            assert_eq!(
+                f16.run(&sums),
+                want16,
+                "int16, case {case}: {rq:?} {bias:?} {sums:?} {zp16}"
             );
         }
         assert!(made > 2000, "only {made} cases had the AVX2 form");

@@ -8,10 +8,10 @@ use crate::blob::Act;
 use crate::config::cap;
 use crate::kernels::attention_pool_s16::{bu_pool_s16, td_attention_s16, TdParams};
 use crate::kernels::conv2d_s8::Conv2dS8Params;
-use crate::kernels::softmax_s16::PRE_SHIFT_I8;
+use crate::kernels::softmax_s16::PRE_SHIFT_I16;
 use crate::kernels::spatial_softmax_s16::softmax_map;
 
-/// BU head in groups of [`BU_GROUP`] channels (trunk 2 in `a`, `f_TD` in `b`)
+/// BU head (int16 logits) in groups of [`BU_GROUP`] channels (trunk 2 in `a`, `f_TD` in `b`)
 /// → one map at a time in `m` → the point into `cmd`, the pooled token into
 /// `tokens` (`[n_bu, d]`).
 #[allow(clippy::too_many_arguments)]
@@ -55,20 +55,21 @@ pub(super) fn bu_branch<P: Probe>(
             b: part(bu.head.b, g0, cg),
             rq: bu.head.rq.sub(g0, cg),
         };
-        let g8: &mut [i8] = bytemuck::cast_slice_mut(front_mut(g, hw * cg));
-        super::cnn::conv(&group, trunk2, g8);
+        // The BU logits are int16: at τ_BU = 0.01 an int8 step was ~4 τ.
+        let g16 = front_mut(bytemuck::cast_slice_mut::<u8, i16>(g), hw * cg);
+        super::cnn::conv(&group, trunk2, g16);
         let channels = Part {
             first: g0,
             count: cg,
             of: nbu,
         };
-        probe.act(Act::BuFeat, channels, ActData::I8(g8));
+        probe.act(Act::BuFeat, channels, ActData::I16(g16));
         for (j, (pt, tok)) in outs.by_ref().take(cg).enumerate() {
             let ch = g0 + j;
-            let g8: &[i8] = g8;
+            let g16: &[i16] = g16;
             // Channel j of the group's HWC map (Plan::new: every index is in it).
-            let logit = |i: usize| g8.get(i * cg + j).map_or(0, |&v| v as i32);
-            *pt = softmax_map(feat, feat, logit, PRE_SHIFT_I8, bu.map_rq, exps, map);
+            let logit = |i: usize| g16.get(i * cg + j).map_or(0, |&v| v as i32);
+            *pt = softmax_map(feat, feat, logit, PRE_SHIFT_I16, bu.map_rq, exps, map);
             let one = Part {
                 first: ch,
                 count: 1,

@@ -4,12 +4,12 @@
 use super::plan::{Conv, Plan};
 use super::{ActData, Part, Probe};
 use crate::blob::Act;
-use crate::kernels::conv2d_s8::conv2d_3x3_s8;
+use crate::kernels::conv2d_s8::{conv2d_3x3_s8, ConvOut};
 
 /// Run one planned convolution from `input` into the front of `output`;
 /// returns the output length. Buffers shorter than the shape (which
 /// `Plan::new` never allows) run nothing and return 0, so no slice can fail.
-pub(super) fn conv(c: &Conv, input: &[i8], output: &mut [i8]) -> usize {
+pub(super) fn conv<T: ConvOut>(c: &Conv, input: &[i8], output: &mut [T]) -> usize {
     let n = c.p.output_len();
     let (Some(input), Some(output)) = (input.get(..c.p.input_len()), output.get_mut(..n)) else {
         return 0;

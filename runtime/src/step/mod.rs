@@ -25,7 +25,7 @@
 //! | image | u8 → i8, `q = v − 128` | `Image`: scale 1/255, zp −128 (exact) |
 //! | trunk1, trunk2, TD head | conv i8 → i8, LeakyReLU | rows of `*W`: `s_in·s_w[r]/s_out` |
 //! | BU head | conv i8 → i8 | rows of `BuHeadW` |
-//! | BU maps | spatial softmax → Q15 | `act(BuMap)`: `spatial_requant(s_BuFeat, τ_BU)` |
+//! | BU maps | spatial softmax → Q15 | `act(BuMap)`: `spatial_requant_i16(s_BuFeat, τ_BU)` |
 //! | BU pseudo-queries | pool → i16 | `act(BuQueries)`: `bu_pool_requant(s_TdFeat, s_BuQueries)` |
 //! | query MLP | i16 (h_shared, Q15) → i16 → i16 | rows of `QueryW1` (LeakyReLU on the accumulator), `QueryW2` |
 //! | token + slot embedding | i16 | `act(EncIn)`/`act(DecIn)`: `s_queries/s_in`; the embedding is stored at `s_in` |
@@ -116,8 +116,8 @@ const TD_BYTES: usize = 4 * HW + 4 * HW + 2 * cap::MAX_N_TD * HW;
 const A_BYTES: usize = max(max(FRAME_BYTES, HW * cap::MAX_CH), TOKENS_BYTES + TD_BYTES);
 /// Region B: trunk 1's output, then the TD feature map `f_TD`.
 const B_BYTES: usize = HW * cap::MAX_CH;
-/// Region G: one group of BU head channels (HWC).
-const G_BYTES: usize = HW * BU_GROUP;
+/// Region G: one group of BU head channels (HWC, int16 logits).
+const G_BYTES: usize = 2 * HW * BU_GROUP;
 /// Region M: one BU map (Q15), its exps (u32), the BU pseudo-queries (i16).
 const M_BYTES: usize = 2 * HW + 4 * HW + 2 * cap::MAX_N_BU * cap::MAX_D;
 

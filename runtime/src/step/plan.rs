@@ -529,7 +529,8 @@ impl<'a> Plan<'a> {
             return Err(PlanError::Shape("cnn"));
         }
         let bu = if cfg.variant.has_bu() {
-            let z_bu = zp(Act::BuFeat)?;
+            // int16 logits (blob v3): the softmax at τ_BU needs steps ≪ τ.
+            let z_bu = r.act(Act::BuFeat, DType::I16)?.zero_point;
             let head = r.conv(
                 BuHeadW,
                 BuHeadB,

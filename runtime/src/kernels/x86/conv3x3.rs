@@ -5,7 +5,8 @@
 //! `4·V` output channels keeps its sums in registers, so every weight load
 //! serves `P` pixels and nothing is summed across lanes until the block ends
 //! (one `VPHADDD` per eight outputs). The epilogue ([`Finish8`]) runs on the
-//! sums in registers and eight int8 outputs leave as one 8-byte store.
+//! sums in registers and eight outputs (int8, or int16 for the BU logits)
+//! leave as one 8- or 16-byte store.
 //!
 //! The sums are exact: products `(q_x − z_x)·w` are at most 255·128 in
 //! magnitude and the window's sum fits i32 (module docs of `conv2d_s8`), so
@@ -13,11 +14,12 @@
 //! [`Finish8`] is `finish` exactly; hence its bits.
 
 use super::{finish8_v, Finish8};
+use crate::kernels::conv2d_s8::ConvOut;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_castsi256_si128, _mm256_extracti128_si256,
     _mm256_hadd_epi32, _mm256_loadu_si256, _mm256_madd_epi16, _mm256_packs_epi16,
     _mm256_packs_epi32, _mm256_permute4x64_epi64, _mm256_set1_epi64x, _mm256_setzero_si256,
-    _mm_cvtsi128_si32, _mm_storel_epi64, _mm_unpacklo_epi32,
+    _mm_cvtsi128_si32, _mm_storel_epi64, _mm_storeu_si128, _mm_unpacklo_epi32, _mm_unpacklo_epi64,
 };
 
 /// Shape of one output row.
@@ -142,15 +144,15 @@ pub(crate) fn pack_weights(
 /// (pixel `x` at `x·cp`, padding pixel 0 included), `ws` from
 /// [`pack_weights`], `fin[g]` the epilogue of channels `8g..8g + 8` (for
 /// `oc = 4`: channels `0, 1, 2, 3, 0, 1, 2, 3`, two pixels), `out` the row's
-/// `ow·oc` int8 outputs (HWC). `false` (nothing written) if a length does not
+/// `ow·oc` outputs (HWC). `false` (nothing written) if a length does not
 /// fit the shape; a [`Finish8`] exists only where AVX2 runs, so that is
 /// proven by `fin` being long enough.
-pub(crate) fn conv_row(
+pub(crate) fn conv_row<T: ConvOut>(
     rows: [&[i16]; 3],
     g: RowGeom,
     ws: &[i16],
-    fin: &[Finish8],
-    out: &mut [i8],
+    fin: &[Finish8<T>],
+    out: &mut [T],
 ) -> bool {
     if !g.ok()
         || rows.iter().any(|r| r.len() < g.row_len())
@@ -179,14 +181,14 @@ pub(crate) fn conv_row(
 /// # Safety
 /// AVX2 runs; `g.ok()`; each `rows[ky]` has `g.row_len()` readable values,
 /// `ws` `packed_len` values, `fin` at least `g.fins()` entries, `out`
-/// `ow·oc` writable bytes.
+/// `ow·oc` writable values.
 #[target_feature(enable = "avx2")]
-unsafe fn conv_row_avx2(
+unsafe fn conv_row_avx2<T: ConvOut>(
     rows: [*const i16; 3],
     g: RowGeom,
     ws: *const i16,
-    fin: &[Finish8],
-    out: *mut i8,
+    fin: &[Finish8<T>],
+    out: *mut T,
 ) {
     let (cp, ow, oc) = (g.cp, g.ow, g.oc);
     let step = g.stride * cp;
@@ -321,28 +323,50 @@ unsafe fn block<const P: usize, const V: usize>(
     acc
 }
 
-/// Epilogue of eight sums, then the eight int8 outputs to `dst`.
+/// Epilogue of eight sums, then the eight outputs to `dst`.
 ///
 /// # Safety
-/// AVX2 runs; `dst` has 8 writable bytes.
+/// AVX2 runs; `dst` has 8 writable values.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn store8(f: &Finish8, sums: __m256i, dst: *mut i8) {
-    let y = pack8(finish8_v(f, sums));
-    // SAFETY: 8 writable bytes (the caller's contract); no alignment needed.
-    unsafe { _mm_storel_epi64(dst.cast::<__m128i>(), y) };
+unsafe fn store8<T: ConvOut>(f: &Finish8<T>, sums: __m256i, dst: *mut T) {
+    let y = finish8_v(f, sums);
+    if size_of::<T>() == 1 {
+        // SAFETY: 8 writable bytes (the caller's contract); no alignment needed.
+        unsafe { _mm_storel_epi64(dst.cast::<__m128i>(), pack8(y)) };
+    } else {
+        // SAFETY: 8 writable halfwords = 16 bytes; unaligned store.
+        unsafe { _mm_storeu_si128(dst.cast::<__m128i>(), pack16(y)) };
+    }
 }
 
 /// [`store8`] of the first four outputs only (an odd row's last pixel).
 ///
 /// # Safety
-/// AVX2 runs; `dst` has 4 writable bytes.
+/// AVX2 runs; `dst` has 4 writable values.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn store4(f: &Finish8, sums: __m256i, dst: *mut i8) {
-    let y = pack8(finish8_v(f, sums));
-    // SAFETY: 4 writable bytes (the caller's contract); unaligned write.
-    unsafe { dst.cast::<i32>().write_unaligned(_mm_cvtsi128_si32(y)) };
+unsafe fn store4<T: ConvOut>(f: &Finish8<T>, sums: __m256i, dst: *mut T) {
+    let y = finish8_v(f, sums);
+    if size_of::<T>() == 1 {
+        // SAFETY: 4 writable bytes (the caller's contract); unaligned write.
+        unsafe {
+            dst.cast::<i32>()
+                .write_unaligned(_mm_cvtsi128_si32(pack8(y)))
+        };
+    } else {
+        // SAFETY: 4 writable halfwords = 8 bytes; no alignment needed.
+        unsafe { _mm_storel_epi64(dst.cast::<__m128i>(), pack16(y)) };
+    }
+}
+
+/// Eight i32 already in `[-32768, 32767]` → eight halfwords.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn pack16(y: __m256i) -> __m128i {
+    // Per 128-bit half: [y0..y3, y0..y3] (then y4..y7); the low 64 bits of each.
+    let h = _mm256_packs_epi32(y, y);
+    _mm_unpacklo_epi64(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h))
 }
 
 /// Eight i32 already in `[-128, 127]` → eight bytes in the low half.
