@@ -5,7 +5,9 @@
 //!    order with the recurrent state carried, and record the range of every
 //!    activation point ([`Act`]).
 //! 2. **Choose formats** ([`choose_formats`]): int8 affine for the CNN's maps
-//!    (min/max), int16 symmetric for everything after the CNN (max |x| with
+//!    (min/max) but the BU head's (int16 symmetric over a range clipped at
+//!    [`BU_WINDOW_TAUS`] below the peaks: the softmax at τ_BU = 0.01 makes an
+//!    int8 step of its logits ~4 τ), int16 symmetric for everything after the CNN (max |x| with
 //!    [`HEADROOM_I16`]), fixed formats where the kernel defines one (Q15 maps,
 //!    points and hidden states, Q14 joints, Q3.12 gates, a power-of-two cell).
 //! 3. **Quantize** ([`build_spec`]): weights symmetric int8 per output row,
@@ -42,7 +44,7 @@ use std::collections::BTreeMap;
 /// visits states a little beyond the demonstrations, and int16 has bits to
 /// spare (a 25 % margin costs 0.3 bit).
 pub const HEADROOM_I16: f64 = 1.25;
-/// How far below a channel's peak (in units of τ_BU) the BU logits' int8
+/// How far below a channel's peak (in units of τ_BU) the BU logits' int16
 /// range reaches: `e^-40` ≈ 4e-18, far below a Q15 map entry.
 pub const BU_WINDOW_TAUS: f64 = 40.0;
 /// Q15 scale (probabilities, maps, hidden states).

@@ -24,7 +24,7 @@
 //! |---|---|---|
 //! | image | u8 → i8, `q = v − 128` | `Image`: scale 1/255, zp −128 (exact) |
 //! | trunk1, trunk2, TD head | conv i8 → i8, LeakyReLU | rows of `*W`: `s_in·s_w[r]/s_out` |
-//! | BU head | conv i8 → i8 | rows of `BuHeadW` |
+//! | BU head | conv i8 → i16 (the BU logits: blob v3) | rows of `BuHeadW` |
 //! | BU maps | spatial softmax → Q15 | `act(BuMap)`: `spatial_requant_i16(s_BuFeat, τ_BU)` |
 //! | BU pseudo-queries | pool → i16 | `act(BuQueries)`: `bu_pool_requant(s_TdFeat, s_BuQueries)` |
 //! | query MLP | i16 (h_shared, Q15) → i16 → i16 | rows of `QueryW1` (LeakyReLU on the accumulator), `QueryW2` |
