@@ -121,9 +121,14 @@ fn check(name: &str, p: &Conv2dS8Params, k: &mut Bufs) -> (u32, u32) {
         &k.rq[..p.out_c],
     );
     let want = &mut k.want[..n];
-    let t_portable = ticks(|| conv2d_3x3_s8_portable(p, x, w, b, rq.into(), want));
+    let (mut ran_p, mut ran_d) = (Ok(()), Ok(()));
+    let t_portable = ticks(|| ran_p = conv2d_3x3_s8_portable(p, x, w, b, rq.into(), want));
     let got = &mut k.got[..n];
-    let t_dsp = ticks(|| conv2d_3x3_s8(p, x, w, b, rq.into(), got));
+    let t_dsp = ticks(|| ran_d = conv2d_3x3_s8(p, x, w, b, rq.into(), got));
+    if let (Err(e), _) | (_, Err(e)) = (ran_p, ran_d) {
+        hprintln!("REFUSED {}: {:?}: {}", name, p, e.0);
+        debug::exit(debug::EXIT_FAILURE);
+    }
     if let Some(i) = (0..n).find(|&i| k.want[i] != k.got[i]) {
         let (px, o) = (i / p.out_c, i % p.out_c);
         hprintln!(
@@ -353,8 +358,13 @@ fn main() -> ! {
             let mut want = [0i16; 16 * 32];
             let mut got = [1i16; 16 * 32];
             let (m, f) = (&maps[..16 * 1024], &k.x[..32 * 1024]);
-            tp += ticks(|| bu_pool_s16_portable(m, 16, f, shape, zp, rq, &mut want)) as u64;
-            td += ticks(|| bu_pool_s16(m, 16, f, shape, zp, rq, &mut got)) as u64;
+            let (mut ran_p, mut ran_d) = (Ok(()), Ok(()));
+            tp += ticks(|| ran_p = bu_pool_s16_portable(m, 16, f, shape, zp, rq, &mut want)) as u64;
+            td += ticks(|| ran_d = bu_pool_s16(m, 16, f, shape, zp, rq, &mut got)) as u64;
+            if ran_p.is_err() || ran_d.is_err() {
+                hprintln!("REFUSED bu_pool_s16 case {}", case);
+                debug::exit(debug::EXIT_FAILURE);
+            }
             if let Some(i) = (0..want.len()).find(|&i| want[i] != got[i]) {
                 hprintln!(
                     "MISMATCH bu_pool_s16 case {}: token {} value {}: dsp {} portable {}",

@@ -41,7 +41,7 @@ fn bench(c: &mut Criterion) {
     let mut out = vec![0i16; HW];
     g.throughput(Throughput::Elements(HW as u64));
     g.bench_function("softmax_s16 1024", |b| {
-        b.iter(|| softmax_s16(black_box(&logits), rq, &mut out))
+        b.iter(|| softmax_s16(black_box(&logits), rq, &mut out).unwrap())
     });
 
     let bu: Vec<i8> = (0..HW * N_BU).map(|_| rng.gen()).collect();
@@ -64,6 +64,7 @@ fn bench(c: &mut Criterion) {
                 &mut maps,
                 &mut pts,
             )
+            .unwrap()
         })
     });
 
@@ -82,6 +83,7 @@ fn bench(c: &mut Criterion) {
                 rq,
                 &mut tok,
             )
+            .unwrap()
         })
     });
 
@@ -107,6 +109,7 @@ fn bench(c: &mut Criterion) {
                 &mut td_maps,
                 &mut td_pts,
             )
+            .unwrap()
         })
     });
 
@@ -140,6 +143,7 @@ fn bench(c: &mut Criterion) {
                     &mut scratch,
                     &mut o,
                 )
+                .unwrap()
             })
         });
     }

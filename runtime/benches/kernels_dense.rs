@@ -55,11 +55,14 @@ fn bench_conv(c: &mut Criterion) {
         // path, `conv2d_s8_wide`) beside the portable reference it is
         // bit-identical to.
         g.bench_function(name, |bch| {
-            bch.iter(|| conv2d_3x3_s8(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out)))
+            bch.iter(|| {
+                conv2d_3x3_s8(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out)).unwrap()
+            })
         });
         g.bench_function(format!("{name}_portable"), |bch| {
             bch.iter(|| {
                 conv2d_3x3_s8_portable(&p, black_box(&x), &w, &b, r[..].into(), black_box(&mut out))
+                    .unwrap()
             })
         });
     }
@@ -99,6 +102,7 @@ fn bench_dense(c: &mut Criterion) {
                     r[..].into(),
                     black_box(&mut o8),
                 )
+                .unwrap()
             })
         });
         g.bench_function(format!("dense_s16_{n}_to_{m}"), |bch| {
@@ -111,6 +115,7 @@ fn bench_dense(c: &mut Criterion) {
                     r[..].into(),
                     black_box(&mut o16),
                 )
+                .unwrap()
             })
         });
     }
@@ -146,7 +151,9 @@ fn bench_lstm(c: &mut Criterion) {
         let (mut hs, mut cs) = (vec![0i16; h], vec![0i16; h]);
         g.throughput(Throughput::Elements(w.macs() as u64));
         g.bench_function(name, |bch| {
-            bch.iter(|| lstm_s16_step(&w, black_box(&x), black_box(&mut hs), black_box(&mut cs)))
+            bch.iter(|| {
+                lstm_s16_step(&w, black_box(&x), black_box(&mut hs), black_box(&mut cs)).unwrap()
+            })
         });
     }
     g.finish();
@@ -160,10 +167,10 @@ fn bench_activations_and_layernorm(c: &mut Criterion) {
     let mut y = vec![0i16; 256];
     g.throughput(Throughput::Elements(256));
     g.bench_function("sigmoid_s16_256", |bch| {
-        bch.iter(|| sigmoid_s16_slice(black_box(&x), black_box(&mut y)))
+        bch.iter(|| sigmoid_s16_slice(black_box(&x), black_box(&mut y)).unwrap())
     });
     g.bench_function("tanh_s16_256", |bch| {
-        bch.iter(|| tanh_s16_slice(black_box(&x), black_box(&mut y)))
+        bch.iter(|| tanh_s16_slice(black_box(&x), black_box(&mut y)).unwrap())
     });
     // One d_model = 32 token.
     let gain: Vec<i16> = (0..32).map(|_| rng.gen_range(8000..32000)).collect();
@@ -178,7 +185,7 @@ fn bench_activations_and_layernorm(c: &mut Criterion) {
     let mut o = vec![0i16; 32];
     g.throughput(Throughput::Elements(32));
     g.bench_function("layernorm_s16_d32", |bch| {
-        bch.iter(|| layernorm_s16(&p, black_box(&t), black_box(&mut o)))
+        bch.iter(|| layernorm_s16(&p, black_box(&t), black_box(&mut o)).unwrap())
     });
     g.finish();
 }

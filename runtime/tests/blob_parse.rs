@@ -383,13 +383,13 @@ mod blob {
     #[test]
     fn other_format_version_is_refused() {
         let (_, b) = valid();
-        assert_eq!(layout::VERSION, 2);
-        let m = patch(&b, hdr::VERSION, &3u16.to_le_bytes());
+        assert_eq!(layout::VERSION, 3);
+        let m = patch(&b, hdr::VERSION, &4u16.to_le_bytes());
         assert_eq!(
             m.parse().unwrap_err(),
             BlobError::UnsupportedVersion {
-                found: 3,
-                supported: 2
+                found: 4,
+                supported: 3
             }
         );
     }

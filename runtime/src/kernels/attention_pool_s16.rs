@@ -11,6 +11,7 @@
 
 use super::softmax_s16::PRE_SHIFT_I32;
 use super::spatial_softmax_s16::{map_requant_i32, softmax_map, MapShape, PointQ15};
+use super::ShapeError;
 use crate::config::cap;
 use crate::fixed::{requant_to_i16, round_shift_i64, sat_i32, Requant};
 use nalgebra::ComplexField;
@@ -66,7 +67,7 @@ pub fn bu_pool_s16(
     feat_zp: i32,
     rq: Requant,
     out: &mut [i16],
-) {
+) -> Result<(), ShapeError> {
     bu_pool(
         maps,
         n_maps,
@@ -89,7 +90,7 @@ pub fn bu_pool_s16_portable(
     feat_zp: i32,
     rq: Requant,
     out: &mut [i16],
-) {
+) -> Result<(), ShapeError> {
     bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, false, false)
 }
 
@@ -117,12 +118,11 @@ fn bu_pool(
     out: &mut [i16],
     dsp: bool,
     x86: bool,
-) {
+) -> Result<(), ShapeError> {
     let (hw, d) = (shape.hw(), shape.c);
-    debug_assert!(maps.len() >= n_maps * hw && feat.len() >= hw * d && out.len() >= n_maps * d);
     let short = maps.len() < n_maps * hw || feat.len() < hw * d || out.len() < n_maps * d;
     if short || hw == 0 || d == 0 {
-        return;
+        return Err(ShapeError("bu_pool_s16"));
     }
     for (map, tok) in maps
         .chunks_exact(hw)
@@ -165,6 +165,7 @@ fn bu_pool(
             }
         }
     }
+    Ok(())
 }
 
 /// Shapes and requantization of [`td_attention_s16`].
@@ -197,7 +198,7 @@ pub fn td_attention_s16(
     exps: &mut [u32],
     maps: &mut [i16],
     points: &mut [PointQ15],
-) {
+) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
     if let Some(r) =
         super::on_avx2(|| td_attention_s16_body(queries, feat, p, scores, exps, maps, points))
@@ -216,7 +217,7 @@ fn td_attention_s16_body(
     exps: &mut [u32],
     maps: &mut [i16],
     points: &mut [PointQ15],
-) {
+) -> Result<(), ShapeError> {
     let TdParams {
         n_q,
         shape,
@@ -225,22 +226,21 @@ fn td_attention_s16_body(
     } = *p;
     let MapShape { h, w, c: d } = shape;
     let hw = h * w;
-    debug_assert!(d <= 128);
-    debug_assert!(queries.len() >= n_q * d && feat.len() >= hw * d);
-    debug_assert!(scores.len() >= hw && exps.len() >= hw);
-    debug_assert!(maps.len() >= n_q * hw && points.len() >= n_q);
     if queries.len() < n_q * d
         || feat.len() < hw * d
         || maps.len() < n_q * hw
         || points.len() < n_q
+        || scores.len() < hw
+        || exps.len() < hw
         || hw == 0
+        || hw > super::spatial_softmax_s16::MAX_MAP
         || d == 0
+        || d > 128
     {
-        return;
+        return Err(ShapeError("td_attention_s16"));
     }
-    let Some(scores) = scores.get_mut(..hw) else {
-        return;
-    };
+    // Checked just above: the first `hw` scores.
+    let scores = scores.get_mut(..hw).unwrap_or_default();
     for ((q, map), pt) in queries
         .chunks_exact(d)
         .zip(maps.chunks_exact_mut(hw))
@@ -257,8 +257,9 @@ fn td_attention_s16_body(
         }
         let sc = &*scores;
         let logit = |i: usize| sc.get(i).copied().unwrap_or(0);
-        *pt = softmax_map(h, w, logit, PRE_SHIFT_I32, rq, exps, map);
+        *pt = softmax_map(h, w, logit, PRE_SHIFT_I32, rq, exps, map)?;
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -294,12 +295,12 @@ mod tests {
             let zp = rng.gen_range(-128..=127);
             let mut want = std::vec![0i16; 4 * 32];
             let mut got = std::vec![1i16; 4 * 32];
-            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut want, false, false);
-            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, true, false);
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut want, false, false).unwrap();
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, true, false).unwrap();
             assert_eq!(got, want, "{h}x{w}");
             // The host's AVX2 sums (x86::pool::pool32, where it runs).
             let mut got = std::vec![1i16; 4 * 32];
-            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, false, true);
+            bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, false, true).unwrap();
             assert_eq!(got, want, "x86, {h}x{w}");
         }
     }
@@ -336,8 +337,8 @@ mod tests {
             let rq = bu_pool_requant(0.02, [1e-3, 1e-5][case % 2]).unwrap();
             let mut want = std::vec![0i16; 2 * d];
             let mut got = std::vec![1i16; 2 * d];
-            bu_pool(&maps, 2, &feat, shape, zp, rq, &mut want, false, false);
-            bu_pool(&maps, 2, &feat, shape, zp, rq, &mut got, false, true);
+            bu_pool(&maps, 2, &feat, shape, zp, rq, &mut want, false, false).unwrap();
+            bu_pool(&maps, 2, &feat, shape, zp, rq, &mut got, false, true).unwrap();
             assert_eq!(got, want, "case {case}");
         }
     }
@@ -361,7 +362,8 @@ mod tests {
                 &mut exps,
                 &mut maps,
                 &mut pts,
-            );
+            )
+            .unwrap();
             let feat = random_feat(&mut rng, HW, d);
             let (zp, s_f) = (rng.gen_range(-20..20), 0.05);
             let s_tok = s_f * 160.0 / 32767.0;
@@ -375,7 +377,8 @@ mod tests {
                 zp,
                 rq,
                 &mut out,
-            );
+            )
+            .unwrap();
             for j in 0..n {
                 let m = &maps[j * HW..(j + 1) * HW];
                 let msum: f64 = m.iter().map(|&v| v as f64).sum();
@@ -416,7 +419,8 @@ mod tests {
                     &mut exps,
                     &mut maps,
                     &mut pts,
-                );
+                )
+                .unwrap();
                 let feat = random_feat(&mut rng, HW, d);
                 let (zp, s_f) = (5, 0.05);
                 let s_tok = s_f * 256.0 / 32767.0;
@@ -430,7 +434,8 @@ mod tests {
                     zp,
                     rq,
                     &mut out,
-                );
+                )
+                .unwrap();
                 let fmax = feat.iter().map(|&f| (f as i32 - zp).abs()).max().unwrap() as f64;
                 for j in 0..n {
                     let logits: Vec<f64> =
@@ -457,18 +462,18 @@ mod tests {
         let mut out = [1i16; 4];
         let shape = MapShape { h: 4, w: 4, c: 4 };
         let rq = Requant::from_f64(1.0).unwrap();
-        bu_pool_s16(&maps, 1, &feat, shape, 0, rq, &mut out);
+        bu_pool_s16(&maps, 1, &feat, shape, 0, rq, &mut out).unwrap();
         assert_eq!(out, [0; 4]);
         // 2^10 positions of 2^15 − 1: Σm ≥ 2^23 would overflow Σm·f in i32.
         let shape = MapShape { h: 32, w: 32, c: 1 };
         let heavy = std::vec![i16::MAX; 1024];
         let mut out = [1i16; 1];
-        bu_pool_s16(&heavy, 1, &[100i8; 1024], shape, 0, rq, &mut out);
+        bu_pool_s16(&heavy, 1, &[100i8; 1024], shape, 0, rq, &mut out).unwrap();
         assert_eq!(out, [0]);
         // The same map scaled to a softmax's mass pools to the feature value.
         let light = std::vec![32i16; 1024];
         let rq = bu_pool_requant(1.0, 1.0).unwrap();
-        bu_pool_s16(&light, 1, &[100i8; 1024], shape, 0, rq, &mut out);
+        bu_pool_s16(&light, 1, &[100i8; 1024], shape, 0, rq, &mut out).unwrap();
         assert_eq!(out, [100]);
     }
 
@@ -519,7 +524,8 @@ mod tests {
                     &mut exps,
                     &mut maps,
                     &mut pts,
-                );
+                )
+                .unwrap();
                 for j in 0..n {
                     let q = &queries[j * d..(j + 1) * d];
                     let logits = td_logits(q, &feat, zp, d, s_q * s_f / sqrt_d_tau);
@@ -567,7 +573,7 @@ mod tests {
             feat_zp: 0,
             rq,
         };
-        td_attention_s16(&q, &feat, &p, &mut scores, &mut exps, &mut maps, &mut pts);
+        td_attention_s16(&q, &feat, &p, &mut scores, &mut exps, &mut maps, &mut pts).unwrap();
         assert_eq!(maps[target], 32767);
         assert_eq!(pts[0].x, crate::coords::pos_q15(27, W));
         assert_eq!(pts[0].y, crate::coords::pos_q15(13, H));

@@ -34,6 +34,7 @@
 //! slope is rounded once more, so the result is within **1 LSB** of
 //! `round(0.3·acc·rq)`.
 
+use super::ShapeError;
 #[cfg(doc)]
 use crate::fixed::requant_to_i8;
 use crate::fixed::{leaky_relu_acc, PreparedRequant, Requant, RequantRows};
@@ -199,7 +200,8 @@ pub(crate) fn finish<T: ConvOut>(
 /// input or output channels, maps larger than the model's), the portable
 /// kernel.
 ///
-/// Shapes must satisfy [`Conv2dS8Params::shapes_ok`] (debug-asserted).
+/// Shapes must satisfy [`Conv2dS8Params::shapes_ok`], else [`ShapeError`]
+/// and nothing is written.
 pub fn conv2d_3x3_s8<T: ConvOut>(
     p: &Conv2dS8Params,
     input: &[i8],
@@ -207,16 +209,37 @@ pub fn conv2d_3x3_s8<T: ConvOut>(
     bias: &[i32],
     requant: RequantRows,
     output: &mut [T],
-) {
+) -> Result<(), ShapeError> {
+    check(p, input, weights, bias, requant, output.len())?;
     #[cfg(a3_dsp)]
     if blocked::conv(p, input, weights, bias, requant, output) {
-        return;
+        return Ok(());
     }
     #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
     if super::conv2d_s8_wide::conv(p, input, weights, bias, requant, output) {
-        return;
+        return Ok(());
     }
     conv2d_3x3_s8_portable(p, input, weights, bias, requant, output)
+}
+
+/// The shape check every path starts from.
+#[inline(always)]
+fn check(
+    p: &Conv2dS8Params,
+    input: &[i8],
+    weights: &[i8],
+    bias: &[i32],
+    requant: RequantRows,
+    output: usize,
+) -> Result<(), ShapeError> {
+    let ok = p.shapes_ok(
+        input.len(),
+        weights.len(),
+        bias.len(),
+        requant.len(),
+        output,
+    );
+    ok.then_some(()).ok_or(ShapeError("conv2d_3x3_s8"))
 }
 
 /// The portable kernel: the reference the DSP path is tested against, and the
@@ -228,14 +251,8 @@ pub fn conv2d_3x3_s8_portable<T: ConvOut>(
     bias: &[i32],
     requant: RequantRows,
     output: &mut [T],
-) {
-    debug_assert!(p.shapes_ok(
-        input.len(),
-        weights.len(),
-        bias.len(),
-        requant.len(),
-        output.len()
-    ));
+) -> Result<(), ShapeError> {
+    check(p, input, weights, bias, requant, output.len())?;
     let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
     let (oh, ow, oc) = (p.out_h(), p.out_w(), p.out_c);
     let leaky = p.leaky.map(Requant::prepare);
@@ -249,7 +266,10 @@ pub fn conv2d_3x3_s8_portable<T: ConvOut>(
             let kx1 = if ox * s + 1 >= w { 1 } else { 2 };
             let run = (kx1 - kx0 + 1) * c;
             let ix0 = ox * s + kx0 - 1;
-            let Some(out_px) = pixels.next() else { return };
+            // `check` sized the output: there is a pixel for every (oy, ox).
+            let Some(out_px) = pixels.next() else {
+                return Ok(());
+            };
             for (o, out) in out_px.iter_mut().enumerate() {
                 let mut acc = 0i32;
                 for ky in ky0..=ky1 {
@@ -263,6 +283,7 @@ pub fn conv2d_3x3_s8_portable<T: ConvOut>(
             }
         }
     }
+    Ok(())
 }
 
 /// The register-blocked path over [`dsp::conv3x3_2x2`](super::dsp): built on
@@ -725,7 +746,7 @@ pub(crate) mod tests {
         for case in 0..300 {
             let (p, x, w, b, rq) = random_case(&mut rng, 1 + case % 2, false);
             let mut out = std::vec![0i8; p.output_len()];
-            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut out);
+            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut out).unwrap();
             for oy in 0..p.out_h() {
                 for ox in 0..p.out_w() {
                     for o in 0..p.out_c {
@@ -747,7 +768,7 @@ pub(crate) mod tests {
         for case in 0..300 {
             let (p, x, w, b, rq) = random_case(&mut rng, 1 + case % 2, true);
             let mut out = std::vec![0i8; p.output_len()];
-            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut out);
+            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut out).unwrap();
             for oy in 0..p.out_h() {
                 for ox in 0..p.out_w() {
                     for o in 0..p.out_c {
@@ -851,7 +872,7 @@ pub(crate) mod tests {
                 .map(|o| Requant::from_f64(s_x * s_w[o] / s_y).unwrap())
                 .collect();
             let mut out = std::vec![0i8; p.output_len()];
-            conv2d_3x3_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out);
+            conv2d_3x3_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out).unwrap();
             for (k, &(y, sw_abs, sx_abs, taps)) in want.iter().enumerate() {
                 let o = k % c_out;
                 let bound = s_y / 2.0
@@ -888,7 +909,7 @@ pub(crate) mod tests {
             let rq = wide_requants(&mut rng, p.out_c, 1.0);
             let mut want = std::vec![0i8; p.output_len()];
             let mut got = std::vec![0x55i8; p.output_len()];
-            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want).unwrap();
             assert!(
                 blocked::conv(&p, &x, &w, &b, rq[..].into(), &mut got),
                 "case {case} {p:?}"
@@ -951,7 +972,7 @@ pub(crate) mod tests {
         for case in 0..120 {
             let (p, x, w, b, rq) = i16_case(&mut rng, case, &[1, 3, 4, 8, 16]);
             let mut want = std::vec![0i16; p.output_len()];
-            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want).unwrap();
             if p.leaky.is_none() {
                 for oy in 0..p.out_h() {
                     for ox in 0..p.out_w() {
@@ -967,7 +988,7 @@ pub(crate) mod tests {
                 }
             }
             let mut got = std::vec![0x5555i16; p.output_len()];
-            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut got);
+            conv2d_3x3_s8(&p, &x, &w, &b, rq[..].into(), &mut got).unwrap();
             assert_eq!(got, want, "dispatch, case {case} {p:?}");
             let mut got = std::vec![0x5555i16; p.output_len()];
             assert!(blocked::conv(&p, &x, &w, &b, rq[..].into(), &mut got));

@@ -337,7 +337,7 @@ mod tests {
             let rq = wide_requants(&mut rng, p.out_c, 1.0);
             let mut want = std::vec![0i8; p.output_len()];
             let mut got = std::vec![0x55i8; p.output_len()];
-            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want).unwrap();
             assert!(
                 conv(&p, &x, &w, &b, rq[..].into(), &mut got),
                 "case {case} {p:?}"
@@ -414,7 +414,7 @@ mod tests {
             let rq = wide_requants(&mut rng, p.out_c, top);
             let mut want = std::vec![0i8; p.output_len()];
             let mut got = std::vec![0x55i8; p.output_len()];
-            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want).unwrap();
             if conv_bcast(&p, &x, &w, &b, rq[..].into(), &mut got) {
                 took += 1;
                 assert_eq!(got, want, "case {case} {p:?}");
@@ -442,7 +442,7 @@ mod tests {
         for case in 0..160 {
             let (p, x, w, b, rq) = i16_case(&mut rng, case, &[4, 8, 16, 24, 32]);
             let mut want = std::vec![0i16; p.output_len()];
-            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want);
+            conv2d_3x3_s8_portable(&p, &x, &w, &b, rq[..].into(), &mut want).unwrap();
             let mut got = std::vec![0x5555i16; p.output_len()];
             if conv_bcast(&p, &x, &w, &b, rq[..].into(), &mut got) {
                 took += 1;

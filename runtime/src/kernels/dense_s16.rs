@@ -23,6 +23,7 @@
 //! The int16 output is exactly the requantization rule applied to the exact
 //! integer sum (0 LSB); the i32 output is the exact sum.
 
+use super::ShapeError;
 #[cfg(test)]
 use crate::fixed::Requant;
 use crate::fixed::{requant_to_i16, RequantRows};
@@ -102,14 +103,17 @@ pub fn dense_s16_acc(
     weights: &[i8],
     bias: &[i32],
     output: &mut [i32],
-) {
-    debug_assert!(p.shapes_ok(
+) -> Result<(), ShapeError> {
+    let ok = p.shapes_ok(
         input.len(),
         weights.len(),
         bias.len(),
         p.out_len,
-        output.len()
-    ));
+        output.len(),
+    );
+    if !ok {
+        return Err(ShapeError("dense_s16_acc"));
+    }
     for ((out, row), &b) in output
         .iter_mut()
         .zip(weights.chunks_exact(p.in_len.max(1)))
@@ -117,11 +121,12 @@ pub fn dense_s16_acc(
     {
         *out = dot_s8_s16(row, input).saturating_add(b);
     }
+    Ok(())
 }
 
 /// `output[r] = requant_to_i16(q_b[r] + Σ q_w·q_x, rq[r])`: exact
 /// requantization of the exact sum (0 LSB). Shapes per
-/// [`DenseS16Params::shapes_ok`] (debug-asserted).
+/// [`DenseS16Params::shapes_ok`], else [`ShapeError`] (nothing written).
 pub fn dense_s16(
     p: &DenseS16Params,
     input: &[i16],
@@ -129,7 +134,7 @@ pub fn dense_s16(
     bias: &[i32],
     requant: RequantRows,
     output: &mut [i16],
-) {
+) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
     if let Some(r) = super::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output)) {
         return r;
@@ -145,14 +150,17 @@ fn dense_s16_body(
     bias: &[i32],
     requant: RequantRows,
     output: &mut [i16],
-) {
-    debug_assert!(p.shapes_ok(
+) -> Result<(), ShapeError> {
+    let ok = p.shapes_ok(
         input.len(),
         weights.len(),
         bias.len(),
         requant.len(),
-        output.len()
-    ));
+        output.len(),
+    );
+    if !ok {
+        return Err(ShapeError("dense_s16"));
+    }
     for (r, ((out, row), &b)) in output
         .iter_mut()
         .zip(weights.chunks_exact(p.in_len.max(1)))
@@ -161,6 +169,7 @@ fn dense_s16_body(
     {
         *out = requant_to_i16(dot_s8_s16(row, input).saturating_add(b), requant.at(r));
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -189,8 +198,8 @@ mod tests {
                 .collect();
             let mut out = std::vec![0i16; p.out_len];
             let mut acc = std::vec![0i32; p.out_len];
-            dense_s16(&p, &x, &w, &b, rq[..].into(), &mut out);
-            dense_s16_acc(&p, &x, &w, &b, &mut acc);
+            dense_s16(&p, &x, &w, &b, rq[..].into(), &mut out).unwrap();
+            dense_s16_acc(&p, &x, &w, &b, &mut acc).unwrap();
             for r in 0..p.out_len {
                 let exact: i64 = b[r] as i64
                     + (0..p.in_len)
@@ -218,11 +227,11 @@ mod tests {
         let mut acc = [0i32; 2];
         // Row 0: 256·(−128)·(−32768) = 2^30, plus a bias of 2^30 − 1: the largest exact sum.
         // Row 1: the most negative sum, plus a bias that must saturate, not wrap.
-        dense_s16_acc(&p, &x, &w, &[(1 << 30) - 1, i32::MIN], &mut acc);
+        dense_s16_acc(&p, &x, &w, &[(1 << 30) - 1, i32::MIN], &mut acc).unwrap();
         assert_eq!(acc[0], i32::MAX);
         assert_eq!(acc[1], i32::MIN);
         let exact1 = DENSE_S16_MAX_IN as i64 * 127 * -32768;
-        dense_s16_acc(&p, &x, &w, &[0, 0], &mut acc);
+        dense_s16_acc(&p, &x, &w, &[0, 0], &mut acc).unwrap();
         assert_eq!((acc[0] as i64, acc[1] as i64), (1 << 30, exact1));
     }
 }

@@ -15,6 +15,7 @@
 //! Exact requantization of the exact integer sum (0 LSB) without activation;
 //! within 1 LSB with LeakyReLU (the slope is one extra rounding).
 
+use super::ShapeError;
 use crate::fixed::{leaky_relu_acc, requant_to_i8, Requant, RequantRows};
 
 /// Longest input for which the i32 accumulator provably cannot overflow.
@@ -61,7 +62,7 @@ impl DenseS8Params {
 
 /// `output = requant(leaky?(W·(x − z_x) + b))`, see the module docs
 /// (error: exact, ≤ 1 LSB with LeakyReLU). Shapes per
-/// [`DenseS8Params::shapes_ok`] (debug-asserted).
+/// [`DenseS8Params::shapes_ok`], else [`ShapeError`] (nothing written).
 pub fn dense_s8(
     p: &DenseS8Params,
     input: &[i8],
@@ -69,14 +70,17 @@ pub fn dense_s8(
     bias: &[i32],
     requant: RequantRows,
     output: &mut [i8],
-) {
-    debug_assert!(p.shapes_ok(
+) -> Result<(), ShapeError> {
+    let ok = p.shapes_ok(
         input.len(),
         weights.len(),
         bias.len(),
         requant.len(),
-        output.len()
-    ));
+        output.len(),
+    );
+    if !ok {
+        return Err(ShapeError("dense_s8"));
+    }
     let zp = p.input_zp;
     for (r, ((out, row), &b)) in output
         .iter_mut()
@@ -96,6 +100,7 @@ pub fn dense_s8(
         }
         *out = requant_to_i8(acc, rq, p.output_zp);
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -127,7 +132,7 @@ mod tests {
                 .map(|_| Requant::from_f64(10f64.powf(rng.gen_range(-5.0..-2.0))).unwrap())
                 .collect();
             let mut out = std::vec![0i8; p.out_len];
-            dense_s8(&p, &x, &w, &b, rq[..].into(), &mut out);
+            dense_s8(&p, &x, &w, &b, rq[..].into(), &mut out).unwrap();
             for r in 0..p.out_len {
                 let acc: i64 = b[r] as i64
                     + (0..p.in_len)

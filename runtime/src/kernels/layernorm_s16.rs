@@ -24,6 +24,7 @@
 //! `|y − y_ref| ≤ s_y/2 + |γ_i|·2^−12` (tested on random tokens, with margin
 //! for the gain quantization, which the test accounts separately).
 
+use super::ShapeError;
 use crate::fixed::{requant_to_i16, sat_i16, Requant};
 
 /// Longest token the overflow argument covers.
@@ -96,9 +97,14 @@ pub fn inv_sqrt_requant(v: u64, frac: u32) -> Option<Requant> {
 
 /// LayerNorm of one token (see the module docs for formats and the bound
 /// `|y − y_ref| ≤ s_y/2 + |γ|·2^−12`). Shapes per
-/// [`LayerNormS16Params::shapes_ok`] (debug-asserted). A constant token
+/// [`LayerNormS16Params::shapes_ok`], else [`ShapeError`] (nothing
+/// written). A constant token
 /// with `ε_q = 0` normalises to 0 (output = bias).
-pub fn layernorm_s16(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) {
+pub fn layernorm_s16(
+    p: &LayerNormS16Params,
+    input: &[i16],
+    output: &mut [i16],
+) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
     if let Some(r) = super::on_avx2(|| layernorm_s16_body(p, input, output)) {
         return r;
@@ -107,11 +113,15 @@ pub fn layernorm_s16(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) 
 }
 
 #[inline(always)]
-fn layernorm_s16_body(p: &LayerNormS16Params, input: &[i16], output: &mut [i16]) {
-    debug_assert!(p.shapes_ok(input.len(), output.len()));
-    // An empty token has nothing to normalise (and shapes_ok refuses it).
-    let Some(du) = core::num::NonZeroU64::new(input.len() as u64) else {
-        return;
+fn layernorm_s16_body(
+    p: &LayerNormS16Params,
+    input: &[i16],
+    output: &mut [i16],
+) -> Result<(), ShapeError> {
+    // `shapes_ok` refuses an empty token, so `du` exists.
+    let du = core::num::NonZeroU64::new(input.len() as u64);
+    let (true, Some(du)) = (p.shapes_ok(input.len(), output.len()), du) else {
+        return Err(ShapeError("layernorm_s16"));
     };
     let d = du.get() as i64;
     let sum: i64 = input.iter().map(|&q| q as i64).sum();
@@ -137,6 +147,7 @@ fn layernorm_s16_body(p: &LayerNormS16Params, input: &[i16], output: &mut [i16])
         let acc = (g as i32 * n).saturating_add(b);
         *o = requant_to_i16(acc, p.rq_out);
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -195,7 +206,7 @@ mod tests {
                 rq_out: Requant::from_f64(s_g / 4096.0 / s_y).unwrap(),
             };
             let mut y = std::vec![0i16; d];
-            layernorm_s16(&p, &x, &mut y);
+            layernorm_s16(&p, &x, &mut y).unwrap();
             // f64 reference on the same integers, with the dequantized gain and bias.
             let xr: Vec<f64> = x.iter().map(|&q| q as f64 * s_x).collect();
             let mu = xr.iter().sum::<f64>() / d as f64;
@@ -229,7 +240,7 @@ mod tests {
             rq_out: Requant::from_f64(1.0).unwrap(),
         };
         let mut y = [0i16; 4];
-        layernorm_s16(&p, &[500; 4], &mut y);
+        layernorm_s16(&p, &[500; 4], &mut y).unwrap();
         assert_eq!(y, [0, 100, -100, 7]);
     }
 }

@@ -46,6 +46,7 @@
 
 use super::dense_s16::{dot_s8_s16, DENSE_S16_MAX_IN};
 use super::sigmoid_tanh_s16::{sigmoid_s16, tanh_s16};
+use super::ShapeError;
 use crate::config::cap;
 #[cfg(test)]
 use crate::fixed::Requant;
@@ -137,9 +138,14 @@ fn gate(w: &LstmS16Weights, r: usize, x: &[i16], h: &[i16]) -> i16 {
 }
 
 /// One step: updates `h` (Q0.15) and `c` (`q/2^k`) in place from input `x`.
-/// Error bound in the module docs. Shapes per [`LstmS16Weights::shapes_ok`]
-/// (debug-asserted).
-pub fn lstm_s16_step(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]) {
+/// Error bound in the module docs. Shapes per [`LstmS16Weights::shapes_ok`],
+/// else [`ShapeError`] (the state untouched).
+pub fn lstm_s16_step(
+    w: &LstmS16Weights,
+    x: &[i16],
+    h: &mut [i16],
+    c: &mut [i16],
+) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
     if let Some(r) = super::on_avx2(|| lstm_s16_step_body(w, x, h, c)) {
         return r;
@@ -148,8 +154,15 @@ pub fn lstm_s16_step(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]
 }
 
 #[inline(always)]
-fn lstm_s16_step_body(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16]) {
-    debug_assert!(w.shapes_ok(x.len(), h.len(), c.len()));
+fn lstm_s16_step_body(
+    w: &LstmS16Weights,
+    x: &[i16],
+    h: &mut [i16],
+    c: &mut [i16],
+) -> Result<(), ShapeError> {
+    if !w.shapes_ok(x.len(), h.len(), c.len()) {
+        return Err(ShapeError("lstm_s16_step"));
+    }
     let hd = w.hidden;
     let k = w.cell_frac_bits;
     // Every gate reads the previous hidden state, so keep a copy (the gate's
@@ -170,6 +183,7 @@ fn lstm_s16_step_body(w: &LstmS16Weights, x: &[i16], h: &mut [i16], c: &mut [i16
         *cj = c_new;
         *hj = mul_q15(o_g, tanh_s16(cell_to_q3_12(c_new, k)));
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -279,7 +293,7 @@ mod tests {
                 })
                 .collect();
             let xr: Vec<f64> = xq.iter().map(|&q| q as f64 / 32768.0).collect();
-            lstm_s16_step(&w, &xq, &mut hq, &mut cq);
+            lstm_s16_step(&w, &xq, &mut hq, &mut cq).unwrap();
             let mut z = std::vec![0f64; 4 * h];
             for (r, zr) in z.iter_mut().enumerate() {
                 *zr = cell.b_r[r]
@@ -355,7 +369,7 @@ mod tests {
             cell_frac_bits: 11,
         };
         let (mut h, mut c) = ([0i16; 2], [2048i16, -4096]); // c = 1.0, −2.0
-        lstm_s16_step(&w, &[100, -200, 300], &mut h, &mut c);
+        lstm_s16_step(&w, &[100, -200, 300], &mut h, &mut c).unwrap();
         assert_eq!(c, [1024, -2048]);
         let want0 = 0.5 * 0.5f64.tanh();
         assert!((h[0] as f64 / 32768.0 - want0).abs() < 2e-4);

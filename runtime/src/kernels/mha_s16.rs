@@ -24,6 +24,7 @@
 //! output is within 0.5 + 2^−6 LSB of `y_f64 / s_out` (unsaturated outputs).
 
 use super::softmax_s16::{exp_of_diff, logit_requant, Normalizer, PRE_SHIFT_I32};
+use super::ShapeError;
 use crate::fixed::{requant_to_i16, round_shift_i64, sat_i32, Requant};
 use nalgebra::ComplexField;
 
@@ -75,6 +76,7 @@ impl MhaParams {
 
 /// Multi-head attention (module docs). `scratch` holds `n_k` i64 (scores,
 /// then weights). Error bound: within 0.5 + 2^−6 output LSB of f64.
+/// Inconsistent shapes give [`ShapeError`] (nothing written).
 pub fn mha_s16(
     q: &[i16],
     k: &[i16],
@@ -82,7 +84,7 @@ pub fn mha_s16(
     p: &MhaParams,
     scratch: &mut [i64],
     out: &mut [i16],
-) {
+) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
     if let Some(r) = super::on_avx2(|| mha_s16_body(q, k, v, p, scratch, out)) {
         return r;
@@ -98,7 +100,7 @@ fn mha_s16_body(
     p: &MhaParams,
     scratch: &mut [i64],
     out: &mut [i16],
-) {
+) -> Result<(), ShapeError> {
     let (n_q, n_k, d) = (p.n_q, p.n_k, p.d);
     let hd = p.head_dim();
     let ok = p.heads > 0
@@ -111,10 +113,9 @@ fn mha_s16_body(
         && v.len() >= n_k * d
         && out.len() >= n_q * d
         && scratch.len() >= n_k;
-    debug_assert!(ok, "mha_s16: inconsistent shapes {p:?}");
     let w = scratch.get_mut(..n_k);
     let (true, Some(w)) = (ok, w) else {
-        return;
+        return Err(ShapeError("mha_s16"));
     };
     // Tokens are rows of `d`; a head is columns `c0 .. c0 + hd` of each row.
     fn cols(row: &[i16], c0: usize, hd: usize) -> &[i16] {
@@ -155,6 +156,7 @@ fn mha_s16_body(
             }
         }
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -236,7 +238,7 @@ mod tests {
             };
             let mut scratch = std::vec![0i64; n_k];
             let mut out = std::vec![0i16; n_q * d];
-            mha_s16(&q, &k, &v, &p, &mut scratch, &mut out);
+            mha_s16(&q, &k, &v, &p, &mut scratch, &mut out).unwrap();
             let want = reference(&q, &k, &v, n_q, n_k, d, heads, s);
             for (&o, &w) in out.iter().zip(&want) {
                 worst = worst.max((o as f64 - w.clamp(-32768.0, 32767.0)).abs());
@@ -276,7 +278,7 @@ mod tests {
         };
         let mut scratch = [0i64; 1];
         let mut out = std::vec![0i16; 2 * d];
-        mha_s16(&q, &k, &v, &p, &mut scratch, &mut out);
+        mha_s16(&q, &k, &v, &p, &mut scratch, &mut out).unwrap();
         assert_eq!(&out[..d], &v[..]);
         assert_eq!(&out[d..], &v[..]);
     }
@@ -302,7 +304,7 @@ mod tests {
         };
         let mut scratch = [0i64; 2];
         let mut out = [0i16; 4];
-        mha_s16(&q, &k, &v, &p, &mut scratch, &mut out);
+        mha_s16(&q, &k, &v, &p, &mut scratch, &mut out).unwrap();
         assert_eq!(out, [100, 200, -300, -400]);
     }
 }

@@ -21,6 +21,7 @@
 //! Both are well inside the issue's `2^−10`. (An int16 table was chosen over
 //! TFLM's 8-bit-input path because the LSTM needs the Q15 output precision.)
 
+use super::ShapeError;
 use crate::fixed::{round_shift_i64, sat_i16, Q15_ONE};
 
 /// Number of table intervals over `[0, 8]`.
@@ -120,20 +121,28 @@ pub fn tanh_s16(x: i16) -> i16 {
     }
 }
 
-/// [`sigmoid_s16`] over a slice (`output.len() == input.len()`, debug-asserted).
-pub fn sigmoid_s16_slice(input: &[i16], output: &mut [i16]) {
-    debug_assert_eq!(input.len(), output.len());
+/// [`sigmoid_s16`] over a slice; `output` as long as `input`, else
+/// [`ShapeError`] (nothing written).
+pub fn sigmoid_s16_slice(input: &[i16], output: &mut [i16]) -> Result<(), ShapeError> {
+    if input.len() != output.len() {
+        return Err(ShapeError("sigmoid_s16_slice"));
+    }
     for (o, &x) in output.iter_mut().zip(input) {
         *o = sigmoid_s16(x);
     }
+    Ok(())
 }
 
-/// [`tanh_s16`] over a slice (`output.len() == input.len()`, debug-asserted).
-pub fn tanh_s16_slice(input: &[i16], output: &mut [i16]) {
-    debug_assert_eq!(input.len(), output.len());
+/// [`tanh_s16`] over a slice; `output` as long as `input`, else
+/// [`ShapeError`] (nothing written).
+pub fn tanh_s16_slice(input: &[i16], output: &mut [i16]) -> Result<(), ShapeError> {
+    if input.len() != output.len() {
+        return Err(ShapeError("tanh_s16_slice"));
+    }
     for (o, &x) in output.iter_mut().zip(input) {
         *o = tanh_s16(x);
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -195,7 +204,7 @@ mod tests {
         }
         let mut a = [0i16, 4096, -4096];
         let b = a;
-        sigmoid_s16_slice(&b, &mut a);
+        sigmoid_s16_slice(&b, &mut a).unwrap();
         assert_eq!(a[0], 16384);
     }
 }

@@ -31,6 +31,7 @@
 //! exponent ≤ 2^−27 relative, the reciprocal ≤ 2^−30 relative.
 
 use super::exp_s16::{exp_neg_q26, EXP_IN_FRAC, EXP_ZERO_AT};
+use super::ShapeError;
 use crate::fixed::{round_shift_i64, Requant};
 
 /// Pre-shift of int8 logit differences (|d| ≤ 255 → < 2^28).
@@ -136,14 +137,19 @@ impl Normalizer {
 /// `rq` comes from [`logit_requant`]`(real_per_unit, PRE_SHIFT_I32)`; the
 /// spread `max − min` of the logits must stay below 2^31. No scratch: the exp
 /// is recomputed in the second pass. Error bound: module docs (≤ 0.5 + 2^−6 LSB).
-pub fn softmax_s16(logits: &[i32], rq: Requant, out: &mut [i16]) {
-    softmax_core(logits.len(), |i| logits[i], PRE_SHIFT_I32, rq, out);
+/// `out` must be as long as `logits`, else [`ShapeError`] (nothing written).
+pub fn softmax_s16(logits: &[i32], rq: Requant, out: &mut [i16]) -> Result<(), ShapeError> {
+    softmax_core(logits.len(), |i| logits[i], PRE_SHIFT_I32, rq, out)
 }
 
 /// Softmax of int16 logits into Q15 (`rq` from
 /// [`logit_requant`]`(real_per_unit, PRE_SHIFT_I16)`). Same bound as [`softmax_s16`].
-pub fn softmax_s16_from_i16(logits: &[i16], rq: Requant, out: &mut [i16]) {
-    softmax_core(logits.len(), |i| logits[i] as i32, PRE_SHIFT_I16, rq, out);
+pub fn softmax_s16_from_i16(
+    logits: &[i16],
+    rq: Requant,
+    out: &mut [i16],
+) -> Result<(), ShapeError> {
+    softmax_core(logits.len(), |i| logits[i] as i32, PRE_SHIFT_I16, rq, out)
 }
 
 fn softmax_core(
@@ -152,11 +158,12 @@ fn softmax_core(
     pre_shift: u32,
     rq: Requant,
     out: &mut [i16],
-) {
-    debug_assert_eq!(out.len(), n);
-    let n = n.min(out.len());
+) -> Result<(), ShapeError> {
+    if out.len() != n {
+        return Err(ShapeError("softmax_s16"));
+    }
     if n == 0 {
-        return;
+        return Ok(());
     }
     let max = (0..n).map(&logit).max().unwrap_or(0);
     let sum: u64 = (0..n)
@@ -166,6 +173,7 @@ fn softmax_core(
     for (i, o) in out.iter_mut().enumerate().take(n) {
         *o = norm.q15(exp_of_diff(logit(i).saturating_sub(max), pre_shift, rq));
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -206,7 +214,7 @@ mod tests {
             let r = real_spread / (2 * spread) as f64;
             let rq = logit_requant(r, PRE_SHIFT_I32).unwrap();
             let mut out = std::vec![0i16; n];
-            softmax_s16(&logits, rq, &mut out);
+            softmax_s16(&logits, rq, &mut out).unwrap();
             let lf: Vec<f64> = logits.iter().map(|&x| x as f64).collect();
             worst = worst.max(worst_lsb(&out, &reference(&lf, r)));
         }
@@ -224,7 +232,7 @@ mod tests {
             let r = 10f64.powf(rng.gen_range(-6.0..-1.0));
             let rq = logit_requant(r, PRE_SHIFT_I16).unwrap();
             let mut out = std::vec![0i16; n];
-            softmax_s16_from_i16(&logits, rq, &mut out);
+            softmax_s16_from_i16(&logits, rq, &mut out).unwrap();
             let lf: Vec<f64> = logits.iter().map(|&x| x as f64).collect();
             worst = worst.max(worst_lsb(&out, &reference(&lf, r)));
         }
@@ -236,9 +244,9 @@ mod tests {
     fn softmax_of_equal_logits_is_uniform_and_a_dominant_logit_saturates() {
         let rq = logit_requant(1e-3, PRE_SHIFT_I32).unwrap();
         let mut out = [0i16; 8];
-        softmax_s16(&[5; 8], rq, &mut out);
+        softmax_s16(&[5; 8], rq, &mut out).unwrap();
         assert_eq!(out, [4096; 8]);
-        softmax_s16(&[0, 0, 1 << 20, 0, 0, 0, 0, 0], rq, &mut out);
+        softmax_s16(&[0, 0, 1 << 20, 0, 0, 0, 0, 0], rq, &mut out).unwrap();
         assert_eq!(out, [0, 0, 32767, 0, 0, 0, 0, 0]);
     }
 

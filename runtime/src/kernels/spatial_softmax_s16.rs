@@ -37,6 +37,7 @@ use super::softmax_s16::{
     div_round_u64, exp_of_diff, logit_requant, zero_cut, Normalizer, PRE_SHIFT_I16, PRE_SHIFT_I32,
     PRE_SHIFT_I8,
 };
+use super::ShapeError;
 use crate::coords::pos_q15;
 use crate::fixed::Requant;
 
@@ -104,7 +105,8 @@ pub const TABLE_SPAN: usize = 256;
 /// `logit(i)`, with differences entering the exponent as
 /// `rq.apply(d << pre_shift)` (see [`super::softmax_s16`]). Writes the Q15 map
 /// (row-major) to `map` and returns the soft-argmax point. `exps` is scratch
-/// of at least `h·w` words. Error bound: module docs.
+/// of at least `h·w` words; `h·w` must be in `1..=MAX_MAP` and `map` hold
+/// `h·w` entries, else [`ShapeError`] (nothing written). Error bound: module docs.
 ///
 /// When the logits span fewer than [`TABLE_SPAN`] values (and `exps` holds
 /// at least [`TABLE_SPAN`] words, the table's place), the exp of each
@@ -123,12 +125,8 @@ pub fn softmax_map(
     rq: Requant,
     exps: &mut [u32],
     map: &mut [i16],
-) -> PointQ15 {
-    let n = h * w;
-    debug_assert!(n <= MAX_MAP && exps.len() >= n && map.len() >= n);
-    if n == 0 || exps.len() < n || map.len() < n {
-        return PointQ15::default();
-    }
+) -> Result<PointQ15, ShapeError> {
+    let n = map_len(h, w, exps.len(), map.len())?;
     let (mut max, mut min) = (i32::MIN, i32::MAX);
     for i in 0..n {
         let v = logit(i);
@@ -138,16 +136,28 @@ pub fn softmax_map(
     let span = max.abs_diff(min) as usize;
     if span < TABLE_SPAN {
         if let Some(tab) = exps.first_chunk_mut::<TABLE_SPAN>() {
-            return softmax_map_table(h, w, &logit, max, span, pre_shift, rq, tab, map);
+            return Ok(softmax_map_table(
+                h, w, &logit, max, span, pre_shift, rq, tab, map,
+            ));
         }
     }
     softmax_map_direct(h, w, &logit, (min, max), pre_shift, rq, exps, map)
 }
 
+/// `h·w` if it is in `1..=MAX_MAP` and both buffers hold it.
+#[inline(always)]
+fn map_len(h: usize, w: usize, exps: usize, map: usize) -> Result<usize, ShapeError> {
+    match h.checked_mul(w) {
+        Some(n) if n > 0 && n <= MAX_MAP && exps >= n && map >= n => Ok(n),
+        _ => Err(ShapeError("softmax_map")),
+    }
+}
+
 /// [`softmax_map`] with one exp per position, given the logits' `(min, max)`:
-/// the path of wide spans (the TD scores), and the reference the table path
-/// is tested against. `exps` is scratch of `h·w` words. Differences at or
-/// below [`zero_cut`] get their exact exp, 0, without computing it.
+/// the path of wide spans (the TD scores, the int16 BU maps), and the
+/// reference the table path is tested against. `exps` is scratch of `h·w`
+/// words (shapes as [`softmax_map`]). Differences at or below [`zero_cut`]
+/// get their exact exp, 0, without computing it.
 #[allow(clippy::too_many_arguments)]
 pub fn softmax_map_direct(
     h: usize,
@@ -158,14 +168,13 @@ pub fn softmax_map_direct(
     rq: Requant,
     exps: &mut [u32],
     map: &mut [i16],
-) -> PointQ15 {
-    let n = h * w;
-    let (Some(exps), Some(map)) = (exps.get_mut(..n), map.get_mut(..n)) else {
-        return PointQ15::default();
-    };
-    if n == 0 {
-        return PointQ15::default();
-    }
+) -> Result<PointQ15, ShapeError> {
+    let n = map_len(h, w, exps.len(), map.len())?;
+    // `map_len` checked both lengths: the views are the first `n` entries.
+    let (exps, map) = (
+        exps.get_mut(..n).unwrap_or_default(),
+        map.get_mut(..n).unwrap_or_default(),
+    );
     let cut = zero_cut(min.saturating_sub(max), pre_shift, rq);
     let (mut s, mut sx, mut sy) = (0u64, 0u64, 0u64);
     let mut slots = exps.iter_mut();
@@ -193,10 +202,10 @@ pub fn softmax_map_direct(
     for (m, &e) in map.iter_mut().zip(exps.iter()) {
         *m = if e == 0 { 0 } else { norm.q15(e) };
     }
-    PointQ15 {
+    Ok(PointQ15 {
         x: div_round_u64(sx, s) as i16,
         y: div_round_u64(sy, s) as i16,
-    }
+    })
 }
 
 /// [`softmax_map`] for logits within `span < TABLE_SPAN` of `max`: position
@@ -262,7 +271,8 @@ fn softmax_map_table(
 /// Spatial softmax of an int8 HWC map (`h × w × c`) per channel, with the
 /// temperature folded into `rq` ([`spatial_requant`]). Writes the Q15 maps
 /// (CHW, `c·h·w`) and one [`PointQ15`] per channel; `exps` is scratch of
-/// `h·w` words. Error bound: module docs (points within 4e−5).
+/// `h·w` words. Every length is checked before anything is written
+/// ([`ShapeError`]). Error bound: module docs (points within 4e−5).
 pub fn spatial_softmax_s16(
     input: &[i8],
     shape: MapShape,
@@ -270,12 +280,12 @@ pub fn spatial_softmax_s16(
     exps: &mut [u32],
     maps: &mut [i16],
     points: &mut [PointQ15],
-) {
+) -> Result<(), ShapeError> {
     let MapShape { h, w, c } = shape;
-    let n = h * w;
-    debug_assert!(input.len() >= n * c && maps.len() >= n * c && points.len() >= c);
-    if input.len() < n * c || maps.len() < n * c || points.len() < c {
-        return;
+    let n = map_len(h, w, exps.len(), usize::MAX)?;
+    let nc = n.checked_mul(c).ok_or(ShapeError("spatial_softmax_s16"))?;
+    if c == 0 || input.len() < nc || maps.len() < nc || points.len() < c {
+        return Err(ShapeError("spatial_softmax_s16"));
     }
     for (ch, (map, pt)) in maps.chunks_exact_mut(n).zip(points.iter_mut()).enumerate() {
         *pt = softmax_map(
@@ -286,8 +296,9 @@ pub fn spatial_softmax_s16(
             rq,
             exps,
             map,
-        );
+        )?;
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -367,7 +378,7 @@ pub(crate) mod tests {
         let mut exps = std::vec![0u32; n];
         let mut maps = std::vec![0i16; n * c];
         let mut pts = std::vec![PointQ15::default(); c];
-        spatial_softmax_s16(f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts);
+        spatial_softmax_s16(f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts).unwrap();
         let (mut wp, mut wm) = (0.0f64, 0.0f64);
         let (mut pmin, mut pmax) = (1.0f64, 0.0f64);
         for ch in 0..c {
@@ -466,7 +477,8 @@ pub(crate) mod tests {
             let rq = map_requant_i32(real_spread / (2 * spread) as f64).unwrap();
             let mut exps = std::vec![0u32; n];
             let (mut got, mut want) = (std::vec![0i16; n], std::vec![1i16; n]);
-            let pg = softmax_map(h, w, |i| logits[i], PRE_SHIFT_I32, rq, &mut exps, &mut got);
+            let pg =
+                softmax_map(h, w, |i| logits[i], PRE_SHIFT_I32, rq, &mut exps, &mut got).unwrap();
             let pw = one_exp_per_position(h, w, &logits, PRE_SHIFT_I32, rq, &mut want);
             assert_eq!((pg, &got), (pw, &want), "case {case} {h}x{w}");
         }
@@ -518,7 +530,7 @@ pub(crate) mod tests {
             let logit = |i: usize| logits[i];
             let mut exps = std::vec![0u32; n.max(TABLE_SPAN)];
             let (mut got, mut want) = (std::vec![0i16; n], std::vec![1i16; n]);
-            let pg = softmax_map(h, w, logit, pre, rq, &mut exps, &mut got);
+            let pg = softmax_map(h, w, logit, pre, rq, &mut exps, &mut got).unwrap();
             let pw = one_exp_per_position(h, w, &logits, pre, rq, &mut want);
             assert_eq!((pg, &got), (pw, &want), "case {case} {h}x{w} span {span}");
         }
@@ -545,7 +557,8 @@ pub(crate) mod tests {
             &mut exps,
             &mut maps,
             &mut pts,
-        );
+        )
+        .unwrap();
         assert_eq!(maps[3 * w + 5], 16384);
         assert_eq!(maps[20 * w + 30], 16384);
         assert_eq!(maps[10 * w + 10], 0);
@@ -562,7 +575,7 @@ pub(crate) mod tests {
         let mut exps = std::vec![0u32; h * w];
         let mut maps = std::vec![0i16; h * w * c];
         let mut pts = [PointQ15::default(); 2];
-        spatial_softmax_s16(&f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts);
+        spatial_softmax_s16(&f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts).unwrap();
         assert!(maps.iter().all(|&m| m == 32));
         assert_eq!(pts, [PointQ15 { x: 16384, y: 16384 }; 2]);
     }
@@ -578,7 +591,7 @@ pub(crate) mod tests {
         let mut exps = std::vec![0u32; h * w];
         let mut maps = std::vec![0i16; h * w * c];
         let mut pts = [PointQ15::default(); 2];
-        spatial_softmax_s16(&f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts);
+        spatial_softmax_s16(&f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts).unwrap();
         assert_eq!(pts[0], PointQ15 { x: 0, y: 0 });
         assert_eq!(pts[1], PointQ15 { x: 32767, y: 32767 });
         assert_eq!(maps[0], 32767);

@@ -144,7 +144,8 @@ mod tests {
                 &mut exps,
                 &mut maps,
                 &mut pts,
-            );
+            )
+            .unwrap();
             let mut tok = std::vec![0i16; n * d];
             let rq = bu_pool_requant(s_f as f64, s_tok as f64).unwrap();
             bu_pool_s16(
@@ -155,7 +156,8 @@ mod tests {
                 zp,
                 rq,
                 &mut tok,
-            );
+            )
+            .unwrap();
             // f32: the same data dequantized
             let buf: Vec<f32> = bu.iter().map(|&q| q as f32 * s_bu).collect();
             let ff: Vec<f32> = feat.iter().map(|&q| (q as i32 - zp) as f32 * s_f).collect();
@@ -209,7 +211,8 @@ mod tests {
                 &mut exps,
                 &mut maps,
                 &mut pts,
-            );
+            )
+            .unwrap();
             let qf: Vec<f32> = queries.iter().map(|&q| q as f32 * s_q).collect();
             let ff: Vec<f32> = feat.iter().map(|&q| (q as i32 - zp) as f32 * s_f).collect();
             let mut fsc = std::vec![0.0f32; HW];
@@ -252,7 +255,7 @@ mod tests {
                 };
                 let mut scratch = std::vec![0i64; n_k];
                 let mut out = std::vec![0i16; n_q * d];
-                mha_s16(&q, &k, &v, &p, &mut scratch, &mut out);
+                mha_s16(&q, &k, &v, &p, &mut scratch, &mut out).unwrap();
                 let deq = |x: &[i16]| -> Vec<f32> { x.iter().map(|&t| t as f32 * s).collect() };
                 let mut fscratch = std::vec![0.0f32; n_k];
                 let mut fout = std::vec![0.0f32; n_q * d];

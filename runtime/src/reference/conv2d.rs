@@ -120,7 +120,7 @@ mod tests {
             leaky: Some(Requant::from_f64(0.3).unwrap()),
         };
         let mut out = std::vec![0i8; p.output_len()];
-        conv2d_3x3_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out);
+        conv2d_3x3_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out).unwrap();
         let x: Vec<f32> = qx
             .iter()
             .map(|&q| ((q as i32 - z_x) as f64 * s_x) as f32)

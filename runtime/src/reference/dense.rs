@@ -103,7 +103,7 @@ mod tests {
             leaky: Some(Requant::from_f64(0.3).unwrap()),
         };
         let mut out = std::vec![0i8; m];
-        dense_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out);
+        dense_s8(&p, &qx, &qw, &qb, rq[..].into(), &mut out).unwrap();
         let w: Vec<f32> = (0..n * m)
             .map(|k| (qw[k] as f64 * s_w[k / n]) as f32)
             .collect();
@@ -153,7 +153,8 @@ mod tests {
             &qb,
             rq[..].into(),
             &mut out,
-        );
+        )
+        .unwrap();
         let w: Vec<f32> = (0..n * m)
             .map(|k| (qw[k] as f64 * s_w[k / n]) as f32)
             .collect();

@@ -49,7 +49,7 @@ mod tests {
                 rq_out: Requant::from_f64(s_g / 4096.0 / s_y).unwrap(),
             };
             let mut out = std::vec![0i16; d];
-            layernorm_s16(&p, &qx, &mut out);
+            layernorm_s16(&p, &qx, &mut out).unwrap();
             let x: Vec<f32> = qx.iter().map(|&q| (q as f64 * s_x) as f32).collect();
             let g: Vec<f32> = qg.iter().map(|&q| (q as f64 * s_g) as f32).collect();
             let b: Vec<f32> = qb

@@ -130,7 +130,7 @@ mod tests {
         for _ in 0..120 {
             let xq: Vec<i16> = (0..n).map(|_| rng.gen_range(-32767..32767)).collect();
             let xf: Vec<f32> = xq.iter().map(|&q| q as f32 / 32768.0).collect();
-            lstm_s16_step(&wq, &xq, &mut hq, &mut cq);
+            lstm_s16_step(&wq, &xq, &mut hq, &mut cq).unwrap();
             lstm_f32_step(&wf, &xf, &mut hf, &mut cf);
             for j in 0..hd {
                 worst = worst.max((hq[j] as f32 / 32768.0 - hf[j]).abs());

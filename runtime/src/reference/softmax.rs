@@ -80,7 +80,7 @@ mod tests {
             let r = 10f64.powf(rng.gen_range(-7.0..-4.0));
             let rq = logit_requant(r, PRE_SHIFT_I32).unwrap();
             let mut fixed = std::vec![0i16; n];
-            softmax_s16(&logits, rq, &mut fixed);
+            softmax_s16(&logits, rq, &mut fixed).unwrap();
             // Same data in float: the logits in their real unit.
             let lf: Vec<f32> = logits.iter().map(|&x| (x as f64 * r) as f32).collect();
             let mut float = std::vec![0.0f32; n];

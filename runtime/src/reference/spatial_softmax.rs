@@ -80,7 +80,8 @@ mod tests {
                 let mut exps = std::vec![0u32; n];
                 let mut maps = std::vec![0i16; n * c];
                 let mut pts = std::vec![PointQ15::default(); c];
-                spatial_softmax_s16(&f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts);
+                spatial_softmax_s16(&f, MapShape { h, w, c }, rq, &mut exps, &mut maps, &mut pts)
+                    .unwrap();
                 // The same map dequantized (with its zero point) in f32.
                 let ff: Vec<f32> = f.iter().map(|&q| (q as i32 - zp) as f32 * s_in).collect();
                 let mut fmaps = std::vec![0.0f32; n * c];

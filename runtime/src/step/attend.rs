@@ -3,7 +3,7 @@
 //! (the A² step) → TD maps and points.
 
 use super::plan::{BuPlan, Conv, Plan};
-use super::{front, front_mut, part, ActData, Command, Part, Probe, BU_GROUP, HW};
+use super::{front, front_mut, part, ActData, Command, Part, Probe, Tally, BU_GROUP, HW};
 use crate::blob::Act;
 use crate::config::cap;
 use crate::kernels::attention_pool_s16::{bu_pool_s16, td_attention_s16, TdParams};
@@ -11,21 +11,32 @@ use crate::kernels::conv2d_s8::Conv2dS8Params;
 use crate::kernels::softmax_s16::PRE_SHIFT_I16;
 use crate::kernels::spatial_softmax_s16::softmax_map;
 
+/// The regions the BU branch reads and writes (step's module docs).
+pub(super) struct BuRegions<'r> {
+    /// Trunk 2's output.
+    pub a: &'r [u8],
+    /// `f_TD`.
+    pub b: &'r [u8],
+    /// One group of BU head channels.
+    pub g: &'r mut [u8],
+    /// One BU map and its exps.
+    pub m: &'r mut [u8],
+    /// The pooled tokens, `[n_bu, d]`.
+    pub tokens: &'r mut [i16],
+}
+
 /// BU head (int16 logits) in groups of [`BU_GROUP`] channels (trunk 2 in `a`, `f_TD` in `b`)
 /// → one map at a time in `m` → the point into `cmd`, the pooled token into
 /// `tokens` (`[n_bu, d]`).
-#[allow(clippy::too_many_arguments)]
 pub(super) fn bu_branch<P: Probe>(
     plan: &Plan,
     bu: &BuPlan,
-    a: &[u8],
-    b: &[u8],
-    g: &mut [u8],
-    m: &mut [u8],
-    tokens: &mut [i16],
+    r: BuRegions,
     cmd: &mut Command,
+    t: &mut Tally,
     probe: &mut P,
 ) {
+    let BuRegions { a, b, g, m, tokens } = r;
     let feat = plan.feat;
     let hw = feat * feat;
     let shape = plan.td_shape();
@@ -57,7 +68,7 @@ pub(super) fn bu_branch<P: Probe>(
         };
         // The BU logits are int16: at τ_BU = 0.01 an int8 step was ~4 τ.
         let g16 = front_mut(bytemuck::cast_slice_mut::<u8, i16>(g), hw * cg);
-        super::cnn::conv(&group, trunk2, g16);
+        super::cnn::conv(&group, trunk2, g16, t);
         let channels = Part {
             first: g0,
             count: cg,
@@ -69,14 +80,24 @@ pub(super) fn bu_branch<P: Probe>(
             let g16: &[i16] = g16;
             // Channel j of the group's HWC map (Plan::new: every index is in it).
             let logit = |i: usize| g16.get(i * cg + j).map_or(0, |&v| v as i32);
-            *pt = softmax_map(feat, feat, logit, PRE_SHIFT_I16, bu.map_rq, exps, map);
+            *pt = t.ran(softmax_map(
+                feat,
+                feat,
+                logit,
+                PRE_SHIFT_I16,
+                bu.map_rq,
+                exps,
+                map,
+            ));
             let one = Part {
                 first: ch,
                 count: 1,
                 of: nbu,
             };
             probe.act(Act::BuMap, one, ActData::I16(map));
-            bu_pool_s16(map, 1, f_td, shape, plan.td_zp, bu.pool_rq, tok);
+            t.ran(bu_pool_s16(
+                map, 1, f_td, shape, plan.td_zp, bu.pool_rq, tok,
+            ));
         }
     }
     cmd.n_bu = nbu as u8;
@@ -100,6 +121,7 @@ pub(super) fn td_attention<P: Probe>(
     b: &[u8],
     td: &mut [u8],
     cmd: &mut Command,
+    t: &mut Tally,
     probe: &mut P,
 ) {
     let shape = plan.td_shape();
@@ -119,7 +141,15 @@ pub(super) fn td_attention<P: Probe>(
         rq: plan.td_rq,
     };
     let points = front_mut(&mut cmd.td_points, ntd);
-    td_attention_s16(front(q_a, ntd * d), f_td, &p, scores, exps, maps, points);
+    t.ran(td_attention_s16(
+        front(q_a, ntd * d),
+        f_td,
+        &p,
+        scores,
+        exps,
+        maps,
+        points,
+    ));
     cmd.n_td = ntd as u8;
     probe.act(Act::TdMap, Part::whole(ntd), ActData::I16(maps));
     probe.act(

@@ -2,20 +2,22 @@
 //! in channel groups inside the BU branch (`attend`), so `f_BU` is never whole.
 
 use super::plan::{Conv, Plan};
-use super::{ActData, Part, Probe};
+use super::{ActData, Part, Probe, Tally};
 use crate::blob::Act;
 use crate::kernels::conv2d_s8::{conv2d_3x3_s8, ConvOut};
 
 /// Run one planned convolution from `input` into the front of `output`;
 /// returns the output length. Buffers shorter than the shape (which
-/// `Plan::new` never allows) run nothing and return 0, so no slice can fail.
-pub(super) fn conv<T: ConvOut>(c: &Conv, input: &[i8], output: &mut [T]) -> usize {
+/// `Plan::new` never allows) are the kernel's refusal: counted, nothing run,
+/// 0 returned, so no slice can fail.
+pub(super) fn conv<T: ConvOut>(c: &Conv, input: &[i8], output: &mut [T], t: &mut Tally) -> usize {
     let n = c.p.output_len();
-    let (Some(input), Some(output)) = (input.get(..c.p.input_len()), output.get_mut(..n)) else {
-        return 0;
-    };
-    conv2d_3x3_s8(&c.p, input, c.w, c.b, c.rq, output);
-    n
+    let input = input.get(..c.p.input_len()).unwrap_or_default();
+    let output = output.get_mut(..n).unwrap_or_default();
+    match conv2d_3x3_s8(&c.p, input, c.w, c.b, c.rq, output) {
+        Ok(()) => n,
+        Err(e) => t.ran::<usize>(Err(e)),
+    }
 }
 
 /// Image → region A (int8, `q = v − 128`), trunk 1 A → B, trunk 2 B → A,
@@ -25,6 +27,7 @@ pub(super) fn trunk_and_td_head<P: Probe>(
     image: &[u8],
     a: &mut [u8],
     b: &mut [u8],
+    t: &mut Tally,
     probe: &mut P,
 ) {
     let n = plan.frame_len;
@@ -39,13 +42,13 @@ pub(super) fn trunk_and_td_head<P: Probe>(
         }
         probe.act(Act::Image, Part::whole(n), ActData::I8(x));
     }
-    let k = conv(&plan.trunk1, a8, b8);
+    let k = conv(&plan.trunk1, a8, b8, t);
     let out = b8.get(..k).unwrap_or_default();
     probe.act(Act::Trunk1, Part::whole(k), ActData::I8(out));
-    let k = conv(&plan.trunk2, b8, a8);
+    let k = conv(&plan.trunk2, b8, a8, t);
     let out = a8.get(..k).unwrap_or_default();
     probe.act(Act::Trunk2, Part::whole(k), ActData::I8(out));
-    let k = conv(&plan.td_head, a8, b8);
+    let k = conv(&plan.td_head, a8, b8, t);
     let out = b8.get(..k).unwrap_or_default();
     probe.act(Act::TdFeat, Part::whole(k), ActData::I8(out));
 }

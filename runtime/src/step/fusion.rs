@@ -10,7 +10,7 @@
 
 use super::plan::{AttnBlock, Dense, FfnBlock, FusionPlan, Plan};
 use super::{front, front_mut, part_mut};
-use super::{ActData, Part, Probe};
+use super::{ActData, Part, Probe, Tally};
 use crate::blob::Act;
 use crate::config::cap;
 use crate::fixed::{leaky_relu_acc, requant_to_i16, sat_i16, sat_i32, Requant, LEAKY_SLOPE};
@@ -31,10 +31,10 @@ pub(super) const TOKENS_LEN: usize = cap::MAX_FFN
 
 /// `a + b`, saturated to int16, counting saturations.
 #[inline(always)]
-fn add_sat(a: i32, b: i32, sat: &mut u32) -> i16 {
+fn add_sat(a: i32, b: i32, tally: &mut Tally) -> i16 {
     let s = a + b;
     let q = sat_i16(s);
-    *sat += (q as i32 != s) as u32;
+    tally.sat += (q as i32 != s) as u32;
     q
 }
 
@@ -73,9 +73,9 @@ fn dense_leaky_body(l: &Dense, x: &[i16], out: &mut [i16]) {
 }
 
 /// One dense layer over the front of `x` into the front of `out`.
-fn dense(l: &Dense, x: &[i16], out: &mut [i16]) {
+fn dense(l: &Dense, x: &[i16], out: &mut [i16], tally: &mut Tally) {
     let (x, out) = (front(x, l.p.in_len), front_mut(out, l.p.out_len));
-    dense_s16(&l.p, x, l.w, l.b, l.rq, out);
+    tally.ran(dense_s16(&l.p, x, l.w, l.b, l.rq, out));
 }
 
 struct Bufs<'t> {
@@ -89,19 +89,19 @@ struct Bufs<'t> {
 
 /// `x ← res_rq(x) + rq(W·branch)` row by row, saturated and counted: the
 /// output projection (or FFN2) of each token with its residual.
-fn project_add(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], sat: &mut u32) {
+fn project_add(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], tally: &mut Tally) {
     // Built for AVX2 too on the host where it runs (same bits).
-    if let Some(r) = on_avx2(|| project_add_body(l, res_rq, branch, x, sat)) {
+    if let Some(r) = on_avx2(|| project_add_body(l, res_rq, branch, x, tally)) {
         return r;
     }
-    project_add_body(l, res_rq, branch, x, sat)
+    project_add_body(l, res_rq, branch, x, tally)
 }
 
 #[inline(always)]
-fn project_add_body(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], sat: &mut u32) {
+fn project_add_body(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], tally: &mut Tally) {
     for (xr, (w, b, rq)) in x.iter_mut().zip(rows(l)) {
         let branch = requant_to_i16(row_acc(w, b, branch), rq) as i32;
-        *xr = add_sat(branch, res_rq.apply(*xr as i32), sat);
+        *xr = add_sat(branch, res_rq.apply(*xr as i32), tally);
     }
 }
 
@@ -113,14 +113,14 @@ fn attn_block<P: Probe>(
     kv: Option<&[i16]>,
     bufs: &mut Bufs,
     acts: [Act; 4],
-    sat: &mut u32,
+    tally: &mut Tally,
     probe: &mut P,
 ) {
     let [a_ln, a_qkv, a_ctx, a_res] = acts;
     let (n_q, n_k) = (blk.mha.n_q, blk.mha.n_k);
     let d = blk.mha.d.max(1); // > 0 (Plan::new)
     for (xi, li) in x.chunks_exact(d).zip(bufs.ln.chunks_exact_mut(d)).take(n_q) {
-        layernorm_s16(&blk.ln, xi, li);
+        tally.ran(layernorm_s16(&blk.ln, xi, li));
     }
     probe.act(
         a_ln,
@@ -138,13 +138,13 @@ fn attn_block<P: Probe>(
         .zip(bufs.q.chunks_exact_mut(d))
         .take(n_q)
     {
-        dense(&wq, li, qi);
+        dense(&wq, li, qi, tally);
     }
     let src: &[i16] = kv.unwrap_or(bufs.ln);
     let kv_out = bufs.k.chunks_exact_mut(d).zip(bufs.v.chunks_exact_mut(d));
     for (s, (kj, vj)) in src.chunks_exact(d).zip(kv_out).take(n_k) {
-        dense(&wk, s, kj);
-        dense(&wv, s, vj);
+        dense(&wk, s, kj, tally);
+        dense(&wv, s, vj, tally);
     }
     for (t, buf, n) in [(0, &bufs.q, n_q), (1, &bufs.k, n_k), (2, &bufs.v, n_k)] {
         let part = Part {
@@ -155,14 +155,14 @@ fn attn_block<P: Probe>(
         probe.act(a_qkv, part, ActData::I16(front(buf, n * d)));
     }
     let mut scores = [0i64; cap::MAX_N_BU];
-    mha_s16(
+    tally.ran(mha_s16(
         front(bufs.q, n_q * d),
         front(bufs.k, n_k * d),
         front(bufs.v, n_k * d),
         &blk.mha,
         front_mut(&mut scores, n_k),
         front_mut(bufs.ctx, n_q * d),
-    );
+    ));
     probe.act(
         a_ctx,
         Part::whole(n_q),
@@ -173,7 +173,7 @@ fn attn_block<P: Probe>(
         .zip(bufs.ctx.chunks_exact(d))
         .take(n_q)
     {
-        project_add(&blk.out, blk.res_rq, c, xi, sat);
+        project_add(&blk.out, blk.res_rq, c, xi, tally);
     }
     probe.act(a_res, Part::whole(n_q), ActData::I16(front(x, n_q * d)));
 }
@@ -185,7 +185,7 @@ fn ffn_block<P: Probe>(
     n: usize,
     bufs: &mut Bufs,
     acts: [Act; 3],
-    sat: &mut u32,
+    tally: &mut Tally,
     probe: &mut P,
 ) {
     let [a_ln, a_hid, a_res] = acts;
@@ -193,30 +193,41 @@ fn ffn_block<P: Probe>(
     let f = blk.w1.p.out_len.max(1);
     let tokens = x.chunks_exact(d).zip(bufs.ln.chunks_exact_mut(d));
     for ((xi, li), hid) in tokens.zip(bufs.hid.chunks_exact_mut(f)).take(n) {
-        layernorm_s16(&blk.ln, xi, li);
-        dense(&blk.w1, li, hid);
+        tally.ran(layernorm_s16(&blk.ln, xi, li));
+        dense(&blk.w1, li, hid, tally);
         hid.iter_mut().for_each(|v| *v = (*v).max(0));
     }
     probe.act(a_ln, Part::whole(n), ActData::I16(front(bufs.ln, n * d)));
     probe.act(a_hid, Part::whole(n), ActData::I16(front(bufs.hid, n * f)));
     for (xi, hid) in x.chunks_exact_mut(d).zip(bufs.hid.chunks_exact(f)).take(n) {
-        project_add(&blk.w2, blk.res_rq, hid, xi, sat);
+        project_add(&blk.w2, blk.res_rq, hid, xi, tally);
     }
     probe.act(a_res, Part::whole(n), ActData::I16(front(x, n * d)));
 }
 
 /// LayerNorm of each of the first `n` tokens of width `d` of `x` into `out`.
-fn layernorm_tokens(ln: &crate::step::plan::Ln, x: &[i16], d: usize, n: usize, out: &mut [i16]) {
+fn layernorm_tokens(
+    ln: &crate::step::plan::Ln,
+    (x, d, n): (&[i16], usize, usize),
+    out: &mut [i16],
+    tally: &mut Tally,
+) {
     let d = d.max(1); // > 0 (Plan::new)
     for (xi, oi) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)).take(n) {
-        layernorm_s16(ln, xi, oi);
+        tally.ran(layernorm_s16(ln, xi, oi));
     }
 }
 
-/// `out = sat(rq(tokens) + embed)`: a token stream at its input scale.
-fn embed(tokens: &[i16], rq: crate::fixed::Requant, emb: &[i16], out: &mut [i16], sat: &mut u32) {
+/// `out = tally(rq(tokens) + embed)`: a token stream at its input scale.
+fn embed(
+    tokens: &[i16],
+    rq: crate::fixed::Requant,
+    emb: &[i16],
+    out: &mut [i16],
+    tally: &mut Tally,
+) {
     for ((o, &t), &e) in out.iter_mut().zip(tokens).zip(emb) {
-        *o = add_sat(rq.apply(t as i32), e as i32, sat);
+        *o = add_sat(rq.apply(t as i32), e as i32, tally);
     }
 }
 
@@ -227,7 +238,7 @@ pub(super) fn queries<'t, P: Probe>(
     h_shared: &[i16],
     bu_tokens: &[i16],
     tok: &'t mut [i16],
-    sat: &mut u32,
+    tally: &mut Tally,
     probe: &mut P,
 ) -> &'t [i16] {
     let c = &plan.cfg;
@@ -253,7 +264,7 @@ pub(super) fn queries<'t, P: Probe>(
         Part::whole(nqh),
         ActData::I16(front(qh, nqh)),
     );
-    dense(&plan.query2, qh, qtd);
+    dense(&plan.query2, qh, qtd, tally);
     probe.act(
         Act::TdQueries,
         Part::whole(ntd),
@@ -276,7 +287,7 @@ pub(super) fn queries<'t, P: Probe>(
                 Part::whole(nh),
                 ActData::I16(front(hid, nh)),
             );
-            dense(&f.w2, hid, qa);
+            dense(&f.w2, hid, qa, tally);
             probe.act(
                 Act::FuseOut,
                 Part::whole(ntd),
@@ -294,7 +305,13 @@ pub(super) fn queries<'t, P: Probe>(
                 hid,
             };
             let xe = front_mut(xe, nbu * d);
-            embed(front(bu_tokens, nbu * d), t.enc_in_rq, t.bu_embed, xe, sat);
+            embed(
+                front(bu_tokens, nbu * d),
+                t.enc_in_rq,
+                t.bu_embed,
+                xe,
+                tally,
+            );
             probe.act(Act::EncIn, Part::whole(nbu), ActData::I16(xe));
             attn_block(
                 &t.enc_sa,
@@ -302,7 +319,7 @@ pub(super) fn queries<'t, P: Probe>(
                 None,
                 &mut bufs,
                 [Act::EncLn1, Act::EncQkv, Act::EncCtx, Act::EncRes1],
-                sat,
+                tally,
                 probe,
             );
             ffn_block(
@@ -311,14 +328,14 @@ pub(super) fn queries<'t, P: Probe>(
                 nbu,
                 &mut bufs,
                 [Act::EncLn2, Act::EncFfnHidden, Act::EncRes2],
-                sat,
+                tally,
                 probe,
             );
-            layernorm_tokens(&t.enc_norm, xe, d, nbu, eo);
+            layernorm_tokens(&t.enc_norm, (xe, d, nbu), eo, tally);
             let eo = front(eo, nbu * d);
             probe.act(Act::EncOut, Part::whole(nbu), ActData::I16(eo));
             let xd = front_mut(xd, ntd * d);
-            embed(front(qtd, ntd * d), t.dec_in_rq, t.td_embed, xd, sat);
+            embed(front(qtd, ntd * d), t.dec_in_rq, t.td_embed, xd, tally);
             probe.act(Act::DecIn, Part::whole(ntd), ActData::I16(xd));
             attn_block(
                 &t.dec_sa,
@@ -326,7 +343,7 @@ pub(super) fn queries<'t, P: Probe>(
                 None,
                 &mut bufs,
                 [Act::DecLn1, Act::DecQkv, Act::DecCtx, Act::DecRes1],
-                sat,
+                tally,
                 probe,
             );
             attn_block(
@@ -335,7 +352,7 @@ pub(super) fn queries<'t, P: Probe>(
                 Some(eo),
                 &mut bufs,
                 [Act::DecLn2, Act::DecCaQkv, Act::DecCaCtx, Act::DecRes2],
-                sat,
+                tally,
                 probe,
             );
             ffn_block(
@@ -344,10 +361,10 @@ pub(super) fn queries<'t, P: Probe>(
                 ntd,
                 &mut bufs,
                 [Act::DecLn3, Act::DecFfnHidden, Act::DecRes3],
-                sat,
+                tally,
                 probe,
             );
-            layernorm_tokens(&t.dec_norm, xd, d, ntd, qa);
+            layernorm_tokens(&t.dec_norm, (xd, d, ntd), qa, tally);
             probe.act(
                 Act::DecOut,
                 Part::whole(ntd),

@@ -3,7 +3,7 @@
 //! shared cell reads their new hidden states; the joint head reads `h_J`.
 
 use super::plan::Plan;
-use super::{front, front_mut, part_mut, ActData, CellState, Command, Part, Probe, State};
+use super::{front, front_mut, part_mut, ActData, CellState, Command, Part, Probe, State, Tally};
 use crate::blob::Act;
 use crate::config::cap;
 use crate::fixed::{round_shift_i64, sat_i16};
@@ -18,11 +18,12 @@ fn run_cell<P: Probe>(
     x: &[i16],
     cell: &mut CellState,
     acts: [Act; 2],
+    tally: &mut Tally,
     probe: &mut P,
 ) {
     let h = w.hidden;
     let (ch, cc) = (front_mut(&mut cell.h, h), front_mut(&mut cell.c, h));
-    lstm_s16_step(w, front(x, w.input_len), ch, cc);
+    tally.ran(lstm_s16_step(w, front(x, w.input_len), ch, cc));
     probe.act(acts[0], Part::whole(h), ActData::I16(cc));
     probe.act(acts[1], Part::whole(h), ActData::I16(ch));
 }
@@ -50,7 +51,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
     cmd: &Command,
     joints: &[i32; cap::JOINTS],
     blind: bool,
-    sat: &mut u32,
+    tally: &mut Tally,
     probe: &mut P,
 ) -> [i16; cap::JOINTS] {
     let c = &plan.cfg;
@@ -66,6 +67,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
         &x,
         &mut state.td,
         [Act::LstmTdCell, Act::LstmTdHidden],
+        tally,
         probe,
     );
     if let Some(bu) = &plan.bu {
@@ -75,6 +77,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
             &x,
             &mut state.bu,
             [Act::LstmBuCell, Act::LstmBuHidden],
+            tally,
             probe,
         );
     }
@@ -85,7 +88,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
             sat_i16(plan.feedback_rq.apply(state.fed_back[dim] as i32))
         } else {
             let (q, s) = plan.joint_io[dim].normalize(joints[dim]);
-            *sat += s as u32;
+            tally.sat += s as u32;
             q
         };
     }
@@ -102,6 +105,7 @@ pub(super) fn cells_and_joint_head<P: Probe>(
         &x,
         &mut state.joint,
         [Act::LstmJCell, Act::LstmJHidden],
+        tally,
         probe,
     );
 
@@ -120,12 +124,20 @@ pub(super) fn cells_and_joint_head<P: Probe>(
         &x,
         &mut state.shared,
         [Act::LstmSCell, Act::LstmSHidden],
+        tally,
         probe,
     );
 
     let mut pred = [0i16; cap::JOINTS];
     let l = &plan.head_j;
-    dense_s16(&l.p, front(&state.joint.h, h), l.w, l.b, l.rq, &mut pred);
+    tally.ran(dense_s16(
+        &l.p,
+        front(&state.joint.h, h),
+        l.w,
+        l.b,
+        l.rq,
+        &mut pred,
+    ));
     probe.act(
         Act::PredJoints,
         Part::whole(cap::JOINTS),

@@ -62,6 +62,7 @@ pub use plan::{Plan, PlanError};
 use crate::blob::Act;
 use crate::config::cap;
 use crate::kernels::spatial_softmax_s16::PointQ15;
+use crate::kernels::ShapeError;
 
 /// Bytes of one camera frame at the compiled capacity (64×64 RGB).
 pub const FRAME_BYTES: usize = cap::IMG * cap::IMG * cap::IMG_C;
@@ -228,6 +229,36 @@ pub mod status {
     pub const SATURATED: u16 = 1 << 1;
     /// This tick fed the model its own previous joint prediction (blind tick).
     pub const BLIND: u16 = 1 << 2;
+    /// A kernel refused its arguments ([`crate::kernels::ShapeError`]) and
+    /// wrote nothing: the command holds the observed joints. `Plan::new` ran
+    /// every kernel's shape check at boot, so this never happens with a
+    /// plan; it is reported rather than run on a part of a buffer. The state
+    /// may be part-updated: reset it (the firmware's hold does).
+    pub const REFUSED: u16 = 1 << 3;
+}
+
+/// What a tick counts as it runs: values that saturated, and kernel calls
+/// that refused their arguments (none, after `Plan::new`).
+#[derive(Debug, Default)]
+pub(crate) struct Tally {
+    /// Saturated values.
+    pub sat: u32,
+    /// Kernel calls that returned a [`ShapeError`] (and wrote nothing).
+    pub refused: u32,
+}
+
+impl Tally {
+    /// A kernel call's value, counting a refusal (whose value is the default).
+    #[inline(always)]
+    pub(crate) fn ran<T: Default>(&mut self, r: Result<T, ShapeError>) -> T {
+        match r {
+            Ok(v) => v,
+            Err(_) => {
+                self.refused += 1;
+                T::default()
+            }
+        }
+    }
 }
 
 /// One tick's output, integers only.
@@ -333,7 +364,7 @@ pub fn step_probed<P: Probe>(
     let (Some(held), true) = (held, obs.image.len() == plan.frame_len) else {
         return Command::hold(obs.joints, status::BAD_IMAGE);
     };
-    let mut sat = 0u32;
+    let mut tally = Tally::default();
     let tick = state.tick;
     let blind = tick > 0 && tick < plan.blind_ticks as u32;
     // The episode's first frame is kept for the blind ticks (training held it).
@@ -352,25 +383,37 @@ pub fn step_probed<P: Probe>(
     let m: &mut [u8] = bytemuck::cast_slice_mut(&mut m[..]);
 
     // CNN: image → A, trunk1 A → B, trunk2 B → A, TD head A → B.
-    cnn::trunk_and_td_head(plan, image, a, b, probe);
+    cnn::trunk_and_td_head(plan, image, a, b, &mut tally, probe);
     let mut cmd = Command::hold(obs.joints, 0);
     // BU: heads in groups from trunk2 (A) into G, maps in M, pooled with f_TD (B).
     let (bu_tokens, m_rest) = m.split_at_mut(2 * cap::MAX_N_BU * cap::MAX_D);
     let bu_tokens: &mut [i16] = bytemuck::cast_slice_mut(bu_tokens);
     if let Some(bu) = &plan.bu {
-        attend::bu_branch(plan, bu, a, b, g, m_rest, bu_tokens, &mut cmd, probe);
+        let regions = attend::BuRegions {
+            a,
+            b,
+            g,
+            m: m_rest,
+            tokens: bu_tokens,
+        };
+        attend::bu_branch(plan, bu, regions, &mut cmd, &mut tally, probe);
     }
     // A is free from here: tokens, then the TD attention buffers.
     let (tok, td) = a.split_at_mut(TOKENS_BYTES);
     let tok: &mut [i16] = bytemuck::cast_slice_mut(tok);
-    let q_a = fusion::queries(plan, &state.shared.h, bu_tokens, tok, &mut sat, probe);
-    attend::td_attention(plan, q_a, b, td, &mut cmd, probe);
-    let pred = hlstm::cells_and_joint_head(plan, state, &cmd, &obs.joints, blind, &mut sat, probe);
+    let q_a = fusion::queries(plan, &state.shared.h, bu_tokens, tok, &mut tally, probe);
+    attend::td_attention(plan, q_a, b, td, &mut cmd, &mut tally, probe);
+    let pred =
+        hlstm::cells_and_joint_head(plan, state, &cmd, &obs.joints, blind, &mut tally, probe);
+    if tally.refused > 0 {
+        return Command::hold(obs.joints, status::REFUSED);
+    }
     for (d, (o, &q)) in cmd.joints.iter_mut().zip(pred.iter()).enumerate() {
         *o = plan.joint_io[d].denormalize(q);
     }
     state.fed_back = pred;
     state.tick = tick.saturating_add(1);
+    let sat = tally.sat;
     cmd.saturations = sat;
     cmd.status =
         if sat > 0 { status::SATURATED } else { 0 } | if blind { status::BLIND } else { 0 };
