@@ -56,6 +56,9 @@ pub struct PolicyOut {
     pub n_bu: u8,
     /// Saturation events in this tick.
     pub saturations: u32,
+    /// The policy could not run its model this tick and holds the observed
+    /// joints (the step's `status::REFUSED`): reported as `Status::MODEL_FAULT`.
+    pub model_fault: bool,
 }
 
 /// Holds the observed joints and the observed gripper; no attention points.
@@ -350,6 +353,7 @@ fn handle<P: Policy>(
             if !clamped.is_empty() {
                 st.faults.clamped = st.faults.clamped.saturating_add(1);
             }
+            status.set(Status::MODEL_FAULT, out.model_fault);
             if out.saturations > 0 {
                 status |= Status::SATURATED;
                 st.faults.saturated = st.faults.saturated.saturating_add(1);
@@ -464,6 +468,38 @@ mod tests {
             [FwMsg::Command(c)] => *c,
             other => panic!("expected one command, got {other:?}"),
         }
+    }
+
+    /// Holds the observed joints and says its model refused (the step's
+    /// `status::REFUSED`).
+    struct Refusing;
+
+    impl Policy for Refusing {
+        fn reset(&mut self) {}
+        fn tick(&mut self, _image: &[u8], joints: &[i32; JOINTS]) -> PolicyOut {
+            let mut t = [0; ARM_JOINTS];
+            t.copy_from_slice(&joints[..ARM_JOINTS]);
+            PolicyOut {
+                joint_targets: t,
+                model_fault: true,
+                ..PolicyOut::default()
+            }
+        }
+    }
+
+    #[test]
+    fn a_model_fault_is_reported_in_the_command_status() {
+        let image = vec![0u8; IMAGE_BYTES];
+        let joints = [
+            100_000, -200_000, 0, -1_500_000, 0, 1_800_000, 700_000, 30_000,
+        ];
+        let mut fw = Firmware::ready(&report(), Refusing);
+        let c = command(&send(&mut fw, 1, &obs(joints, &image)));
+        assert!(c.status.contains(Status::MODEL_FAULT), "{:?}", c.status);
+        assert_eq!(c.joint_targets, joints[..ARM_JOINTS]);
+        let mut fw = Firmware::ready(&report(), Runaway(0));
+        let c = command(&send(&mut fw, 1, &obs(joints, &image)));
+        assert!(!c.status.contains(Status::MODEL_FAULT), "{:?}", c.status);
     }
 
     #[test]

@@ -188,6 +188,10 @@ bitflags! {
         const POLL_REPLY = 1 << 6;
         /// First command since boot or `Reset`.
         const FIRST = 1 << 7;
+        /// The model's step refused a kernel's arguments this tick (never with
+        /// a blob the firmware booted: `Plan::new` checked every shape); the
+        /// command holds the observed joints.
+        const MODEL_FAULT = 1 << 8;
     }
 }
 

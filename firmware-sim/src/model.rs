@@ -79,6 +79,7 @@ impl<P: StepProbe> Policy for StepPolicy<'_, '_, P> {
         let c = step::step_probed(&self.plan, self.state, self.scratch, &obs, &mut self.probe);
         let mut out = PolicyOut {
             saturations: c.saturations,
+            model_fault: c.status & step::status::REFUSED != 0,
             ..PolicyOut::default()
         };
         out.joint_targets.copy_from_slice(&c.joints[..ARM_JOINTS]);
