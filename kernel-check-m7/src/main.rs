@@ -6,8 +6,10 @@
 //! with `conv2d_3x3_s8_portable` on random shapes (input channels 1..32, odd
 //! and even; output channels that are not multiples of the 2-channel block;
 //! odd widths; both strides; random zero points; LeakyReLU on and off; weights,
-//! biases and multipliers including the extremes) and on the model's shapes.
-//! The first mismatch prints its case and exits non-zero through semihosting.
+//! biases and multipliers including the extremes) and on the model's shapes,
+//! with int8 outputs and with int16 outputs (the BU logits of blob v3: the
+//! step's BU group shape, then random shapes). The first mismatch (or a
+//! kernel's refusal) prints its case and exits non-zero through semihosting.
 //!
 //! Cost: run under `-icount shift=0`, one guest instruction is 1 ns of virtual
 //! time, and SysTick (on the 25 MHz core clock) counts one tick per 40
@@ -32,8 +34,12 @@ use cortex_m_semihosting::{debug, hprintln};
 const MAX_X: usize = MAX_ACT;
 const MAX_ACT: usize = 32 * 32 * 32;
 const MAX_W: usize = 32 * 9 * 32;
+/// Largest int16 output: the step's BU group, 32×32×4.
+const MAX_ACT16: usize = 32 * 32 * 4;
 /// Random cases per run (small shapes: the whole run stays a few seconds).
 const RANDOM_CASES: u32 = 300;
+/// int16-output cases (the first is the step's BU group, 32×32×32 → 4).
+const RANDOM_CASES16: u32 = 60;
 
 /// xorshift64*: deterministic, dependency-free.
 struct Rng(u64);
@@ -79,6 +85,9 @@ struct Bufs {
     rq: [Requant; 32],
     want: [i8; MAX_ACT],
     got: [i8; MAX_ACT],
+    /// int16 outputs (the BU logits) of up to one BU group, 32×32×4.
+    want16: [i16; MAX_ACT16],
+    got16: [i16; MAX_ACT16],
     /// 16 maps of 32×32 (bu_pool_s16).
     maps: [i16; 16 * 1024],
 }
@@ -149,6 +158,35 @@ fn check(name: &str, p: &Conv2dS8Params, k: &mut Bufs) -> (u32, u32) {
     (t_portable, t_dsp)
 }
 
+/// [`check`] for int16 outputs; on a mismatch or a refusal print it and exit 1.
+fn check16(p: &Conv2dS8Params, k: &mut Bufs) {
+    let n = p.output_len();
+    k.want16[..n].fill(0x5a5a);
+    k.got16[..n].fill(-0x5b5b);
+    let (x, w, b, rq) = (
+        &k.x[..p.input_len()],
+        &k.w[..p.weight_len()],
+        &k.b[..p.out_c],
+        &k.rq[..p.out_c],
+    );
+    let ran_p = conv2d_3x3_s8_portable(p, x, w, b, rq.into(), &mut k.want16[..n]);
+    let ran_d = conv2d_3x3_s8(p, x, w, b, rq.into(), &mut k.got16[..n]);
+    if let (Err(e), _) | (_, Err(e)) = (ran_p, ran_d) {
+        hprintln!("REFUSED int16: {:?}: {}", p, e.0);
+        debug::exit(debug::EXIT_FAILURE);
+    }
+    if let Some(i) = (0..n).find(|&i| k.want16[i] != k.got16[i]) {
+        hprintln!(
+            "MISMATCH int16: {:?}\n  output {}: dsp {} portable {}",
+            p,
+            i,
+            k.got16[i],
+            k.want16[i]
+        );
+        debug::exit(debug::EXIT_FAILURE);
+    }
+}
+
 /// Instructions per SysTick tick, measured on a loop of known length.
 fn calibrate() -> u32 {
     const N: u32 = 100_000;
@@ -186,6 +224,8 @@ fn main() -> ! {
         rq: [Requant::default(); 32],
         want: [0; MAX_ACT],
         got: [0; MAX_ACT],
+        want16: [0; MAX_ACT16],
+        got16: [0; MAX_ACT16],
         maps: [0; 16 * 1024],
     };
     let mut rng = Rng(0x0a3f_00d5_eed5_1234);
@@ -204,6 +244,37 @@ fn main() -> ! {
         check("random", &p, &mut k);
     }
     hprintln!("{} random shapes: DSP == portable", RANDOM_CASES);
+
+    // int16 outputs (blob v3's BU logits): the step's BU group shape, then
+    // random shapes, output zero points across the int16 range.
+    for case in 0..RANDOM_CASES16 {
+        let p = if case == 0 {
+            Conv2dS8Params {
+                in_h: 32,
+                in_w: 32,
+                in_c: 32,
+                out_c: 4,
+                stride: 1,
+                input_zp: -128,
+                output_zp: 0,
+                leaky: None,
+            }
+        } else {
+            Conv2dS8Params {
+                in_h: rng.range(1, 11) as usize,
+                in_w: rng.range(1, 13) as usize,
+                in_c: rng.range(1, 32) as usize,
+                out_c: rng.range(1, 19) as usize,
+                stride: 1 + (case % 2) as usize,
+                input_zp: rng.range(-128, 127),
+                output_zp: rng.range(-32768, 32767),
+                leaky: (rng.next() % 2 == 0).then_some(LEAKY_SLOPE),
+            }
+        };
+        fill(&mut rng, &p, &mut k);
+        check16(&p, &mut k);
+    }
+    hprintln!("{} int16-output shapes: DSP == portable", RANDOM_CASES16);
 
     // dot_s8_s16: random lengths (tails of 0..3), activations at odd halfword
     // offsets (unaligned word loads), a quarter of the values at the extremes.
