@@ -109,6 +109,22 @@ fn fill(rng: &mut Rng, p: &Conv2dS8Params, k: &mut Bufs) {
     }
 }
 
+/// A small random conv: up to 11×13 pixels, 1–32 input and 1–19 output
+/// channels, the stride alternating with `case`, the output zero point in
+/// `zp_out`, LeakyReLU on half of them.
+fn random_shape(rng: &mut Rng, case: u32, zp_out: (i32, i32)) -> Conv2dS8Params {
+    Conv2dS8Params {
+        in_h: rng.range(1, 11) as usize,
+        in_w: rng.range(1, 13) as usize,
+        in_c: rng.range(1, 32) as usize,
+        out_c: rng.range(1, 19) as usize,
+        stride: 1 + (case % 2) as usize,
+        input_zp: rng.range(-128, 127),
+        output_zp: rng.range(zp_out.0, zp_out.1),
+        leaky: (rng.next() % 2 == 0).then_some(LEAKY_SLOPE),
+    }
+}
+
 /// SysTick counts of `f`: SysTick runs free at its 24-bit reload (started
 /// once in `main`), and one call here is far below its 2^24-count wrap.
 fn ticks(f: impl FnOnce()) -> u32 {
@@ -230,16 +246,7 @@ fn main() -> ! {
     };
     let mut rng = Rng(0x0a3f_00d5_eed5_1234);
     for case in 0..RANDOM_CASES {
-        let p = Conv2dS8Params {
-            in_h: rng.range(1, 11) as usize,
-            in_w: rng.range(1, 13) as usize,
-            in_c: rng.range(1, 32) as usize,
-            out_c: rng.range(1, 19) as usize,
-            stride: 1 + (case % 2) as usize,
-            input_zp: rng.range(-128, 127),
-            output_zp: rng.range(-128, 127),
-            leaky: (rng.next() % 2 == 0).then_some(LEAKY_SLOPE),
-        };
+        let p = random_shape(&mut rng, case, (-128, 127));
         fill(&mut rng, &p, &mut k);
         check("random", &p, &mut k);
     }
@@ -260,16 +267,7 @@ fn main() -> ! {
                 leaky: None,
             }
         } else {
-            Conv2dS8Params {
-                in_h: rng.range(1, 11) as usize,
-                in_w: rng.range(1, 13) as usize,
-                in_c: rng.range(1, 32) as usize,
-                out_c: rng.range(1, 19) as usize,
-                stride: 1 + (case % 2) as usize,
-                input_zp: rng.range(-128, 127),
-                output_zp: rng.range(-32768, 32767),
-                leaky: (rng.next() % 2 == 0).then_some(LEAKY_SLOPE),
-            }
+            random_shape(&mut rng, case, (-32768, 32767))
         };
         fill(&mut rng, &p, &mut k);
         check16(&p, &mut k);

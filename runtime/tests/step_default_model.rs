@@ -18,14 +18,20 @@ fn fnv(h: &mut u64, bytes: &[u8]) {
     }
 }
 
-#[test]
-fn default_model_commands_equal_the_portable_kernels_bits() {
+/// The committed blob, 8-byte aligned (the blob is read in place as typed
+/// slices), and its length in bytes.
+fn default_blob() -> (Vec<u64>, usize) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/model.a3b");
     let bytes = std::fs::read(path).expect("models/default/model.a3b");
-    // The blob is read in place as typed slices: hold it 8-byte aligned.
     let mut words = vec![0u64; bytes.len().div_ceil(8)];
     bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
-    let blob = Blob::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..bytes.len()]).expect("blob");
+    (words, bytes.len())
+}
+
+#[test]
+fn default_model_commands_equal_the_portable_kernels_bits() {
+    let (words, len) = default_blob();
+    let blob = Blob::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..len]).expect("blob");
     let plan = Plan::new(&blob).expect("plan");
     let mut rng = SmallRng::seed_from_u64(77);
     let (mut state, mut scratch) = (Box::<State>::default(), Box::<Scratch>::default());
@@ -63,11 +69,8 @@ const EXPECTED: u64 = 0x7a02_8604_9ad8_1b80;
 /// refuses, and the tick holds the observed joints with `status::REFUSED`.
 #[test]
 fn a_kernel_refusal_holds_the_observed_joints_and_says_so() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/model.a3b");
-    let bytes = std::fs::read(path).expect("models/default/model.a3b");
-    let mut words = vec![0u64; bytes.len().div_ceil(8)];
-    bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
-    let blob = Blob::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..bytes.len()]).expect("blob");
+    let (words, len) = default_blob();
+    let blob = Blob::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..len]).expect("blob");
     let plan = Plan::new(&blob).expect("plan");
     let frame = vec![128u8; FRAME_BYTES];
     let mut joints = [0i32; cap::JOINTS];

@@ -7,33 +7,14 @@ use crate::blob_writer::{write_blob, AlignedBlob};
 use crate::dataset::{compute_bounds, Dataset};
 use crate::train::adam::AdamConfig;
 use crate::train::api::TrainConfig;
-use crate::train::model::synthetic_episodes;
+use crate::train::model::{synthetic_episodes, tiny_config as tiny};
 use crate::train::trainer::{train, TrainOptions};
-use a3rnn_runtime::config::{ModelConfig, Variant};
+use a3rnn_runtime::config::Variant;
 use a3rnn_runtime::step::{self, Observation, Plan, Scratch, State};
 use proptest::prelude::*;
 
+/// The image side of [`tiny`].
 const IMG: usize = 16;
-
-fn tiny(variant: Variant) -> ModelConfig {
-    ModelConfig {
-        variant,
-        img: IMG as u16,
-        trunk1: 4,
-        trunk2: 8,
-        n_bu: 4,
-        d_td: 8,
-        n_td: 2,
-        heads: 2,
-        ffn: 16,
-        query_hidden: 16,
-        lstm_hidden: 8,
-        shared_hidden: 16,
-        joints: 8,
-        tau_bu: 0.05,
-        tau_td: 0.1,
-    }
-}
 
 struct Trained {
     model: A3Model,

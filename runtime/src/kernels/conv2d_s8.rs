@@ -222,9 +222,10 @@ pub fn conv2d_3x3_s8<T: ConvOut>(
     conv2d_3x3_s8_portable(p, input, weights, bias, requant, output)
 }
 
-/// The shape check every path starts from.
+/// The shape check every path starts from (the fast paths run it too, so
+/// each is correct on its own).
 #[inline(always)]
-fn check(
+pub(crate) fn check(
     p: &Conv2dS8Params,
     input: &[i8],
     weights: &[i8],
@@ -301,7 +302,7 @@ pub fn conv2d_3x3_s8_portable<T: ConvOut>(
 /// [`finish`], so the outputs are bit-identical.
 #[cfg_attr(not(a3_dsp), allow(dead_code))]
 pub(crate) mod blocked {
-    use super::{finish, Conv2dS8Params, ConvOut, Requant, RequantRows};
+    use super::{check, finish, Conv2dS8Params, ConvOut, Requant, RequantRows};
     use crate::config::cap;
     use crate::kernels::dsp::{conv3x3_2x2, neg_zp_pair, sxtab16, sxtab16_ror8};
 
@@ -540,13 +541,7 @@ pub(crate) mod blocked {
             || row_words > ROW_WORDS
             || p.out_w() > MAX_OW
             || !(-128..=127).contains(&p.input_zp)
-            || !p.shapes_ok(
-                input.len(),
-                weights.len(),
-                bias.len(),
-                requant.len(),
-                output.len(),
-            )
+            || check(p, input, weights, bias, requant, output.len()).is_err()
         {
             return false;
         }

@@ -26,7 +26,7 @@
 //! the outputs are bit-identical (tested below against the portable kernel,
 //! and on the whole step: `tests/step_default_model.rs`).
 
-use super::conv2d_s8::{finish, Conv2dS8Params, ConvOut};
+use super::conv2d_s8::{check, finish, Conv2dS8Params, ConvOut};
 use super::x86::{conv3x3, window_2x4, Finish8};
 use crate::config::cap;
 use crate::fixed::{PreparedRequant, Requant, RequantRows};
@@ -90,13 +90,7 @@ fn conv_bcast<T: ConvOut>(
         || (w + 2) * cp > MAX_ROW
         || oc > MAX_OC
         || !(-128..=127).contains(&p.input_zp)
-        || !p.shapes_ok(
-            input.len(),
-            weights.len(),
-            bias.len(),
-            requant.len(),
-            output.len(),
-        )
+        || check(p, input, weights, bias, requant, output.len()).is_err()
     {
         return false;
     }
@@ -205,13 +199,7 @@ fn conv_dot<T: ConvOut>(
         || padded_len > MAX_IN + MAX_K
         || oc > MAX_OC
         || !(-128..=127).contains(&p.input_zp)
-        || !p.shapes_ok(
-            input.len(),
-            weights.len(),
-            bias.len(),
-            requant.len(),
-            output.len(),
-        )
+        || check(p, input, weights, bias, requant, output.len()).is_err()
     {
         return false;
     }

@@ -14,10 +14,7 @@ pub(super) fn conv<T: ConvOut>(c: &Conv, input: &[i8], output: &mut [T], t: &mut
     let n = c.p.output_len();
     let input = input.get(..c.p.input_len()).unwrap_or_default();
     let output = output.get_mut(..n).unwrap_or_default();
-    match conv2d_3x3_s8(&c.p, input, c.w, c.b, c.rq, output) {
-        Ok(()) => n,
-        Err(e) => t.ran::<usize>(Err(e)),
-    }
+    t.ran(conv2d_3x3_s8(&c.p, input, c.w, c.b, c.rq, output).map(|()| n))
 }
 
 /// Image → region A (int8, `q = v − 128`), trunk 1 A → B, trunk 2 B → A,

@@ -70,6 +70,8 @@ pub use metrics::point_px_dist;
 use metrics::Shown;
 pub use step::{CellState, StepState};
 pub use synthetic::synthetic_episodes;
+#[cfg(test)]
+pub use synthetic::tiny_config;
 use td::{Attend, Query};
 use weights::{G, W};
 

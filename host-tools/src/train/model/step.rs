@@ -586,31 +586,11 @@ impl A3Model {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tiny_config as tiny;
     use super::super::{BatchData, RunOpts, N_TERMS};
     use super::*;
     use crate::train::api::Trainable;
-    use a3rnn_runtime::config::{ModelConfig, Variant};
-
-    /// A small config (16-px image) for fast tests.
-    fn tiny(variant: Variant) -> ModelConfig {
-        ModelConfig {
-            variant,
-            img: 16,
-            trunk1: 4,
-            trunk2: 8,
-            n_bu: 4,
-            d_td: 8,
-            n_td: 2,
-            heads: 2,
-            ffn: 16,
-            query_hidden: 16,
-            lstm_hidden: 8,
-            shared_hidden: 16,
-            joints: 8,
-            tau_bu: 0.05,
-            tau_td: 0.1,
-        }
-    }
+    use a3rnn_runtime::config::Variant;
 
     /// One tick of the training graph itself ([`A3Model::run`] at `B = T = 1`,
     /// no loss weights, no noise), with the blind frame held as the step holds it.

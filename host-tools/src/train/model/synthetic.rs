@@ -1,6 +1,31 @@
 //! A synthetic demonstration set for tests and benchmarks.
 use a3rnn_runtime::config::cap;
+#[cfg(test)]
+use a3rnn_runtime::config::{ModelConfig, Variant};
 use rand::SeedableRng;
+
+/// A small config of `variant` (16-px image, a few channels) for fast tests
+/// on [`synthetic_episodes`] at `img = 16`.
+#[cfg(test)]
+pub fn tiny_config(variant: Variant) -> ModelConfig {
+    ModelConfig {
+        variant,
+        img: 16,
+        trunk1: 4,
+        trunk2: 8,
+        n_bu: 4,
+        d_td: 8,
+        n_td: 2,
+        heads: 2,
+        ffn: 16,
+        query_hidden: 16,
+        lstm_hidden: 8,
+        shared_hidden: 16,
+        joints: 8,
+        tau_bu: 0.05,
+        tau_td: 0.1,
+    }
+}
 
 /// A tiny synthetic demonstration set for tests and benchmarks: a red square
 /// moving across a grey `img×img` table, joints that follow it, and its true
