@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export A3_VENV="${A3_VENV:-$PWD/.venv}"
-cargo build --release -p a3rnn-host-tools --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
+cargo build --release -p a3 --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
 A3=target/release/a3
 mkdir -p runs tests/fixtures
 $A3 flash models/default/model.a3b --image runs/flash-fixture.bin

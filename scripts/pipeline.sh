@@ -30,7 +30,7 @@ case "$RECIPE" in
 esac
 RUN="runs/${VARIANT}-${RECIPE}-s${SEED}"
 
-cargo build --release -p a3rnn-host-tools --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
+cargo build --release -p a3 --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
 A3=target/release/a3
 mkdir -p runs
 # Record the demonstrations unless runs/demos.mcap is a finished, valid recording (`collect --check` says

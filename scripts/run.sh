@@ -11,7 +11,7 @@ if [ "${1:-}" = "--pipeline" ]; then
 fi
 bash scripts/setup.sh
 export A3_VENV="${A3_VENV:-$PWD/.venv}"
-cargo build --release -p a3rnn-host-tools --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
+cargo build --release -p a3 --bin a3 -p a3rnn-firmware-sim --bin firmware-sim
 A3=target/release/a3
 mkdir -p runs
 $A3 flash models/default/model.a3b --image runs/flash.bin

@@ -3,9 +3,9 @@
 
 Thin on purpose (system.md, "Contracts"): it owns the simulator and nothing
 else. The demonstrator, IK, timing and metrics live in Rust
-(host-tools/src/plant, host-tools/src/demo). The protocol is documented in
+(host-tools/loop/src/plant, host-tools/loop/src/demo). The protocol is documented in
 host-tools/plant/README.md and ARCHITECTURE.md ("Plant protocol v1"); the
-Rust side is host-tools/src/plant/protocol.rs. Keep the three in step.
+Rust side is host-tools/loop/src/plant/protocol.rs. Keep the three in step.
 
 Frames on stdin/stdout: u32 little-endian payload length, then the payload.
 stdout carries protocol frames only: everything robosuite prints goes to

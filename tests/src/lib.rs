@@ -50,7 +50,7 @@ pub fn firmware_binary() -> PathBuf {
 }
 
 /// This tree's Cortex-M7 firmware, built (release: opt-level 3, fat LTO) in
-/// the calling test's target folder, where `host_tools::link::locate_m7_binary`
+/// the calling test's target folder, where `a3rnn_loop::link::locate_m7_binary`
 /// finds it too. Its own cargo invocation: `firmware-m7` is its own
 /// workspace, so host features cannot leak into the thumb build.
 pub fn m7_elf() -> PathBuf {

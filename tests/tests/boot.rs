@@ -1,7 +1,7 @@
 //! Cross-crate: a blob written by the host tools boots the firmware, and a
 //! corrupted one is refused at boot with its reason.
+use a3rnn_data::blob_writer::{synthetic_spec, write_blob, AlignedBlob};
 use a3rnn_firmware_sim::{boot_or_safe, BootError, Mode};
-use a3rnn_host_tools::blob_writer::{synthetic_spec, write_blob, AlignedBlob};
 use a3rnn_runtime::blob::BlobError;
 use a3rnn_runtime::config::{ModelConfig, Variant};
 

@@ -14,6 +14,7 @@
 //! Bits flipped in the flash image: every header bit and a sample of blob bits
 //! are refused at boot with a reason, and the refused firmware answers in safe mode.
 //! The figures are printed (`cargo test -p a3rnn-tests --test link_faults -- --nocapture`).
+use a3rnn_data::blob_writer::{synthetic_spec, write_blob, AlignedBlob};
 use a3rnn_firmware_sim::firmware::{CostMeter, Firmware, Policy, PolicyOut};
 use a3rnn_firmware_sim::flash::{self, FLASH_SIZE, HEADER_LEN};
 use a3rnn_firmware_sim::link::{
@@ -22,8 +23,7 @@ use a3rnn_firmware_sim::link::{
 };
 use a3rnn_firmware_sim::safety::{self, is_safe_step, MAX_STEP_URAD, WATCHDOG_SLOTS};
 use a3rnn_firmware_sim::{boot_image_or_safe, BootError, BootReport, Mode};
-use a3rnn_host_tools::blob_writer::{synthetic_spec, write_blob, AlignedBlob};
-use a3rnn_host_tools::link::{FirmwareLink, LinkOptions};
+use a3rnn_loop::link::{FirmwareLink, LinkOptions};
 use a3rnn_runtime::config::ModelConfig;
 use a3rnn_tests::firmware_binary;
 use std::collections::{BTreeMap, VecDeque};
@@ -690,7 +690,7 @@ fn the_firmware_process_survives_every_injected_fault_and_counts_it() {
     let mut link = FirmwareLink::spawn(&img, &opts).unwrap();
     let h = link.hello().unwrap();
     assert!(
-        a3rnn_host_tools::link::boot_line(&h).starts_with("ready"),
+        a3rnn_loop::link::boot_line(&h).starts_with("ready"),
         "{h:?}"
     );
     let mut host = Host::new(Process(link), 0x5EED_0002, false);
@@ -788,7 +788,7 @@ fn a_flipped_flash_image_boots_the_process_into_safe_mode_which_answers_with_the
         let p = image_file(&dir, &format!("bad{i}.bin"), &img);
         let mut link = FirmwareLink::spawn(&p, &opts).unwrap();
         let h = link.hello().unwrap();
-        let line = a3rnn_host_tools::link::boot_line(&h);
+        let line = a3rnn_loop::link::boot_line(&h);
         assert!(line.starts_with("safe mode: "), "{line}");
         assert!(line.contains("refused at boot"), "{line}");
         // Safe mode answers an observation with the observed joints, never the policy.

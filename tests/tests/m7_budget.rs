@@ -7,8 +7,8 @@
 //! controller `scripts/run.sh` flashes).
 use a3rnn_tests as common;
 
-use a3rnn_host_tools::blob_writer::AlignedBlob;
-use a3rnn_host_tools::link::qemu_command;
+use a3rnn_data::blob_writer::AlignedBlob;
+use a3rnn_loop::link::qemu_command;
 use a3rnn_runtime::blob::Blob;
 use a3rnn_runtime::step::Plan;
 use std::collections::BTreeMap;

@@ -7,9 +7,9 @@
 //! differently, and a tampered recorded command is named by tick and field.
 //! The same session replays bit-exactly on the Cortex-M7 build under QEMU
 //! (`a3 replay --target qemu-m7`): host and microcontroller decide the same bits.
-use a3rnn_host_tools::cmd::replay::{first_difference, replay};
-use a3rnn_host_tools::link::{LinkOptions, Target};
-use a3rnn_host_tools::session::{self, Session};
+use a3rnn_loop::link::{LinkOptions, Target};
+use a3rnn_loop::replay::{first_difference, replay};
+use a3rnn_loop::session::{self, Session};
 use a3rnn_runtime::step::{Scratch, State};
 use a3rnn_tests::{
     decided, firmware_binary, flash_image, m7_elf, repo, with_changed_byte, InProcess,
@@ -95,6 +95,17 @@ fn a_changed_weight_byte_fails_the_replay_at_the_tick_it_first_changes() {
         "changed weight byte: replay fails at episode {}, tick {}, field {}",
         d.episode, d.tick, d.field
     );
+}
+
+#[test]
+fn a_session_with_no_ticks_is_refused_not_replayed() {
+    let mut s = fixture();
+    for ep in &mut s.episodes {
+        ep.ticks.clear();
+    }
+    let (_dir, image) = image_file("a3-replay-empty", &default_blob());
+    let err = replay(&s, &image, &opts(), || {}).unwrap_err().to_string();
+    assert!(err.contains("no ticks"), "{err}");
 }
 
 #[test]

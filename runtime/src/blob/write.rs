@@ -1,6 +1,6 @@
 //! The `emit` side of the format (smoltcp's `Repr::emit`): lay a
 //! [`BlobRepr`] out into a caller-provided buffer. No allocation, so the same
-//! code serves the host writer (`a3rnn-host-tools::blob_writer`) and the
+//! code serves the host writer (`a3rnn_data::blob_writer`) and the
 //! runtime's own tests.
 //!
 //! The writer does not judge content: it writes what it is given (so tests can

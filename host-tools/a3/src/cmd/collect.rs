@@ -1,0 +1,453 @@
+//! `a3 collect --out demos.mcap [--json] [--frames DIR]`: scripted demonstrations
+//! in the simulator, each replayed by its joint targets alone and kept only if the
+//! replay lifts the cube.
+//!
+//! The demonstration itself renders nothing (it only needs the Jacobian); the replay
+//! renders every tick and is what gets recorded, so the data is exactly what the
+//! recorded commands produce.
+//!
+//! Nothing is lost: every flag is checked before the simulator starts
+//! ([`CollectArgs::check`]); the recording goes to a temp file beside `--out` and
+//! replaces it only when every demonstration asked for was kept, so a run that
+//! fails (the simulator dies, a demonstration keeps failing) or is interrupted
+//! leaves the previous `--out` exactly as it was. The `--frames` PNGs are written
+//! after the recording, for a finished recording only. `--check` reads an existing
+//! recording instead (complete, every value valid) and prints its episode count.
+use a3rnn_data::dataset::mcap_io::{read_recording, DemosInfo, DemosWriter};
+use a3rnn_data::dataset::Episode;
+use a3rnn_loop::demo::{self, DemoSpec};
+use anyhow::{ensure, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `a3 collect`.
+#[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Example (15 demonstrations at 3 cube places, ~10 min):\n  a3 collect --out runs/demos.mcap --frames runs/demo-frames --json\n  a3 collect --check --out runs/demos.mcap   # is it a finished, valid recording?"
+)]
+pub struct CollectArgs {
+    /// Output recording (replaced only by a finished recording).
+    #[arg(long, default_value = "demos.mcap")]
+    pub out: PathBuf,
+    /// Cube places: y coordinates on a line across the table, metres (each within ±0.3).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "-0.1,0,0.1"
+    )]
+    pub places_y: Vec<f32>,
+    /// x coordinate of the cube places, metres (within ±0.3).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub place_x: f32,
+    /// Demonstrations kept per place (1..=99).
+    #[arg(long, default_value_t = 5)]
+    pub per_place: u32,
+    /// Attempts per demonstration before giving up on it (each with a new seed; 1..=100).
+    #[arg(long, default_value_t = 3)]
+    pub max_tries: u32,
+    /// Base seed; demonstration seeds derive from it.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Also save a few frames of every kept episode as PNG (4× enlarged) in this directory.
+    #[arg(long)]
+    pub frames: Option<PathBuf>,
+    /// End with one JSON line: episodes_tried, episodes_kept, seconds, out.
+    #[arg(long)]
+    pub json: bool,
+    /// Record nothing: read the existing --out (finished, every value valid) and
+    /// print its episode count; exit status 1 with the reason if it is refused.
+    #[arg(long = "check")]
+    pub check_only: bool,
+}
+
+/// Ticks whose frames `--frames` saves: start, above the cube, grasp, lifted, end.
+const FRAME_TICKS: [usize; 5] = [0, 40, 66, 100, 119];
+/// Largest |x| and |y| of a cube place, metres: the Lift table is 0.8 m square,
+/// centred at the origin; places stay 10 cm inside its edges.
+pub const MAX_PLACE_M: f32 = 0.3;
+/// Most cube places (`--places-y` entries): demonstration seeds give each place a block of 10 000.
+pub const MAX_PLACES: usize = 100;
+/// Most demonstrations per place: each gets a block of 100 seeds.
+pub const MAX_PER_PLACE: u32 = 99;
+/// Most attempts per demonstration (its block of 100 seeds).
+pub const MAX_TRIES: u32 = 100;
+
+impl CollectArgs {
+    /// Check every flag, before the simulator starts or a file is touched;
+    /// the error names the flag.
+    pub fn check(&self) -> anyhow::Result<()> {
+        ensure!(
+            !self.places_y.is_empty(),
+            "--places-y needs at least one place"
+        );
+        ensure!(
+            self.places_y.len() <= MAX_PLACES,
+            "--places-y has {} places, at most {MAX_PLACES}",
+            self.places_y.len()
+        );
+        for &y in &self.places_y {
+            ensure!(
+                y.is_finite() && y.abs() <= MAX_PLACE_M,
+                "--places-y {y}: a place must be a number of metres within ±{MAX_PLACE_M} (on the table)"
+            );
+        }
+        ensure!(
+            self.place_x.is_finite() && self.place_x.abs() <= MAX_PLACE_M,
+            "--place-x {}: must be a number of metres within ±{MAX_PLACE_M} (on the table)",
+            self.place_x
+        );
+        ensure!(
+            (1..=MAX_PER_PLACE).contains(&self.per_place),
+            "--per-place {}: must be 1..={MAX_PER_PLACE}",
+            self.per_place
+        );
+        ensure!(
+            (1..=MAX_TRIES).contains(&self.max_tries),
+            "--max-tries {}: must be 1..={MAX_TRIES}",
+            self.max_tries
+        );
+        ensure!(
+            self.seed <= (u64::MAX - 999_999) / 1_000_000,
+            "--seed {}: demonstration seeds are seed·10⁶ + …, so it must be at most {}",
+            self.seed,
+            (u64::MAX - 999_999) / 1_000_000
+        );
+        ensure!(
+            !self.out.is_dir(),
+            "--out {} is a directory; name the recording file",
+            self.out.display()
+        );
+        if !self.check_only {
+            a3rnn_data::fsutil::check_output("--out", &self.out, &[])?;
+            let parent = match self.out.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p,
+                _ => Path::new("."),
+            };
+            ensure!(
+                parent.is_dir(),
+                "--out {}: folder {} does not exist",
+                self.out.display(),
+                parent.display()
+            );
+        }
+        if let Some(dir) = &self.frames {
+            ensure!(
+                !dir.exists() || dir.is_dir(),
+                "--frames {} exists and is not a directory",
+                dir.display()
+            );
+        }
+        Ok(())
+    }
+
+    /// Make the `--frames` folder and prove it writable, before the first
+    /// demonstration (not after the whole collection).
+    fn prepare_frames(&self) -> anyhow::Result<()> {
+        let Some(dir) = &self.frames else {
+            return Ok(());
+        };
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--frames {}: cannot create the folder", dir.display()))?;
+        let probe = dir.join(format!(".a3-write-probe-{}", std::process::id()));
+        std::fs::write(&probe, b"")
+            .with_context(|| format!("--frames {}: the folder is not writable", dir.display()))?;
+        let _ = std::fs::remove_file(&probe);
+        Ok(())
+    }
+
+    /// Demonstrations asked for.
+    pub fn total(&self) -> u64 {
+        self.places_y.len() as u64 * self.per_place as u64
+    }
+
+    /// Seed of attempt `attempt` of demonstration `k` at place `place`.
+    pub fn demo_seed(&self, place: usize, k: u32, attempt: u32) -> u64 {
+        self.seed * 1_000_000 + place as u64 * 10_000 + k as u64 * 100 + attempt as u64
+    }
+
+    /// The facts of the recording's metadata record that come from these flags.
+    fn facts(&self) -> BTreeMap<String, String> {
+        let mut f = BTreeMap::new();
+        f.insert("seed".into(), self.seed.to_string());
+        f.insert(
+            "places_y".into(),
+            serde_json::to_string(&self.places_y).unwrap_or_default(),
+        );
+        f.insert("place_x".into(), self.place_x.to_string());
+        f.insert("per_place".into(), self.per_place.to_string());
+        f.insert("max_tries".into(), self.max_tries.to_string());
+        f
+    }
+}
+
+/// The `--frames` ticks of each kept episode: `(tick, RGB frame)`.
+pub type KeptFrames = Vec<Vec<(usize, Vec<u8>)>>;
+
+/// What one attempt at a demonstration gave.
+pub enum Attempt {
+    /// The replay lifted the cube: record this episode.
+    Kept(Episode),
+    /// Not kept (the reason is printed); the next attempt gets a new seed.
+    Retry(String),
+}
+
+/// How a collection went.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CollectReport {
+    /// Attempts made.
+    pub tried: u32,
+    /// Episodes recorded.
+    pub kept: u32,
+}
+
+/// The collection loop, with the simulator behind `attempt` (the plant in
+/// [`run`], a fake in tests): every demonstration asked for, up to
+/// `--max-tries` attempts each, written to `args.out` only if all were kept.
+/// An error from `attempt` ends the run; in every failure `args.out` is left as
+/// it was. Returns the kept episodes' `--frames` ticks with the report.
+pub fn collect_into(
+    args: &CollectArgs,
+    info: &DemosInfo,
+    bar: &ProgressBar,
+    mut attempt: impl FnMut(&DemoSpec) -> anyhow::Result<Attempt>,
+) -> anyhow::Result<(CollectReport, KeptFrames)> {
+    let mut info = info.clone();
+    info.facts.extend(args.facts());
+    let mut writer = DemosWriter::create(&args.out, &info)?;
+    let (mut tried, mut kept) = (0u32, 0u32);
+    let mut frames = Vec::new();
+    for (place, &y) in args.places_y.iter().enumerate() {
+        for k in 0..args.per_place {
+            for a in 0..args.max_tries {
+                let seed = args.demo_seed(place, k, a);
+                let spec = DemoSpec::new(place as u32, [args.place_x, y], seed);
+                tried += 1;
+                bar.set_message(format!("(tried {tried}) place {place} demo {k}"));
+                match attempt(&spec)? {
+                    Attempt::Retry(why) => {
+                        bar.println(format!(
+                            "demo place {place} #{k} seed {seed}: {why}; retrying"
+                        ));
+                    }
+                    Attempt::Kept(ep) => {
+                        writer.write_episode(&ep)?;
+                        frames.push(
+                            FRAME_TICKS
+                                .iter()
+                                .filter(|&&t| t < ep.len())
+                                .map(|&t| (t, ep.frame(t).to_vec()))
+                                .collect(),
+                        );
+                        kept += 1;
+                        bar.inc(1);
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    let report = CollectReport { tried, kept };
+    ensure!(
+        kept as u64 == args.total(),
+        "only {kept} of the {} demonstrations asked for were kept ({tried} tried); {} was not \
+         written and is as it was (raise --max-tries or try another --seed)",
+        args.total(),
+        args.out.display()
+    );
+    writer.finish()?;
+    Ok((report, frames))
+}
+
+/// `a3 collect --check`: read the recording, report it.
+fn check_recording(args: &CollectArgs) -> anyhow::Result<()> {
+    let bytes =
+        std::fs::read(&args.out).with_context(|| format!("reading {}", args.out.display()))?;
+    let rec = read_recording(&bytes).with_context(|| format!("in {}", args.out.display()))?;
+    let ticks: usize = rec.episodes.iter().map(|e| e.len()).sum();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "out": args.out.display().to_string(),
+                "episodes": rec.episodes.len(),
+                "ticks": ticks,
+                "complete": true,
+            })
+        );
+    } else {
+        println!(
+            "collect --check: {} is a finished recording of {} episodes ({ticks} ticks)",
+            args.out.display(),
+            rec.episodes.len()
+        );
+    }
+    Ok(())
+}
+
+/// Run `a3 collect`.
+pub fn run(args: &CollectArgs) -> anyhow::Result<()> {
+    args.check()?;
+    if args.check_only {
+        return check_recording(args);
+    }
+    args.prepare_frames()?;
+    let t0 = Instant::now();
+    let bar = ProgressBar::new(args.total());
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} kept {msg} ({elapsed})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("collect");
+    bar.set_message("starting the simulator…");
+    let mut plant = a3rnn_loop::plant::start()?;
+    let hello = plant.hello().clone();
+    let mut facts = BTreeMap::new();
+    facts.insert("plant".into(), hello.software.clone());
+    facts.insert("control_freq".into(), hello.control_freq.to_string());
+    facts.insert("kp".into(), hello.kp.to_string());
+    facts.insert("steps_per_tick".into(), demo::STEPS_PER_TICK.to_string());
+    facts.insert("ticks".into(), demo::TICKS.to_string());
+    facts.insert("gripper_smooth".into(), demo::GRIPPER_SMOOTH.to_string());
+    facts.insert("cube_half".into(), format!("{:?}", hello.cube_half));
+    let info = DemosInfo {
+        tick_seconds: demo::STEPS_PER_TICK as f64 / hello.control_freq as f64,
+        facts,
+    };
+    let (report, frames) = collect_into(args, &info, &bar, |spec| {
+        let seed = spec.seed;
+        let shown = demo::demonstrate(&mut plant, spec, false)
+            .with_context(|| format!("demonstration seed {seed}"))?;
+        if !shown.lifted() {
+            return Ok(Attempt::Retry(
+                "the demonstration did not lift the cube".into(),
+            ));
+        }
+        let replayed = demo::replay(&mut plant, spec, &shown.commands(), true)
+            .with_context(|| format!("replay seed {seed}"))?;
+        if !replayed.lifted() {
+            return Ok(Attempt::Retry(
+                "the replay by joint targets did not lift the cube".into(),
+            ));
+        }
+        Ok(Attempt::Kept(replayed.to_episode()?))
+    })?;
+    plant.close()?;
+    if let Some(dir) = &args.frames {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for (i, ep) in frames.iter().enumerate() {
+            save_frames(dir, i, ep)?;
+        }
+    }
+    bar.finish_and_clear();
+    let seconds = t0.elapsed().as_secs_f64();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "episodes_tried": report.tried,
+                "episodes_kept": report.kept,
+                "seconds": (seconds * 10.0).round() / 10.0,
+                "out": args.out.display().to_string(),
+            })
+        );
+    } else {
+        println!(
+            "collect: kept {} of {} demonstrations in {seconds:.1} s → {}",
+            report.kept,
+            report.tried,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// Save the `(tick, frame)` pairs of episode `index` as `ep{index}_t{tick}.png`,
+/// enlarged 4× (each written atomically).
+fn save_frames(dir: &Path, index: usize, frames: &[(usize, Vec<u8>)]) -> anyhow::Result<()> {
+    use a3rnn_runtime::config::cap;
+    for (t, frame) in frames {
+        let img = image::RgbImage::from_raw(cap::IMG as u32, cap::IMG as u32, frame.clone())
+            .context("frame size")?;
+        let big = image::imageops::resize(
+            &img,
+            4 * cap::IMG as u32,
+            4 * cap::IMG as u32,
+            image::imageops::FilterType::Nearest,
+        );
+        let path = dir.join(format!("ep{index:02}_t{t:03}.png"));
+        a3rnn_data::fsutil::atomic_write_bytes(&path, &a3rnn_train::plot::png_bytes(&big)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: CollectArgs,
+    }
+
+    fn parse(extra: &[&str]) -> CollectArgs {
+        Cli::try_parse_from(["a3"].iter().chain(extra))
+            .unwrap()
+            .args
+    }
+
+    #[test]
+    fn every_bad_flag_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("d.mcap");
+        let out = out.to_str().unwrap();
+        assert!(parse(&["--out", out]).check().is_ok());
+        let cases: &[(&[&str], &str)] = &[
+            (&["--places-y", "nan"], "--places-y"),
+            (&["--places-y", "0,inf"], "--places-y"),
+            (&["--places-y", "2"], "--places-y"),
+            (&["--place-x", "-1e30"], "--place-x"),
+            (&["--place-x", "NaN"], "--place-x"),
+            (&["--per-place", "0"], "--per-place"),
+            (&["--per-place", "100"], "--per-place"),
+            (&["--max-tries", "0"], "--max-tries"),
+            (&["--seed", "18446744073709551615"], "--seed"),
+        ];
+        for (flags, name) in cases {
+            let mut argv = vec!["--out", out];
+            argv.extend_from_slice(flags);
+            let err = parse(&argv).check().unwrap_err().to_string();
+            assert!(err.contains(name), "{flags:?}: {err}");
+        }
+        let err = parse(&["--out", dir.path().to_str().unwrap()])
+            .check()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("directory"), "{err}");
+        let missing = dir.path().join("no/such/d.mcap");
+        let err = parse(&["--out", missing.to_str().unwrap()])
+            .check()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("does not exist"), "{err}");
+    }
+
+    #[test]
+    fn seeds_of_different_attempts_never_collide_within_the_limits() {
+        let a = parse(&["--per-place", "99", "--max-tries", "100"]);
+        let mut seen = std::collections::HashSet::new();
+        for place in 0..3 {
+            for k in 0..99 {
+                for t in 0..100 {
+                    assert!(seen.insert(a.demo_seed(place, k, t)));
+                }
+            }
+        }
+    }
+}

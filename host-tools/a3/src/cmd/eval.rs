@@ -1,0 +1,169 @@
+//! `a3 eval`: a policy drives the simulated Panda in closed loop at the cube
+//! places the checkpoint was trained on and at held-out places between them:
+//! the checkpoint's f32 model, or with `--blob` the fixed-point step of that
+//! blob (in process). The loop itself is [`a3rnn_loop::control::run_episode`]; its
+//! per-tick rules (normalisation, the gripper rule, the held command) are in
+//! `control`'s docs. An episode succeeds if the task's success flag (cube
+//! lifted) is up at any tick.
+use crate::limits;
+use a3rnn_data::blob_writer::AlignedBlob;
+use a3rnn_loop::control::{FixedPolicy, Policy};
+use a3rnn_loop::demo::{STEPS_PER_TICK, TICKS};
+pub use a3rnn_loop::eval::{evaluate, EpisodeResult, Episodes, EvalReport};
+use a3rnn_train::checkpoint::Checkpoint;
+use a3rnn_train::model::A3Model;
+use a3rnn_train::policy::TrainablePolicy;
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+/// The episodes `a3 eval` and `a3 verify` run (one set of flags for both).
+#[derive(clap::Args, Debug, Clone, PartialEq, Eq)]
+pub struct EpisodeArgs {
+    /// Episodes at the trained cube places (cycled through the places).
+    #[arg(long, default_value_t = 3, value_parser = limits::episodes)]
+    pub episodes: usize,
+    /// Episodes at held-out places between the trained ones (default: --episodes).
+    #[arg(long, value_parser = limits::episodes)]
+    pub held_out_episodes: Option<usize>,
+    /// Ticks per episode (default: the demonstrations' length).
+    #[arg(long, default_value_t = TICKS, value_parser = limits::ticks)]
+    pub ticks: usize,
+    /// Control steps the plant holds each command (default: the demonstrations' tick).
+    #[arg(long, default_value_t = STEPS_PER_TICK, value_parser = limits::repeat)]
+    pub repeat: u16,
+    /// First plant reset seed (episode k uses seed + k).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub seed: u64,
+}
+
+impl EpisodeArgs {
+    /// The loop's plan of these flags.
+    pub fn episodes(&self) -> Episodes {
+        Episodes {
+            episodes: self.episodes,
+            held_out_episodes: self.held_out_episodes.unwrap_or(self.episodes),
+            ticks: self.ticks,
+            repeat: self.repeat,
+            seed: self.seed,
+        }
+    }
+}
+
+impl Default for EpisodeArgs {
+    fn default() -> Self {
+        EpisodeArgs {
+            episodes: 3,
+            held_out_episodes: None,
+            ticks: TICKS,
+            repeat: STEPS_PER_TICK,
+            seed: 1_000_000,
+        }
+    }
+}
+
+/// Arguments of `a3 eval`.
+#[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Examples:\n  a3 eval --checkpoint models/default/ckpt.safetensors --episodes 9 --held-out-episodes 4\n  a3 eval --checkpoint models/default/ckpt.safetensors --blob models/default/model.a3b --json"
+)]
+pub struct EvalArgs {
+    /// Checkpoint written by `a3 train` (its trained cube places and bounds;
+    /// its f32 model drives the loop unless `--blob` is given).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Drive the loop with this model blob's fixed-point step instead (the
+    /// blob `a3 quantize` made of the checkpoint).
+    #[arg(long)]
+    pub blob: Option<PathBuf>,
+    /// Which episodes run.
+    #[command(flatten)]
+    pub episodes: EpisodeArgs,
+    /// End with one JSON summary line on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One line for an episode that ended.
+pub fn episode_line(r: &EpisodeResult) -> String {
+    format!(
+        "{} place ({:+.3}, {:+.3}) seed {}: {}",
+        if r.held_out { "held-out" } else { "trained " },
+        r.cube_xy[0],
+        r.cube_xy[1],
+        r.seed,
+        match r.lifted_at {
+            Some(t) => format!("lifted at tick {t}"),
+            None => format!(
+                "not lifted (closest {:.1} cm, gripper closed at {}, cube rose {:.1} cm)",
+                100.0 * r.approach.closest_m,
+                r.approach
+                    .closed_at
+                    .map_or("never".to_string(), |t| format!("tick {t}")),
+                100.0 * r.approach.cube_rise_m
+            ),
+        }
+    )
+}
+
+/// Print the report: a line per episode as it ends, then the summary.
+pub fn print_report(r: &EvalReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(r)?);
+    } else {
+        println!(
+            "trained places: {}/{} lifted ({:.0}%); held-out places: {}/{} lifted ({:.0}%)",
+            r.successes,
+            r.episodes,
+            100.0 * r.success_rate,
+            r.held_out_successes,
+            r.held_out_episodes,
+            100.0 * r.held_out_success_rate
+        );
+    }
+    Ok(())
+}
+
+/// `a3 eval`: load the checkpoint, start the plant, run the episodes.
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let ckpt = Checkpoint::load(&args.checkpoint)?;
+    let (model, params) = A3Model::from_checkpoint(&ckpt)?;
+    let blob = match &args.blob {
+        Some(p) => Some(AlignedBlob::read(p).with_context(|| format!("reading {}", p.display()))?),
+        None => None,
+    };
+    let mut f32_policy = TrainablePolicy::new(&model, &params, ckpt.bounds);
+    let parsed = match &blob {
+        Some(b) => Some(
+            b.parse()
+                .map_err(|e| anyhow::anyhow!("blob refused: {e}"))?,
+        ),
+        None => None,
+    };
+    if let (Some(b), Some(path)) = (&parsed, &args.blob) {
+        ckpt.ensure_blob_matches(b, &format!("--blob {}", path.display()))?;
+    }
+    let mut fixed = match &parsed {
+        Some(b) => Some(FixedPolicy::new(b)?),
+        None => None,
+    };
+    let policy: &mut dyn Policy = match fixed.as_mut() {
+        Some(f) => f,
+        None => &mut f32_policy,
+    };
+    let mut plant = a3rnn_loop::plant::start()?;
+    let report = evaluate(
+        policy,
+        &ckpt.places,
+        &mut plant,
+        &args.episodes.episodes(),
+        |r| {
+            if !args.json {
+                println!("{}", episode_line(r));
+            }
+        },
+    );
+    let closed = plant.close();
+    let report = report?;
+    closed.context("closing the plant")?;
+    print_report(&report, args.json)
+}

@@ -1,0 +1,26 @@
+//! The closed loop: a policy drives the simulated Panda, tick by tick, and what it did is
+//! recorded.
+//!
+//! - [`plant`]: the simulator bridge (robosuite Lift in a Python process, plant protocol v1).
+//! - [`demo`]: the scripted demonstrator and its replay (feature `demo`: its IK uses faer).
+//! - [`child`]: the one supervisor of child processes (deadline reads, stderr tail, exit).
+//! - [`link`]: the firmware process (host or QEMU Cortex-M7) over its byte link.
+//! - [`control`]: the `Policy` trait, the fixed-point and firmware policies, one episode.
+//! - [`session`]: `session.mcap`, what `a3 verify` records and `a3 replay` reads.
+//! - [`eval`]: which episodes run (trained and held-out places), running them, success counts.
+//! - [`measure`]: fixed-vs-f32 divergence and the firmware's tick cost.
+//! - [`replay`]: a session against a fresh firmware, bit for bit.
+//!
+//! Must not depend on the trainer: the trainer implements [`control::Policy`] for its f32
+//! model (`a3rnn_train::policy`), so the firmware link and the sessions build without faer.
+#![deny(unsafe_code, missing_docs)]
+pub mod child;
+pub mod control;
+#[cfg(feature = "demo")]
+pub mod demo;
+pub mod eval;
+pub mod link;
+pub mod measure;
+pub mod plant;
+pub mod replay;
+pub mod session;
