@@ -19,7 +19,9 @@
 //! ([`crate::blob::JointIo`]); the fixed-point step uses only those.
 //!
 //! The helpers below use floats: they are for the host side (the plant
-//! bridge, the quantizer, tests). The per-tick step never calls them.
+//! bridge, the quantizer, tests) and for `Blob::parse`, which checks the
+//! joint I/O offsets against the bounds once at boot. The per-tick step
+//! never calls them.
 
 use crate::config::cap;
 
@@ -49,7 +51,9 @@ pub fn raw_per_unit(dim: usize) -> f64 {
 }
 
 /// A real joint value (rad, or gripper 0…1) as its raw integer: rounded half
-/// away from zero and saturated to `i32` (NaN gives 0). Host side.
+/// away from zero and saturated to `i32` (NaN gives 0). Host side, and the
+/// blob parser's check of the joint I/O offsets (f64 multiply and add only,
+/// so every IEEE target gives the same integer).
 pub fn joint_to_raw(dim: usize, v: f32) -> i32 {
     let x = v as f64 * raw_per_unit(dim);
     // `as` truncates toward zero and saturates (NaN → 0): no libm needed.

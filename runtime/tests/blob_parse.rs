@@ -9,6 +9,7 @@ use a3rnn_runtime::blob::{
 use a3rnn_runtime::config::{cap, ConfigError, JointBounds, ModelConfig, Variant};
 use a3rnn_runtime::fixed::Requant;
 use a3rnn_runtime::params::{Param, Shape};
+use a3rnn_runtime::units::joint_to_raw;
 use proptest::prelude::*;
 use rand::{rngs::SmallRng, Rng, SeedableRng};
 
@@ -209,6 +210,9 @@ impl Fixture {
             .unwrap()
     }
 }
+
+/// Q14 predictions: one PredJoints step is 2^-14 of the range.
+const Q14: f64 = 1.0 / 16384.0;
 
 fn valid() -> (Fixture, Aligned) {
     let f = Fixture::tiny(Variant::A3rnn, 1);
@@ -513,10 +517,170 @@ mod blob {
         ));
         // Zero requants (a zero-range dimension) are valid.
         let mut z = Fixture::tiny(Variant::A3rnn, 1);
-        z.joint_io[4].in_rq = Requant { mult: 0, shift: 0 };
-        z.joint_io[4].out_rq = Requant { mult: 0, shift: 0 };
+        z.bounds.max[4] = z.bounds.min[4];
+        z.joint_io[4] = JointIo::from_bounds(4, z.bounds.min[4], z.bounds.max[4], Q14).unwrap();
+        assert_eq!(z.joint_io[4].in_rq, Requant { mult: 0, shift: 0 });
+        assert_eq!(z.joint_io[4].out_rq, Requant { mult: 0, shift: 0 });
         let zb = z.write();
         assert_eq!(zb.parse().unwrap().joint_io()[4].in_rq.mult, 0);
+    }
+
+    fn rd_i32(b: &Aligned, at: usize) -> i32 {
+        i32::from_le_bytes(b.bytes()[at..at + 4].try_into().unwrap())
+    }
+
+    #[test]
+    fn joint_io_offsets_that_disagree_with_the_bounds_are_refused() {
+        use layout::joint_io as jio;
+        let (f, b) = valid();
+        let expected = f.joint_io[2].in_offset;
+        assert_eq!(expected, joint_to_raw(2, f.bounds.min[2]));
+        for (side, field) in [
+            (JointIoSide::Input, jio::IN_OFFSET),
+            (JointIoSide::Output, jio::OUT_OFFSET),
+        ] {
+            let m = patch(&b, jio::at(2) + field, &(expected + 1).to_le_bytes());
+            let e = m.parse().unwrap_err();
+            assert_eq!(
+                e,
+                BlobError::JointIoOffset {
+                    dim: 2,
+                    side,
+                    found: expected + 1,
+                    expected
+                }
+            );
+            let msg = e.to_string();
+            assert!(
+                msg.contains("dimension 2") && msg.contains(side.name()) && msg.contains("bounds"),
+                "{msg}"
+            );
+        }
+        // The bounds moved under the table: the same refusal, from the other side.
+        let min = f.bounds.min[2] + 0.05;
+        let m = patch(&b, hdr::BOUNDS_MIN + 4 * 2, &min.to_le_bytes());
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::JointIoOffset {
+                dim: 2,
+                side: JointIoSide::Input,
+                found: expected,
+                expected: joint_to_raw(2, min)
+            }
+        );
+        // Negative twin: bounds and both offsets moved together agree again.
+        let raw = joint_to_raw(2, min).to_le_bytes();
+        let m = patch(&m, jio::at(2) + jio::IN_OFFSET, &raw);
+        let m = patch(&m, jio::at(2) + jio::OUT_OFFSET, &raw);
+        assert_eq!(
+            m.parse().unwrap().joint_io()[2].in_offset,
+            joint_to_raw(2, min)
+        );
+    }
+
+    #[test]
+    fn joint_io_requants_that_disagree_with_the_bounds_range_are_refused() {
+        use layout::joint_io as jio;
+        let (f, b) = valid();
+        // A zero range under non-zero requants.
+        let m = patch(&b, hdr::BOUNDS_MAX + 4 * 4, &f.bounds.min[4].to_le_bytes());
+        let e = m.parse().unwrap_err();
+        assert_eq!(
+            e,
+            BlobError::JointIoRange {
+                dim: 4,
+                side: JointIoSide::Input,
+                mult: f.joint_io[4].in_rq.mult,
+                zero_range: true
+            }
+        );
+        assert!(e.to_string().contains("zero range"), "{e}");
+        // A non-zero range under a zero input requant (which alone is valid).
+        let m = patch(&b, jio::at(6) + jio::IN_MULT, &0i32.to_le_bytes());
+        let m = patch(&m, jio::at(6) + jio::IN_SHIFT, &[0]);
+        assert_eq!(
+            m.parse().unwrap_err(),
+            BlobError::JointIoRange {
+                dim: 6,
+                side: JointIoSide::Input,
+                mult: 0,
+                zero_range: false
+            }
+        );
+        // Negative twin: a zero output requant on a non-zero range is what a
+        // zero PredJoints scale gives (`JointIo::from_bounds`), and is accepted.
+        let m = patch(&b, jio::at(6) + jio::OUT_MULT, &0i32.to_le_bytes());
+        let m = patch(&m, jio::at(6) + jio::OUT_SHIFT, &[0]);
+        assert_eq!(m.parse().unwrap().joint_io()[6].out_rq.mult, 0);
+        assert_eq!(
+            rd_i32(&b, jio::at(6) + jio::OUT_OFFSET),
+            f.joint_io[6].out_offset
+        );
+    }
+
+    #[test]
+    fn non_zero_padding_is_refused_with_its_offset() {
+        // The 54-byte int8 trunk 1 weights laid out last: 2 bytes of tail
+        // padding before the CRC, besides the gaps after the tables and
+        // between tensors.
+        let mut f = Fixture::tiny(Variant::A3rnn, 1);
+        let first = f.tensors.remove(0);
+        assert_eq!((first.0, first.1), (Param::Trunk1W, Kind::Values));
+        f.tensors.push(first);
+        let b = f.write();
+        let blob = b.parse().unwrap();
+        let tables_end = layout::tables_end(f.tensors.len(), f.acts.len());
+        let mut gaps = vec![(tables_end, blob.payload_offset())];
+        let mut prev = blob.payload_offset();
+        for t in blob.tensors() {
+            gaps.push((prev, t.offset as usize));
+            prev = t.offset as usize + t.data.byte_len();
+        }
+        gaps.push((prev, b.len - 4));
+        let gaps: Vec<(usize, usize)> = gaps.into_iter().filter(|(a, z)| a < z).collect();
+        // The fixture has padding of all three kinds.
+        assert!(gaps[0].0 == tables_end, "tables to payload: {gaps:?}");
+        assert!(gaps.len() >= 3, "{gaps:?}");
+        for &(from, to) in &gaps {
+            for at in [from, to - 1] {
+                let m = patch(&b, at, &[0x20]);
+                assert_eq!(
+                    m.parse().unwrap_err(),
+                    BlobError::NonZeroPadding {
+                        offset: at,
+                        found: 0x20
+                    },
+                    "padding {from}..{to}"
+                );
+            }
+        }
+        let msg = patch(&b, gaps[1].0, &[0xff])
+            .parse()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("padding") && msg.contains("a3 quantize"),
+            "{msg}"
+        );
+        // Negative twin: the same change one byte before the tail padding,
+        // in the int8 weights, is a valid (other) blob.
+        let tail = *gaps.last().unwrap();
+        assert_eq!(tail.1, b.len - 4, "tail padding was tried");
+        let m = patch(&b, tail.0 - 1, &[0x20]);
+        assert!(m.parse().is_ok());
+    }
+
+    #[test]
+    fn the_committed_default_model_still_parses() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/model.a3b");
+        let bytes = std::fs::read(path).expect("models/default/model.a3b");
+        let a = Aligned::from_bytes(&bytes);
+        let blob = a.parse().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(u16::from_le_bytes([bytes[4], bytes[5]]), layout::VERSION);
+        assert_eq!(blob.total_len(), bytes.len());
+        for (dim, io) in blob.joint_io().iter().enumerate() {
+            assert_eq!(io.in_offset, joint_to_raw(dim, blob.bounds().min[dim]));
+        }
     }
 
     #[test]

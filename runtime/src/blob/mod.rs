@@ -5,7 +5,8 @@
 //! validates everything once (magic, version, lengths, CRC, the config against
 //! the compiled capacities, every table entry: known ids, dtype, rank, shape
 //! against [`Param::shape`], offsets in bounds, aligned, non-overlapping, quant
-//! parameters valid, every parameter the variant uses present) and returns a
+//! parameters valid, every parameter the variant uses present, padding zero,
+//! the joint I/O table agreeing with the bounds) and returns a
 //! [`Blob`] view whose accessors need no further checks and never copy data.
 //! [`write_into`] is the matching `emit`: it lays a [`BlobRepr`] out into a
 //! caller-provided buffer, so the host writer and the tests build blobs with
@@ -70,6 +71,7 @@ pub use write::{encoded_len, write_into, ActRepr, BlobRepr, TensorRepr, WriteErr
 use crate::config::{cap, ConfigError, JointBounds, ModelConfig, Variant};
 use crate::fixed::Requant;
 use crate::params::{Param, Shape, MAX_RANK};
+use crate::units::joint_to_raw;
 use core::fmt;
 use layout::{entry as ent, hdr};
 
@@ -398,6 +400,32 @@ pub enum BlobError {
         /// Shift.
         shift: i8,
     },
+    /// A joint I/O entry's offset is not the raw value of its dimension's
+    /// bound minimum (`units::joint_to_raw(dim, min)`), which it is derived
+    /// from ([`JointIo::from_bounds`]): table and bounds disagree.
+    JointIoOffset {
+        /// Joint dimension (entry index).
+        dim: usize,
+        /// Which offset: input (subtracted) or output (added).
+        side: JointIoSide,
+        /// The entry's offset.
+        found: i32,
+        /// The raw value of the bound minimum.
+        expected: i32,
+    },
+    /// A joint I/O entry's requantization disagrees with its bounds' range:
+    /// a zero range (`min == max`) has both multipliers 0, a non-zero range a
+    /// non-zero input multiplier ([`JointIo::from_bounds`]).
+    JointIoRange {
+        /// Joint dimension (entry index).
+        dim: usize,
+        /// Which requantization.
+        side: JointIoSide,
+        /// Its multiplier.
+        mult: i32,
+        /// Whether the bounds give the dimension a zero range.
+        zero_range: bool,
+    },
     /// A joint bound is not finite, or `min > max`.
     BadBounds {
         /// Joint index.
@@ -526,6 +554,14 @@ pub enum BlobError {
         start: usize,
         /// Payload end (the CRC trailer's offset).
         end: usize,
+    },
+    /// A padding byte is not zero: between the tables and the payload,
+    /// between two tensors' data, or after the last tensor before the CRC.
+    NonZeroPadding {
+        /// Offset of the byte from the blob start.
+        offset: usize,
+        /// Its value.
+        found: u8,
     },
     /// Data starts before the previous entry's data end (tensors are stored
     /// in table order, without overlap).
@@ -704,6 +740,17 @@ impl fmt::Display for BlobError {
                 Requant::MIN_SHIFT,
                 Requant::MAX_SHIFT
             ),
+            JointIoOffset { dim, side, found, expected } => write!(
+                f,
+                "joint I/O entry of dimension {dim} has {} offset {found}, but the bounds' minimum is {expected} raw units; the table and the bounds disagree, {REBUILD}",
+                side.name()
+            ),
+            JointIoRange { dim, side, mult, zero_range } => write!(
+                f,
+                "joint I/O entry of dimension {dim} has {} multiplier {mult}, but the bounds give it a {} range; the table and the bounds disagree, {REBUILD}",
+                side.name(),
+                if zero_range { "zero" } else { "non-zero" }
+            ),
             BadBounds { joint, min, max } => write!(
                 f,
                 "joint {joint} bounds [{}, {}] are not finite with min <= max; recompute them from the training set",
@@ -769,6 +816,10 @@ impl fmt::Display for BlobError {
                 "tensor {} ({}) occupies bytes {offset}..{offset}+{len}, outside the payload {start}..{end}; {REBUILD}",
                 param.name(),
                 kind.name()
+            ),
+            NonZeroPadding { offset, found } => write!(
+                f,
+                "padding byte at offset {offset} is {found:#04x}, not zero (the bytes between the tables, the tensors and the CRC are zero); {REBUILD}"
             ),
             Overlap { param, kind, offset, prev_end } => write!(
                 f,
@@ -849,6 +900,20 @@ impl<'a> Rd<'a> {
     }
     fn f32(self, off: usize) -> Result<f32, BlobError> {
         self.arr(off).map(f32::from_le_bytes)
+    }
+    /// Refuse a non-zero padding byte in `from..to`. Padding is zero so that
+    /// one model has one byte string (its CRC names it) and nothing can
+    /// ride along unseen in a blob, and so an offset written wrong shows up
+    /// as the data it points past.
+    fn padding(self, from: usize, to: usize) -> Result<(), BlobError> {
+        let gap = self.0.get(from..to).unwrap_or_default();
+        match gap.iter().enumerate().find(|(_, &b)| b != 0) {
+            Some((k, &found)) => Err(BlobError::NonZeroPadding {
+                offset: from + k,
+                found,
+            }),
+            None => Ok(()),
+        }
     }
     /// Refuse a non-zero byte in `off..off+n`.
     fn zeros(self, off: usize, n: usize) -> Result<(), BlobError> {
@@ -1007,7 +1072,7 @@ impl<'a> Blob<'a> {
 
         let config = Self::parse_config(r)?;
         let bounds = Self::parse_bounds(r)?;
-        let joint_io = Self::parse_joint_io(r)?;
+        let joint_io = Self::parse_joint_io(r, &bounds)?;
 
         let tensor_count = r.u16(hdr::TENSOR_COUNT)?;
         if tensor_count as usize > cap::MAX_TENSORS {
@@ -1038,6 +1103,7 @@ impl<'a> Blob<'a> {
                 found: payload_offset,
             });
         }
+        r.padding(tables_end, payload)?;
 
         let mut index = [[NONE; N_KINDS]; N_PARAMS];
         let mut prev_end = payload;
@@ -1129,6 +1195,7 @@ impl<'a> Blob<'a> {
                     prev_end,
                 });
             }
+            r.padding(prev_end, start)?;
             prev_end = end;
             check_quant(
                 QuantOwner::Tensor { param, kind },
@@ -1140,6 +1207,7 @@ impl<'a> Blob<'a> {
             )?;
             *slot = i as u8;
         }
+        r.padding(prev_end, crc_at)?;
 
         let mut act_index = [NONE; N_ACTS];
         let acts_at = layout::HEADER_LEN + tensor_count as usize * layout::ENTRY_LEN;
@@ -1220,7 +1288,18 @@ impl<'a> Blob<'a> {
         Ok(b)
     }
 
-    fn parse_joint_io(r: Rd<'_>) -> Result<[JointIo; cap::JOINTS], BlobError> {
+    /// The joint I/O table, each entry checked on its own (requants valid,
+    /// reserved bytes zero) and against the bounds it was derived from
+    /// ([`JointIo::from_bounds`]): the step runs on the table, reports and
+    /// the f32 path on the bounds, so a table that disagrees would make them
+    /// two different models. Offsets must be exact (`joint_to_raw` is one
+    /// f64 multiply and add: the same bits on every IEEE target); the
+    /// requants are held only to what is exact without recomputing them
+    /// (zero for a zero range, a non-zero input multiplier otherwise).
+    fn parse_joint_io(
+        r: Rd<'_>,
+        bounds: &JointBounds,
+    ) -> Result<[JointIo; cap::JOINTS], BlobError> {
         use layout::joint_io as jio;
         let mut t = [JointIo::default(); cap::JOINTS];
         for (dim, io) in t.iter_mut().enumerate() {
@@ -1244,6 +1323,46 @@ impl<'a> Blob<'a> {
                 e + jio::RESERVED,
                 layout::JOINT_IO_ENTRY_LEN - jio::RESERVED,
             )?;
+            let (min, max) = (
+                bounds.min.get(dim).copied().unwrap_or_default(),
+                bounds.max.get(dim).copied().unwrap_or_default(),
+            );
+            let expected = joint_to_raw(dim, min);
+            for (side, found) in [
+                (JointIoSide::Input, io.in_offset),
+                (JointIoSide::Output, io.out_offset),
+            ] {
+                if found != expected {
+                    return Err(BlobError::JointIoOffset {
+                        dim,
+                        side,
+                        found,
+                        expected,
+                    });
+                }
+            }
+            // `parse_bounds` checked min <= max, both finite.
+            let zero_range = min == max;
+            for (side, mult) in [
+                (JointIoSide::Input, io.in_rq.mult),
+                (JointIoSide::Output, io.out_rq.mult),
+            ] {
+                // A non-zero range may still have a zero output multiplier
+                // (a zero PredJoints scale), never a zero input one.
+                let bad = if zero_range {
+                    mult != 0
+                } else {
+                    side == JointIoSide::Input && mult == 0
+                };
+                if bad {
+                    return Err(BlobError::JointIoRange {
+                        dim,
+                        side,
+                        mult,
+                        zero_range,
+                    });
+                }
+            }
         }
         Ok(t)
     }
