@@ -585,6 +585,35 @@ mod tests {
     }
 
     #[test]
+    fn a_frame_with_bytes_after_its_envelope_is_dropped_counted_and_not_answered() {
+        let image = vec![0u8; IMAGE_BYTES];
+        let j = [0, 0, 0, -1_000_000, 0, 1_000_000, 0, 0];
+        let mut fw = Firmware::ready(&report(), HoldPolicy);
+        // A valid observation envelope, then a second one (a Hello) in the
+        // same COBS frame: the frame's decoded bytes are both envelopes.
+        let mut scratch = vec![0u8; HOST_PAYLOAD_MAX];
+        let mut buf = vec![0u8; HOST_FRAME_MAX];
+        let mut decoded = Vec::new();
+        for (tick, msg) in [(1, obs(j, &image)), (0, HostMsg::Hello)] {
+            let f = link::encode(Dir::HostToFw, tick, &msg, &mut scratch, &mut buf).unwrap();
+            let mut body = f[1..].to_vec();
+            let n = link::cobs_decode_in_place(&mut body).unwrap();
+            decoded.extend_from_slice(&body[..n]);
+        }
+        let mut spliced = vec![0u8; decoded.len() + decoded.len() / 254 + 3];
+        let n = link::cobs_encode(&[&decoded], &mut spliced[1..]).unwrap();
+        assert!(feed(&mut fw, &spliced[..1 + n]).is_empty(), "not answered");
+        assert_eq!(fw.faults().malformed, 1);
+        assert_eq!(fw.faults().accepted, 0);
+        // Negative twin: the observation alone is answered, and says a frame
+        // was dropped before it.
+        let c = command(&send(&mut fw, 1, &obs(j, &image)));
+        assert!(c.status.contains(Status::FRAMES_DROPPED | Status::FIRST));
+        assert_eq!((c.faults.malformed, c.faults.accepted), (1, 1));
+        assert_eq!(c.faults.frames(), 2);
+    }
+
+    #[test]
     fn garbage_of_every_kind_never_stops_the_answers() {
         let image = vec![7u8; IMAGE_BYTES];
         let mut fw = Firmware::ready(&report(), HoldPolicy);

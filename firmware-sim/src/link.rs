@@ -9,6 +9,9 @@
 //!   The direction byte (`'H'` or `'F'`) is not sent: it only makes a frame sent
 //!   the wrong way fail its CRC. Because the CRC covers the header, a flipped
 //!   tick or version bit is caught like a flipped payload bit.
+//! - The envelope fills its frame exactly: bytes after it inside the same
+//!   frame (a second envelope included) make the frame [`Reject::Malformed`]
+//!   (dropped, counted, not answered), even when the first envelope is valid.
 //! - The leading `0x00` ends whatever garbage preceded the frame; empty frames
 //!   (two zeros in a row) are skipped, not counted. The COBS is this
 //!   module's own ([`cobs_encode`], [`cobs_decode_in_place`]: the same bytes as
@@ -223,7 +226,9 @@ pub struct Faults {
     pub oversize: u32,
     /// Frames of another link version.
     pub version: u32,
-    /// CRC right but the message is unreadable or wrong (image length, trailing bytes).
+    /// CRC right but the message is unreadable or wrong (image length,
+    /// bytes after the message in its payload, bytes after the envelope in
+    /// its frame).
     pub malformed: u32,
     /// Observations whose tick equals the last accepted one.
     pub duplicate: u32,
@@ -314,7 +319,8 @@ pub enum Reject {
         /// The version the frame carried.
         found: u16,
     },
-    /// CRC right, message unreadable or invalid.
+    /// CRC right, but the message is unreadable or invalid, or bytes follow
+    /// the envelope in its frame.
     Malformed,
     /// Observation tick equal to the last accepted one.
     Duplicate,
@@ -495,7 +501,8 @@ pub enum Event<'a> {
 }
 
 /// Receive side: COBS accumulation (`N` bytes, as postcard's
-/// `CobsAccumulator<N>`), envelope decode, version and CRC check. `N` must
+/// `CobsAccumulator<N>`), envelope decode, version and CRC check, and the
+/// envelope filling its frame exactly (else [`Reject::Malformed`]). `N` must
 /// hold the longest frame of the direction read ([`HOST_FRAME_MAX`] or
 /// [`FW_FRAME_MAX`]).
 pub struct FrameReader<const N: usize> {
@@ -581,7 +588,10 @@ impl<const N: usize> FrameReader<N> {
             return (Some(Event::Rejected(Reject::Decode)), rest);
         };
         let frame: &'s [u8] = frame;
-        let Some(Ok(data)) = frame.get(..len).map(postcard::from_bytes::<Envelope<'s>>) else {
+        let Some(Ok((data, after))) = frame
+            .get(..len)
+            .map(postcard::take_from_bytes::<Envelope<'s>>)
+        else {
             return (Some(Event::Rejected(Reject::Decode)), rest);
         };
         let ev = if data.version != LINK_VERSION {
@@ -590,6 +600,11 @@ impl<const N: usize> FrameReader<N> {
             })
         } else if frame_crc(dir, data.version, data.tick, data.payload) != data.crc {
             Event::Rejected(Reject::Crc)
+        } else if !after.is_empty() {
+            // The envelope must fill its frame: bytes after it (a second
+            // envelope, a splice) are not part of any checked message, so
+            // the frame is dropped and counted, never half-answered.
+            Event::Rejected(Reject::Malformed)
         } else {
             Event::Frame(Frame {
                 tick: data.tick,
@@ -753,12 +768,11 @@ mod tests {
                 let (tail, m) = read_all(&mut r2, &[0], 1);
                 let all = got.iter().take(n).chain(tail.iter().take(m));
                 for g in all {
-                    // Only a flip of the closing delimiter (0x00 → 0x01, a
-                    // COBS code adding one zero after the envelope) leaves the
-                    // content intact; then accepting it is right.
-                    let intact = byte == f.len - 1 && *g == Some(Ok(42));
+                    // Even a flip of the closing delimiter (0x00 → 0x01, a
+                    // COBS code adding one zero after the intact envelope)
+                    // is refused: the envelope must fill its frame.
                     assert!(
-                        !matches!(g, Some(Ok(_))) || intact,
+                        !matches!(g, Some(Ok(_))),
                         "flip {byte}.{bit} was accepted: {g:?}"
                     );
                 }
@@ -906,6 +920,73 @@ mod tests {
                 found: LINK_VERSION + 1
             }))
         );
+    }
+
+    /// One COBS frame (`0x00 · COBS(bytes) · 0x00`) around arbitrary bytes.
+    fn frame_of(bytes: &[u8]) -> std::vec::Vec<u8> {
+        let mut out = std::vec![0u8; bytes.len() + bytes.len() / 254 + 3];
+        let n = cobs_encode(&[bytes], &mut out[1..]).unwrap();
+        out.truncate(1 + n);
+        out
+    }
+
+    /// postcard bytes of a valid host → firmware envelope around `msg`.
+    fn envelope_bytes(tick: u32, msg: &HostMsg<'_>) -> std::vec::Vec<u8> {
+        let mut p = [0u8; 64];
+        let payload = postcard::to_slice(msg, &mut p).unwrap();
+        let env = Envelope {
+            version: LINK_VERSION,
+            tick,
+            payload,
+            crc: frame_crc(Dir::HostToFw, LINK_VERSION, tick, payload),
+        };
+        let mut out = [0u8; 128];
+        postcard::to_slice(&env, &mut out).unwrap().to_vec()
+    }
+
+    #[test]
+    fn bytes_after_a_valid_envelope_in_its_frame_make_it_malformed() {
+        let env = envelope_bytes(9, &HostMsg::Hello);
+        // Negative twin: the envelope alone is a valid frame.
+        let mut r = HostReader::new(Dir::HostToFw);
+        let (got, n) = read_all(&mut r, &frame_of(&env), 1000);
+        assert_eq!((n, got[0]), (1, Some(Ok(9))));
+        for tail in [
+            &[0x01u8][..],
+            &[0xAA, 0xBB, 0xCC],
+            &[0x00],
+            &[0x00, 0x00, 0x00],
+        ] {
+            let mut bytes = env.clone();
+            bytes.extend_from_slice(tail);
+            let mut r = HostReader::new(Dir::HostToFw);
+            let (got, n) = read_all(&mut r, &frame_of(&bytes), 1000);
+            assert_eq!(n, 1, "tail {tail:?}: one frame, one event");
+            assert_eq!(got[0], Some(Err(Reject::Malformed)), "tail {tail:?}");
+        }
+    }
+
+    #[test]
+    fn two_envelopes_in_one_frame_are_one_malformed_frame() {
+        let (a, b) = (
+            envelope_bytes(1, &HostMsg::Hello),
+            envelope_bytes(2, &HostMsg::Reset),
+        );
+        let mut both = a.clone();
+        both.extend_from_slice(&b);
+        for chunk in [1, 5, 1000] {
+            let mut r = HostReader::new(Dir::HostToFw);
+            let (got, n) = read_all(&mut r, &frame_of(&both), chunk);
+            assert_eq!(n, 1, "chunk {chunk}");
+            assert_eq!(got[0], Some(Err(Reject::Malformed)), "chunk {chunk}");
+        }
+        // Negative twin: the same two envelopes in two frames are two frames.
+        let mut stream = frame_of(&a);
+        stream.extend_from_slice(&frame_of(&b));
+        let mut r = HostReader::new(Dir::HostToFw);
+        let (got, n) = read_all(&mut r, &stream, 1000);
+        assert_eq!(n, 2);
+        assert_eq!((got[0], got[1]), (Some(Ok(1)), Some(Ok(2))));
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //!
 //! One seeded schedule of link faults — frames corrupted by bit flips,
 //! dropped, duplicated, reordered, truncated, delayed past the watchdog,
-//! garbage and oversized junk between frames — runs twice: against the
+//! garbage and oversized junk between frames, a valid envelope with a second
+//! one spliced into its frame — runs twice: against the
 //! `Firmware` logic in-process (with a deterministic policy that tries to jump
 //! far), and through the real `firmware-sim` process with the host link client.
 //! A model of the documented rules (which frame lands in which counter, when
@@ -236,6 +237,7 @@ struct Injected {
     garbage_bytes: u32,
     oversized: u32,
     malformed: u32,
+    spliced: u32,
     resets: u32,
     polls: u32,
 }
@@ -562,6 +564,28 @@ impl<T: Transport> Host<T> {
                     self.m.corrupt(1);
                     self.clean(tick);
                 }
+                9 if self.rng.below(3) == 0 => {
+                    // A valid observation envelope with a second envelope
+                    // after it in the same frame: the envelope must fill its
+                    // frame, so the whole frame is one malformed frame and
+                    // neither message is answered.
+                    self.inj.spliced += 1;
+                    let a = self.obs_frame(tick);
+                    let b = self.frame(0, &HostMsg::Hello);
+                    let mut decoded = Vec::new();
+                    for f in [a, b] {
+                        let mut body = f[1..].to_vec();
+                        let n = link::cobs_decode_in_place(&mut body).unwrap();
+                        decoded.extend_from_slice(&body[..n]);
+                    }
+                    let mut f = vec![0u8; decoded.len() + decoded.len() / 254 + 3];
+                    let n = link::cobs_encode(&[&decoded], &mut f[1..]).unwrap();
+                    f.truncate(1 + n);
+                    self.t.send(&f);
+                    self.m.f.malformed += 1;
+                    self.m.corrupt(1);
+                    self.clean(tick);
+                }
                 _ => {
                     self.inj.clean += 1;
                     self.clean(tick);
@@ -656,7 +680,7 @@ fn in_process_firmware_survives_every_injected_fault_and_counts_it() {
     let mut host = Host::new(t, 0x00A3_F417, true);
     host.run(3000);
     assert!(host.inj.bit_flipped > 50 && host.inj.delayed > 50 && host.inj.oversized > 5);
-    assert!(host.inj.malformed > 5);
+    assert!(host.inj.malformed > 5 && host.inj.spliced > 5);
     assert!(host.seen.rate_clamped > 100 && host.seen.limit_clamped > 0);
     assert!(host.m.f.watchdog_trips > 0);
 }
