@@ -143,6 +143,114 @@ mod tests {
         assert_eq!(r.unwrap_err(), BootError::EmptyFlash);
     }
 
+    /// Flash bytes: 16-byte aligned, as the model partition is.
+    struct Flash(std::vec::Vec<u128>, usize);
+
+    impl Flash {
+        fn of(bytes: &[u8]) -> Flash {
+            let mut f = Flash(std::vec![0; bytes.len().div_ceil(16)], bytes.len());
+            f.bytes_mut().copy_from_slice(bytes);
+            f
+        }
+        fn bytes(&self) -> &[u8] {
+            &bytemuck::cast_slice::<u128, u8>(&self.0)[..self.1]
+        }
+        fn bytes_mut(&mut self) -> &mut [u8] {
+            &mut bytemuck::cast_slice_mut::<u128, u8>(&mut self.0)[..self.1]
+        }
+    }
+
+    /// The committed default model's blob and a flash image of it (sized to
+    /// header + blob: the checks are those of the 2 MiB image).
+    fn default_model_image() -> (std::vec::Vec<u8>, Flash) {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/model.a3b");
+        let blob = std::fs::read(path).expect("models/default/model.a3b");
+        let mut img = std::vec![0u8; flash::BLOB_OFFSET + blob.len()];
+        flash::write_image(&blob, &mut img).expect("the committed blob fits an image");
+        (blob, Flash::of(&img))
+    }
+
+    fn safe_reason<P: firmware::Policy>(fw: &firmware::Firmware<P>) -> std::string::String {
+        match fw.hello().boot {
+            link::BootStatus::Safe { reason } => reason.as_str().into(),
+            ready => panic!("booted: {ready:?}"),
+        }
+    }
+
+    #[test]
+    fn the_committed_default_model_boots_from_a_v2_image() {
+        let (blob, img) = default_model_image();
+        let c = Controller::boot_image(img.bytes()).unwrap();
+        let h = *FlashImage::parse(img.bytes()).unwrap().header();
+        // The header names the model by its own CRC, the one the hello reports.
+        assert_eq!(h.blob_crc, c.report().crc);
+        assert_eq!(h.blob_len as usize, blob.len());
+        let mut state = std::boxed::Box::<a3rnn_runtime::step::State>::default();
+        let mut scratch = std::boxed::Box::<a3rnn_runtime::step::Scratch>::default();
+        let fw = model::boot_model(img.bytes(), &mut state, &mut scratch);
+        assert_eq!(fw.mode(), Mode::Ready);
+    }
+
+    #[test]
+    fn another_model_swapped_into_the_image_is_refused_at_boot_with_its_reason() {
+        let (blob, mut img) = default_model_image();
+        // Another model of the same length: one weight byte changed, its own
+        // CRC made right, so it is a valid blob on its own.
+        let at = Blob::parse(Flash::of(&blob).bytes())
+            .unwrap()
+            .tensors()
+            .next()
+            .unwrap()
+            .offset as usize;
+        let mut other = blob.clone();
+        let n = other.len();
+        other[at] ^= 0x01;
+        let crc = a3rnn_runtime::blob::CRC.checksum(&other[..n - 4]);
+        other[n - 4..].copy_from_slice(&crc.to_le_bytes());
+        assert!(Blob::parse(Flash::of(&other).bytes()).is_ok());
+        img.bytes_mut()[flash::BLOB_OFFSET..].copy_from_slice(&other);
+        let e = Controller::boot_image(img.bytes()).unwrap_err();
+        assert!(
+            matches!(e, BootError::Flash(FlashError::BlobSwapped { blob: b, .. }) if b == crc),
+            "{e:?}"
+        );
+        let mut state = std::boxed::Box::<a3rnn_runtime::step::State>::default();
+        let mut scratch = std::boxed::Box::<a3rnn_runtime::step::Scratch>::default();
+        let fw = model::boot_model(img.bytes(), &mut state, &mut scratch);
+        assert_eq!(fw.mode(), Mode::Safe);
+        let why = safe_reason(&fw);
+        assert!(
+            why.contains("refused at boot") && why.contains("not the one the boot header names"),
+            "{why}"
+        );
+        // Negative twin: the image made for that model boots it.
+        let mut own = std::vec![0u8; flash::BLOB_OFFSET + n];
+        flash::write_image(&other, &mut own).unwrap();
+        assert!(Controller::boot_image(Flash::of(&own).bytes()).is_ok());
+    }
+
+    #[test]
+    fn a_version_1_image_of_the_committed_model_is_refused_naming_both_versions() {
+        let (blob, mut img) = default_model_image();
+        // What v1's `a3 flash` wrote: version 1, the CRC over the whole blob.
+        let h = img.bytes_mut();
+        h[flash::hdr::VERSION..flash::hdr::VERSION + 2].copy_from_slice(&1u16.to_le_bytes());
+        let whole = a3rnn_runtime::blob::CRC.checksum(&blob);
+        h[flash::hdr::BLOB_CRC..flash::hdr::BLOB_CRC + 4].copy_from_slice(&whole.to_le_bytes());
+        let hcrc = a3rnn_runtime::blob::CRC.checksum(&h[..flash::hdr::HEADER_CRC]);
+        h[flash::hdr::HEADER_CRC..flash::hdr::HEADER_CRC + 4].copy_from_slice(&hcrc.to_le_bytes());
+        assert_eq!(
+            Controller::boot_image(img.bytes()).unwrap_err(),
+            BootError::Flash(FlashError::UnsupportedVersion { found: 1 })
+        );
+        let fw = firmware::boot_firmware(img.bytes(), |_| firmware::HoldPolicy);
+        let why = safe_reason(&fw);
+        assert!(
+            why.contains("version 1") && why.contains("version 2") && why.contains("a3 flash"),
+            "{why}"
+        );
+    }
+
     #[test]
     fn erased_flash_is_refused_by_the_blob_parser() {
         // Erased NOR flash reads 0xFF; aligned so only the content is judged.
