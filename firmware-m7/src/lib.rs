@@ -31,7 +31,7 @@ mod bench;
 pub mod meter;
 pub mod semi;
 
-use a3rnn_firmware_sim::firmware::{boot_firmware, Firmware, HoldPolicy, Policy};
+use a3rnn_firmware_sim::firmware::{Firmware, HoldPolicy, Policy};
 use a3rnn_firmware_sim::model::{boot_model, boot_model_probed, StepPolicy};
 use a3rnn_runtime::blob::Act;
 use a3rnn_runtime::config::cap;
@@ -227,7 +227,7 @@ pub fn run() -> ! {
             bench::run(image, state, scratch, n, Out(stdout), (a, b, rx_buffer()))
         }
         Mode::Hold => {
-            let fw = boot_firmware(image, |_| HoldPolicy);
+            let fw = Firmware::boot(a3rnn_firmware_sim::boot(image), |_| Ok(HoldPolicy));
             serve(fw, stdin, stdout, &mut err, |_, _| {})
         }
         Mode::Serve => {
@@ -262,7 +262,8 @@ pub fn run_step() -> ! {
     let (Some(stdin), Some(stdout)) = (semi::open(b":tt\0", 0), semi::open(b":tt\0", 4)) else {
         semi::exit(71)
     };
-    let Ok(controller) = a3rnn_firmware_sim::Controller::boot_image(model_partition()) else {
+    let a3rnn_firmware_sim::Boot::Ready(controller) = a3rnn_firmware_sim::boot(model_partition())
+    else {
         semi::exit(65)
     };
     let Ok(plan) = Plan::new(controller.blob()) else {

@@ -162,6 +162,22 @@ pub struct Firmware<P> {
 }
 
 impl<P: Policy> Firmware<P> {
+    /// The firmware of a boot ([`crate::boot`]): ready with the policy `make_policy` builds
+    /// from the validated controller (never called when boot refused the image), or safe
+    /// with the reason — boot's, or the policy's own refusal (a blob the step cannot plan).
+    pub fn boot<'f>(
+        boot: crate::Boot<'f>,
+        make_policy: impl FnOnce(&crate::Controller<'f>) -> Result<P, BootError>,
+    ) -> Self {
+        match boot {
+            crate::Boot::Ready(c) => match make_policy(&c) {
+                Ok(p) => Firmware::ready(&c.report(), p),
+                Err(e) => Firmware::safe(&e),
+            },
+            crate::Boot::Safe(e) => Firmware::safe(&e),
+        }
+    }
+
     /// A firmware that booted: `report` is what boot validated.
     pub fn ready(report: &BootReport, policy: P) -> Self {
         let boot = BootStatus::Ready {
@@ -379,19 +395,6 @@ fn handle<P: Policy>(
             st.dropped = false;
             Some((tick, FwMsg::Command(cmd)))
         }
-    }
-}
-
-/// Boot a firmware from a flash image: header, blob CRC, then the runtime's
-/// blob parser; `make_policy` builds the policy from the validated boot (it is
-/// never called when boot is refused). Any refusal gives a safe-mode firmware.
-pub fn boot_firmware<'f, P: Policy>(
-    image: &'f [u8],
-    make_policy: impl FnOnce(&crate::Controller<'f>) -> P,
-) -> Firmware<P> {
-    match crate::Controller::boot_image(image) {
-        Ok(c) => Firmware::ready(&c.report(), make_policy(&c)),
-        Err(e) => Firmware::safe(&e),
     }
 }
 

@@ -68,7 +68,7 @@ pub const BLOB_ALIGN: usize = a3rnn_runtime::blob::layout::ALIGN;
 /// Bytes of the CRC trailer every blob ends in (the runtime's).
 pub const BLOB_TRAILER_LEN: usize = a3rnn_runtime::blob::layout::CRC_LEN;
 
-const _: () = assert!(BLOB_OFFSET % BLOB_ALIGN == 0 && BLOB_OFFSET >= HEADER_LEN);
+const _: () = assert!(BLOB_OFFSET.is_multiple_of(BLOB_ALIGN) && BLOB_OFFSET >= HEADER_LEN);
 const _: () = assert!(BLOB_TRAILER_LEN == 4);
 
 /// Offsets of the boot header's fields.
@@ -373,7 +373,7 @@ impl<'a> FlashImage<'a> {
             });
         }
         let off = header.blob_offset as usize;
-        if off % BLOB_ALIGN != 0 || off < HEADER_LEN {
+        if !off.is_multiple_of(BLOB_ALIGN) || off < HEADER_LEN {
             return Err(FlashError::BadBlobOffset {
                 offset: header.blob_offset,
             });

@@ -82,24 +82,6 @@ pub struct Controller<'flash> {
 }
 
 impl<'flash> Controller<'flash> {
-    /// Boot from a flash image ([`flash`]): boot header, blob CRC, then the
-    /// runtime's blob parser (format version, config against the compiled
-    /// capacities). `image` must start 16-byte aligned, as flash does.
-    pub fn boot_image(image: &'flash [u8]) -> Result<Controller<'flash>, BootError> {
-        let img = FlashImage::parse(image).map_err(BootError::Flash)?;
-        Controller::boot(img.blob())
-    }
-
-    /// Boot from bytes whose first byte is the blob's first byte (no boot
-    /// header). Bytes after the blob (erased flash) are ignored.
-    pub fn boot(flash: &'flash [u8]) -> Result<Controller<'flash>, BootError> {
-        if flash.is_empty() {
-            return Err(BootError::EmptyFlash);
-        }
-        let blob = Blob::parse(flash).map_err(BootError::Blob)?;
-        Ok(Controller { blob })
-    }
-
     /// What boot validated.
     pub fn report(&self) -> BootReport {
         BootReport {
@@ -116,19 +98,53 @@ impl<'flash> Controller<'flash> {
     }
 }
 
-/// Boot a bare blob, turning a refusal into [`Mode::Safe`] with its reason (never a panic).
-pub fn boot_or_safe(flash: &[u8]) -> (Mode, Result<Controller<'_>, BootError>) {
-    match Controller::boot(flash) {
-        Ok(c) => (Mode::Ready, Ok(c)),
-        Err(e) => (Mode::Safe, Err(e)),
+/// What boot made of a flash image ([`boot`]): ready with the validated blob, or safe
+/// with the reason. One of the two, never both: the type cannot hold "safe, with a blob".
+#[derive(Debug)]
+// The blob view is ~0.6 KB and the reason a few bytes: boot runs once and there is no
+// heap to box into on the controller, so the size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
+pub enum Boot<'flash> {
+    /// The image's header, the blob's CRC and identity, and the runtime's blob parser
+    /// all passed: the controller may step.
+    Ready(Controller<'flash>),
+    /// Refused: the controller holds the safe command and reports this reason.
+    Safe(BootError),
+}
+
+impl<'flash> Boot<'flash> {
+    /// Ready or safe.
+    pub fn mode(&self) -> Mode {
+        match self {
+            Boot::Ready(_) => Mode::Ready,
+            Boot::Safe(_) => Mode::Safe,
+        }
+    }
+
+    /// The controller, or why there is none.
+    pub fn into_result(self) -> Result<Controller<'flash>, BootError> {
+        match self {
+            Boot::Ready(c) => Ok(c),
+            Boot::Safe(e) => Err(e),
+        }
     }
 }
 
-/// Boot a flash image, turning a refusal into [`Mode::Safe`] with its reason.
-pub fn boot_image_or_safe(image: &[u8]) -> (Mode, Result<Controller<'_>, BootError>) {
-    match Controller::boot_image(image) {
-        Ok(c) => (Mode::Ready, Ok(c)),
-        Err(e) => (Mode::Safe, Err(e)),
+/// The firmware's one boot entry point: parse the flash image once — boot header,
+/// blob CRC, the header's identity of the blob, then the runtime's blob parser (format
+/// version, config against the compiled capacities). `image` must start 16-byte aligned,
+/// as flash does. Never panics: every refusal is [`Boot::Safe`] with its reason.
+pub fn boot(image: &[u8]) -> Boot<'_> {
+    if image.is_empty() {
+        return Boot::Safe(BootError::EmptyFlash);
+    }
+    let img = match FlashImage::parse(image) {
+        Ok(img) => img,
+        Err(e) => return Boot::Safe(BootError::Flash(e)),
+    };
+    match Blob::parse(img.blob()) {
+        Ok(blob) => Boot::Ready(Controller { blob }),
+        Err(e) => Boot::Safe(BootError::Blob(e)),
     }
 }
 
@@ -138,9 +154,9 @@ mod tests {
 
     #[test]
     fn empty_flash_is_refused_with_its_reason() {
-        let (mode, r) = boot_or_safe(&[]);
-        assert_eq!(mode, Mode::Safe);
-        assert_eq!(r.unwrap_err(), BootError::EmptyFlash);
+        let b = boot(&[]);
+        assert_eq!(b.mode(), Mode::Safe);
+        assert_eq!(b.into_result().unwrap_err(), BootError::EmptyFlash);
     }
 
     /// Flash bytes: 16-byte aligned, as the model partition is.
@@ -180,7 +196,7 @@ mod tests {
     #[test]
     fn the_committed_default_model_boots_from_a_v2_image() {
         let (blob, img) = default_model_image();
-        let c = Controller::boot_image(img.bytes()).unwrap();
+        let c = boot(img.bytes()).into_result().unwrap();
         let h = *FlashImage::parse(img.bytes()).unwrap().header();
         // The header names the model by its own CRC, the one the hello reports.
         assert_eq!(h.blob_crc, c.report().crc);
@@ -209,7 +225,7 @@ mod tests {
         other[n - 4..].copy_from_slice(&crc.to_le_bytes());
         assert!(Blob::parse(Flash::of(&other).bytes()).is_ok());
         img.bytes_mut()[flash::BLOB_OFFSET..].copy_from_slice(&other);
-        let e = Controller::boot_image(img.bytes()).unwrap_err();
+        let e = boot(img.bytes()).into_result().unwrap_err();
         assert!(
             matches!(e, BootError::Flash(FlashError::BlobSwapped { blob: b, .. }) if b == crc),
             "{e:?}"
@@ -226,7 +242,7 @@ mod tests {
         // Negative twin: the image made for that model boots it.
         let mut own = std::vec![0u8; flash::BLOB_OFFSET + n];
         flash::write_image(&other, &mut own).unwrap();
-        assert!(Controller::boot_image(Flash::of(&own).bytes()).is_ok());
+        assert_eq!(boot(Flash::of(&own).bytes()).mode(), Mode::Ready);
     }
 
     #[test]
@@ -240,10 +256,10 @@ mod tests {
         let hcrc = a3rnn_runtime::blob::CRC.checksum(&h[..flash::hdr::HEADER_CRC]);
         h[flash::hdr::HEADER_CRC..flash::hdr::HEADER_CRC + 4].copy_from_slice(&hcrc.to_le_bytes());
         assert_eq!(
-            Controller::boot_image(img.bytes()).unwrap_err(),
+            boot(img.bytes()).into_result().unwrap_err(),
             BootError::Flash(FlashError::UnsupportedVersion { found: 1 })
         );
-        let fw = firmware::boot_firmware(img.bytes(), |_| firmware::HoldPolicy);
+        let fw = firmware::Firmware::boot(boot(img.bytes()), |_| Ok(firmware::HoldPolicy));
         let why = safe_reason(&fw);
         assert!(
             why.contains("version 1") && why.contains("version 2") && why.contains("a3 flash"),
@@ -252,13 +268,13 @@ mod tests {
     }
 
     #[test]
-    fn erased_flash_is_refused_by_the_blob_parser() {
+    fn erased_flash_is_refused_at_boot() {
         // Erased NOR flash reads 0xFF; aligned so only the content is judged.
         #[repr(align(16))]
-        struct Aligned([u8; 256]);
-        let flash = Aligned([0xFF; 256]);
-        let (mode, r) = boot_or_safe(&flash.0);
-        assert_eq!(mode, Mode::Safe);
-        assert!(matches!(r, Err(BootError::Blob(_))));
+        struct Aligned([u8; 4096]);
+        let flash = Aligned([0xFF; 4096]);
+        let b = boot(&flash.0);
+        assert_eq!(b.mode(), Mode::Safe);
+        assert!(matches!(b, Boot::Safe(BootError::Flash(_))), "{b:?}");
     }
 }

@@ -6,7 +6,7 @@
 //! the same closed loop as `a3 eval`, decided on the controller. `State` and
 //! `Scratch` are the caller's (statics on the MCU, a box on the host).
 
-use crate::firmware::{boot_firmware, Firmware, Policy, PolicyOut};
+use crate::firmware::{Firmware, Policy, PolicyOut};
 use crate::BootError;
 use a3rnn_runtime::config::cap;
 use a3rnn_runtime::gripper::GripperRule;
@@ -118,13 +118,9 @@ pub fn boot_model_probed<'f, 's, P: StepProbe>(
     scratch: &'s mut Scratch,
     probe: P,
 ) -> Firmware<StepPolicy<'f, 's, P>> {
-    match crate::Controller::boot_image(image) {
-        Ok(c) => match Plan::new(c.blob()) {
-            Ok(plan) => boot_firmware(image, |_| {
-                StepPolicy::with_probe(plan, state, scratch, probe)
-            }),
-            Err(e) => Firmware::safe(&BootError::Plan(e)),
-        },
-        Err(e) => Firmware::safe(&e),
-    }
+    Firmware::boot(crate::boot(image), |c| {
+        Plan::new(c.blob())
+            .map(|plan| StepPolicy::with_probe(plan, state, scratch, probe))
+            .map_err(BootError::Plan)
+    })
 }

@@ -14,16 +14,21 @@
 //!   Counted in frames, not time: the firmware reads no clock.
 use crate::link::{Status, ARM_JOINTS};
 
-/// Lower position limits, µrad (Panda q_min, rad: −2.8973, −1.7628, −2.8973,
-/// −3.0718, −2.8973, −0.0175, −2.8973).
-pub const JOINT_MIN_URAD: [i32; ARM_JOINTS] = [
-    -2_897_300, -1_762_800, -2_897_300, -3_071_800, -2_897_300, -17_500, -2_897_300,
-];
-/// Upper position limits, µrad (Panda q_max, rad: 2.8973, 1.7628, 2.8973,
-/// −0.0698, 2.8973, 3.7525, 2.8973).
-pub const JOINT_MAX_URAD: [i32; ARM_JOINTS] = [
-    2_897_300, 1_762_800, 2_897_300, -69_800, 2_897_300, 3_752_500, 2_897_300,
-];
+/// Lower position limits, µrad (Panda q_min: `units::PANDA_JOINT_LIMITS_URAD`).
+pub const JOINT_MIN_URAD: [i32; ARM_JOINTS] = limits(0);
+/// Upper position limits, µrad (Panda q_max: `units::PANDA_JOINT_LIMITS_URAD`).
+pub const JOINT_MAX_URAD: [i32; ARM_JOINTS] = limits(1);
+
+/// Column `k` (0 min, 1 max) of the one table of joint limits.
+const fn limits(k: usize) -> [i32; ARM_JOINTS] {
+    let mut out = [0; ARM_JOINTS];
+    let mut j = 0;
+    while j < ARM_JOINTS {
+        out[j] = a3rnn_runtime::units::PANDA_JOINT_LIMITS_URAD[j][k];
+        j += 1;
+    }
+    out
+}
 /// Largest change of any joint target from one command to the next, µrad
 /// (0.2 rad per 0.1 s tick).
 pub const MAX_STEP_URAD: i32 = 200_000;

@@ -329,14 +329,14 @@ impl ModelConfig {
                 });
             }
         }
-        if self.img % 2 != 0 {
+        if !self.img.is_multiple_of(2) {
             return Err(ConfigError::Dimension {
                 field: "img",
                 value: self.img,
                 max: cap::IMG as u16,
             });
         }
-        if self.d_td % self.heads != 0 {
+        if !self.d_td.is_multiple_of(self.heads) {
             return Err(ConfigError::HeadSplit);
         }
         let ok = |t: f32| t.is_finite() && t > 0.0;

@@ -24,17 +24,40 @@ pub fn pos_f32(i: usize, n: usize) -> f32 {
     }
 }
 
+/// The Q15 coordinate of 1.0 (the coordinates' own scale: 32767, not 2^15).
+pub const COORD_ONE: i16 = 32767;
+
+/// A Q15 coordinate in the `[0, 1]` convention (host side: the step never converts).
+pub fn q15_to_unit(q: i16) -> f32 {
+    q as f32 / COORD_ONE as f32
+}
+
+/// [`q15_to_unit`] in f64 (the quantizer's measurements).
+pub fn q15_to_unit_f64(q: i16) -> f64 {
+    q as f64 / COORD_ONE as f64
+}
+
+/// Image pixels per unit of the `[0, 1]` convention: 62 = the distance between the
+/// first and last feature cells' centres in a 64-pixel image (see [`feat_to_image_px`]).
+pub const IMAGE_PX_PER_UNIT: f32 = 62.0;
+
 /// Map a point read from the 32×32 feature map to 64×64 image pixels.
 ///
 /// Feature column `c` covers image columns `2c` and `2c+1`, so the centre of
 /// the feature cell at normalised `x` is image column `62·x + 0.5`.
 pub fn feat_to_image_px(x: f32) -> f32 {
-    62.0 * x + 0.5
+    IMAGE_PX_PER_UNIT * x + 0.5
+}
+
+/// The same point in Foxglove's pixel convention (origin at the top-left corner of
+/// the first pixel, so a pixel's centre is at `k + 0.5`).
+pub fn feat_to_foxglove_px(x: f32) -> f32 {
+    feat_to_image_px(x) + 0.5
 }
 
 /// Inverse of [`feat_to_image_px`]: a pixel position to the `[0,1]` convention.
 pub fn image_px_to_feat(px: f32) -> f32 {
-    (px - 0.5) / 62.0
+    (px - 0.5) / IMAGE_PX_PER_UNIT
 }
 
 #[cfg(test)]

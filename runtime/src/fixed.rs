@@ -33,6 +33,11 @@
 pub const Q15_ONE: i32 = 1 << 15;
 /// Fractional bits of the Q3.12 format (sigmoid/tanh inputs).
 pub const Q3_12_FRAC: u32 = 12;
+/// The real value of one Q15 step, `2^−15`, for the host side (the quantizer's
+/// formats); the step never uses it.
+pub const Q15_SCALE: f64 = 1.0 / Q15_ONE as f64;
+/// The real value of one Q3.12 step, `2^−12`.
+pub const Q3_12_SCALE: f64 = 1.0 / (1u32 << Q3_12_FRAC) as f64;
 
 /// Saturate an i32 to the i8 range.
 #[inline(always)]
@@ -302,6 +307,10 @@ pub const LEAKY_SLOPE: Requant = Requant {
     shift: -1,
 };
 
+/// The same slope as a real number: the trainer's LeakyReLU (the one value both
+/// read; the test pins [`LEAKY_SLOPE`] to it).
+pub const LEAKY_SLOPE_F64: f64 = 0.3;
+
 /// `2^e` as f64 for |e| < 1023, built from the bits (no libm).
 fn pow2(e: i32) -> f64 {
     f64::from_bits(((e + 1023) as u64) << 52)
@@ -410,7 +419,8 @@ mod tests {
 
     #[test]
     fn leaky_slope_constant_is_0_3() {
-        assert_eq!(Some(LEAKY_SLOPE), Requant::from_f64(0.3));
+        assert_eq!(Some(LEAKY_SLOPE), Requant::from_f64(LEAKY_SLOPE_F64));
+        assert_eq!(LEAKY_SLOPE_F64, 0.3);
         assert!((LEAKY_SLOPE.to_f64() - 0.3).abs() < 1e-9);
     }
 

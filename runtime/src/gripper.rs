@@ -13,6 +13,16 @@ use crate::fixed::round_shift_i64;
 
 /// Q15 one.
 pub const ONE: i32 = 32768;
+/// The smoothing of the recorded gripper value, `s ← s + 2^−SMOOTH_SHIFT·(g − s)`:
+/// the rule below (`2p − s`, a halving) is written for 1.
+pub const SMOOTH_SHIFT: u32 = 1;
+/// The same factor as a real number, for the demonstrations that record the
+/// smoothed value (host side).
+pub const SMOOTH: f32 = 1.0 / (1u32 << SMOOTH_SHIFT) as f32;
+const _: () = assert!(
+    SMOOTH_SHIFT == 1,
+    "command() and the update are written for ½"
+);
 /// Close threshold, `round(0.7·2^15)`.
 pub const CLOSE_ABOVE: i32 = 22938;
 /// Open threshold, `round(0.3·2^15)`.

@@ -38,7 +38,38 @@ pub const JOINT_NORM_FRAC: u32 = 14;
 /// Normalised 1.0 in Q14 (`1 << JOINT_NORM_FRAC`).
 pub const JOINT_NORM_ONE: i32 = 1 << JOINT_NORM_FRAC;
 
+/// The real value of one Q14 step of a normalised joint, `2^−14` (host side).
+pub const JOINT_NORM_SCALE: f64 = 1.0 / JOINT_NORM_ONE as f64;
+
 const _: () = assert!(ARM_JOINTS + 1 == cap::JOINTS && GRIPPER_DIM == ARM_JOINTS);
+
+/// The Panda's arm joint ranges `[min, max]`, µrad (`panda_joint1..7`, Franka's
+/// datasheet, the limits robosuite's model uses): the firmware's safety clamp and the
+/// dataset's range check both read this table.
+pub const PANDA_JOINT_LIMITS_URAD: [[i32; 2]; ARM_JOINTS] = [
+    [-2_897_300, 2_897_300],
+    [-1_762_800, 1_762_800],
+    [-2_897_300, 2_897_300],
+    [-3_071_800, -69_800],
+    [-2_897_300, 2_897_300],
+    [-17_500, 3_752_500],
+    [-2_897_300, 2_897_300],
+];
+
+/// [`PANDA_JOINT_LIMITS_URAD`] in radians (host side).
+pub const PANDA_JOINT_LIMITS_RAD: [[f32; 2]; ARM_JOINTS] = {
+    let mut out = [[0.0f32; 2]; ARM_JOINTS];
+    let mut j = 0;
+    while j < ARM_JOINTS {
+        let [lo, hi] = PANDA_JOINT_LIMITS_URAD[j];
+        out[j] = [
+            (lo as f64 / MICRORAD_PER_RAD) as f32,
+            (hi as f64 / MICRORAD_PER_RAD) as f32,
+        ];
+        j += 1;
+    }
+    out
+};
 
 /// Raw units per real unit of dimension `dim`: [`MICRORAD_PER_RAD`] for the
 /// arm joints, [`GRIPPER_ONE`] for the gripper (and any dimension past it).

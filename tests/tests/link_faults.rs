@@ -23,7 +23,7 @@ use a3rnn_firmware_sim::link::{
     FW_FRAME_MAX, GRIPPER_ONE, HOST_FRAME_MAX, HOST_PAYLOAD_MAX, IMAGE_BYTES, JOINTS,
 };
 use a3rnn_firmware_sim::safety::{self, is_safe_step, MAX_STEP_URAD, WATCHDOG_SLOTS};
-use a3rnn_firmware_sim::{boot_image_or_safe, BootError, BootReport, Mode};
+use a3rnn_firmware_sim::{boot, BootError, BootReport, Mode};
 use a3rnn_loop::link::{FirmwareLink, LinkOptions};
 use a3rnn_runtime::config::ModelConfig;
 use a3rnn_tests::firmware_binary;
@@ -88,10 +88,10 @@ impl Policy for Jumpy {
         }
         PolicyOut {
             joint_targets: t,
-            gripper_closed: self.ticks % 3 == 0,
+            gripper_closed: self.ticks.is_multiple_of(3),
             td_points: [(1, 2), (3, 4), (5, 6), (7, 8)],
             n_td: 4,
-            saturations: u32::from(self.ticks % 5 == 0),
+            saturations: u32::from(self.ticks.is_multiple_of(5)),
             ..PolicyOut::default()
         }
     }
@@ -747,7 +747,7 @@ fn every_header_bit_and_sampled_blob_bits_flipped_in_flash_are_refused_with_a_re
     let mut img = vec![0u8; flash::BLOB_OFFSET + blob.len()];
     flash::write_image(&blob, &mut img).unwrap();
     assert_eq!(
-        boot_image_or_safe(AlignedBlob::from_bytes(&img).bytes()).0,
+        boot(AlignedBlob::from_bytes(&img).bytes()).mode(),
         Mode::Ready
     );
     let mut rng = Rng(0xF1A5_4B17);
@@ -760,9 +760,9 @@ fn every_header_bit_and_sampled_blob_bits_flipped_in_flash_are_refused_with_a_re
         img[bit / 8] ^= 1 << (bit % 8);
         let bad = AlignedBlob::from_bytes(&img);
         img[bit / 8] ^= 1 << (bit % 8);
-        let (mode, r) = boot_image_or_safe(bad.bytes());
-        assert_eq!(mode, Mode::Safe, "flip of bit {bit} booted");
-        let e = r.unwrap_err();
+        let b = boot(bad.bytes());
+        assert_eq!(b.mode(), Mode::Safe, "flip of bit {bit} booted");
+        let e = b.into_result().unwrap_err();
         let text = e.to_string();
         assert!(text.contains("refused at boot"), "{text}");
         let kind = match e {

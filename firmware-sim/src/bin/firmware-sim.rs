@@ -13,7 +13,7 @@
 //! The tick cost is measured here, outside the control logic: a wall-clock
 //! meter (ns since start) the firmware reads around each policy call.
 use a3rnn_firmware_sim::firmware::{CostMeter, Firmware, Policy};
-use a3rnn_firmware_sim::{boot_image_or_safe, Mode};
+use a3rnn_firmware_sim::{boot, Boot};
 use std::io::{Read, Write};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -50,8 +50,8 @@ fn main() -> ExitCode {
     flash[..bytes.len()].copy_from_slice(&bytes);
     let image = &flash[..bytes.len()];
     if check {
-        return match boot_image_or_safe(image) {
-            (Mode::Ready, Ok(c)) => {
+        return match boot(image) {
+            Boot::Ready(c) => {
                 let r = c.report();
                 println!(
                     "boot: ready: blob {} bytes, crc {:08x}, {} tensors, variant {}",
@@ -62,18 +62,17 @@ fn main() -> ExitCode {
                 );
                 ExitCode::SUCCESS
             }
-            (_, Err(e)) => {
+            Boot::Safe(e) => {
                 println!("boot: safe mode: {e}");
                 ExitCode::from(2)
             }
-            (Mode::Safe, Ok(_)) => unreachable!("boot_image_or_safe pairs Safe with Err"),
         };
     }
     // The policy the firmware runs: the fixed-point A³RNN step on the blob in
     // flash (state and arena boxed here; statics on the MCU).
     if hold {
-        return serve(a3rnn_firmware_sim::firmware::boot_firmware(image, |_| {
-            a3rnn_firmware_sim::firmware::HoldPolicy
+        return serve(Firmware::boot(boot(image), |_| {
+            Ok(a3rnn_firmware_sim::firmware::HoldPolicy)
         }));
     }
     let mut state = Box::<a3rnn_runtime::step::State>::default();

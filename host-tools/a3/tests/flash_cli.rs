@@ -3,7 +3,7 @@
 //! a clear message, a non-zero exit and an untouched previous image.
 use a3rnn_data::blob_writer::{synthetic_spec, write_blob, AlignedBlob};
 use a3rnn_firmware_sim::flash::{FlashImage, BLOB_OFFSET, ERASED, FLASH_SIZE};
-use a3rnn_firmware_sim::{boot_image_or_safe, Mode};
+use a3rnn_firmware_sim::{boot, Mode};
 use a3rnn_runtime::config::ModelConfig;
 use std::path::Path;
 use std::process::{Command, Output};
@@ -60,8 +60,8 @@ fn a_valid_blob_is_flashed_into_a_2_mib_image_that_boots() {
         FlashImage::parse(aligned.bytes()).unwrap().blob(),
         &bytes[..]
     );
-    let (mode, r) = boot_image_or_safe(aligned.bytes());
-    assert_eq!(mode, Mode::Ready, "{:?}", r.err());
+    let b = boot(aligned.bytes());
+    assert_eq!(b.mode(), Mode::Ready, "{b:?}");
     assert!(leftovers(dir.path()).is_empty());
 
     // The text form says what happened.

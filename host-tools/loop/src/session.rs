@@ -430,12 +430,45 @@ impl Session {
     }
 }
 
-const READ_TOPICS: [(&str, &str, &str); 4] = [
+const READ_TOPICS: [(&str, &str, &str); 6] = [
     (TOPIC_EPISODE, "a3rnn.SessionEpisode", "json"),
     (TOPIC_OBSERVATION, "a3rnn.Observation", "json"),
     (TOPIC_COMMAND, "a3rnn.Command", "json"),
     (TOPIC_CAMERA, "foxglove.RawImage", "protobuf"),
+    (TOPIC_TARGETS, "foxglove.JointStates", "protobuf"),
+    (TOPIC_ATTENTION, "foxglove.ImageAnnotations", "protobuf"),
 ];
+
+/// What a person sees in Foxglove must be the command it is drawn from: `/joint_targets`
+/// (the targets and the gripper) and the first two annotation sets of `/attention` (the
+/// TD and BU points) are derived from `/a3/command` when written, and compared with it
+/// when read, so a session whose pictures disagree with what replay checks is refused.
+fn check_displayed(at: &str, c: &Command, targets: &[u8], attention: &[u8]) -> Result<()> {
+    let fixed = crate::control::firmware::action_of(c);
+    let js = JointStates::decode(targets).map_err(|e| anyhow!("{at}: {TOPIC_TARGETS}: {e}"))?;
+    let mut want: Vec<f32> = fixed.targets.to_vec();
+    want.push(fixed.gripper);
+    let shown: Vec<Option<f64>> = js.joints.iter().map(|j| j.position).collect();
+    let expect: Vec<Option<f64>> = want.iter().map(|&v| Some(v as f64)).collect();
+    ensure!(
+        shown == expect,
+        "{at}: {TOPIC_TARGETS} shows {shown:?}, but the recorded command's targets and gripper are {expect:?}"
+    );
+    let ann =
+        ImageAnnotations::decode(attention).map_err(|e| anyhow!("{at}: {TOPIC_ATTENTION}: {e}"))?;
+    for (k, (what, pts)) in [("TD", &fixed.td_points), ("BU", &fixed.bu_points)]
+        .into_iter()
+        .enumerate()
+    {
+        let want = points_ann(pts, [0.0; 3], 0.0).points;
+        let got = ann.points.get(k).map(|a| &a.points);
+        ensure!(
+            got == Some(&want),
+            "{at}: {TOPIC_ATTENTION} draws {what} points {got:?}, but the recorded command's are {want:?}"
+        );
+    }
+    Ok(())
+}
 
 fn meta_value<'m>(m: &'m BTreeMap<String, String>, key: &str) -> Result<&'m str> {
     m.get(key)
@@ -467,18 +500,26 @@ pub fn read_session(bytes: &[u8]) -> Result<Session> {
         .parse()
         .context("metadata `ticks`")?;
     let v = read_channels(bytes, &READ_TOPICS)?;
-    let [mut marks, mut obs, mut cmds, mut cams]: [Vec<Msg>; 4] = v
+    let [mut marks, mut obs, mut cmds, mut cams, mut shown, mut attn]: [Vec<Msg>; 6] = v
         .try_into()
         .map_err(|_| anyhow!("internal: one message list per topic"))?;
-    for l in [&mut marks, &mut obs, &mut cmds, &mut cams] {
+    for l in [
+        &mut marks, &mut obs, &mut cmds, &mut cams, &mut shown, &mut attn,
+    ] {
         by_log_time(l);
     }
     ensure!(
-        obs.len() == cmds.len() && obs.len() == cams.len(),
-        "the session has {} observations, {} commands and {} camera frames: they must pair up",
+        obs.len() == cmds.len()
+            && obs.len() == cams.len()
+            && obs.len() == shown.len()
+            && obs.len() == attn.len(),
+        "the session has {} observations, {} commands, {} camera frames, {} {TOPIC_TARGETS} and {} \
+         {TOPIC_ATTENTION} messages: they must pair up",
         obs.len(),
         cmds.len(),
-        cams.len()
+        cams.len(),
+        shown.len(),
+        attn.len()
     );
     ensure!(
         obs.len() == n_ticks && marks.len() == n_episodes,
@@ -501,16 +542,17 @@ pub fn read_session(bytes: &[u8]) -> Result<Session> {
             ticks: Vec::new(),
         });
     }
-    for ((o, c), im) in obs.iter().zip(&cmds).zip(&cams) {
+    for ((((o, c), im), tg), at_msg) in obs.iter().zip(&cmds).zip(&cams).zip(&shown).zip(&attn) {
         let o_rec: ObservationRec =
             serde_json::from_slice(&o.2).context("parsing an /a3/observation message")?;
         let c_rec: CommandRec =
             serde_json::from_slice(&c.2).context("parsing an /a3/command message")?;
         let at = format!("episode {}, tick {}", o_rec.episode, o_rec.tick);
         ensure!(
-            o.0 == c.0 && o.0 == im.0,
-            "{at}: its observation, command and frame are not at one log time"
+            o.0 == c.0 && o.0 == im.0 && o.0 == tg.0 && o.0 == at_msg.0,
+            "{at}: its observation, command, frame and displayed channels are not at one log time"
         );
+        check_displayed(&at, &c_rec.command, &tg.2, &at_msg.2)?;
         ensure!(
             c_rec.episode == o_rec.episode && c_rec.command.tick == o_rec.tick,
             "{at}: the command at its log time answers episode {}, tick {}",
@@ -575,7 +617,7 @@ mod tests {
         let mut c = Command {
             tick,
             joint_targets: [tick as i32 * 1000; ARM_JOINTS],
-            gripper_closed: tick % 2 == 0,
+            gripper_closed: tick.is_multiple_of(2),
             td_points: Default::default(),
             n_td: 2,
             bu_points: Default::default(),
@@ -656,6 +698,90 @@ mod tests {
         assert_eq!(t.command, command(2));
         assert_eq!(t.joints, [2; JOINTS]);
         assert_eq!(t.image[0], 31 + 2);
+    }
+
+    /// `bytes` with one message of `topic` (the `k`-th in file order) replaced by `edit`'s.
+    fn with_edited(
+        bytes: &[u8],
+        topic: &str,
+        k: usize,
+        edit: impl Fn(&[u8]) -> Vec<u8>,
+    ) -> Vec<u8> {
+        let mut w = mcap::WriteOptions::new()
+            .create(std::io::Cursor::new(Vec::new()))
+            .unwrap();
+        let mut ids = BTreeMap::new();
+        let mut seen = 0;
+        for m in mcap::MessageStream::new(bytes).unwrap() {
+            let m = m.unwrap();
+            let id = *ids.entry(m.channel.id).or_insert_with(|| {
+                let s = m.channel.schema.as_ref().unwrap();
+                let sid = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+                w.add_channel(
+                    sid,
+                    &m.channel.topic,
+                    &m.channel.message_encoding,
+                    &m.channel.metadata,
+                )
+                .unwrap()
+            });
+            let mut data = m.data.into_owned();
+            if m.channel.topic == topic {
+                if seen == k {
+                    data = edit(&data);
+                }
+                seen += 1;
+            }
+            let h = mcap::records::MessageHeader {
+                channel_id: id,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            };
+            w.write_to_known_channel(&h, &data).unwrap();
+        }
+        for rec in mcap::read::LinearReader::new(bytes).unwrap() {
+            if let mcap::records::Record::Metadata(m) = rec.unwrap() {
+                w.write_metadata(&m).unwrap();
+            }
+        }
+        w.finish().unwrap();
+        w.into_inner().into_inner()
+    }
+
+    #[test]
+    fn displayed_channels_that_disagree_with_the_command_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.mcap");
+        write(&p, &[3], true);
+        let bytes = std::fs::read(&p).unwrap();
+        // Unchanged, the rewrite reads back: the test's rewriting loses nothing.
+        read_session(&with_edited(&bytes, TOPIC_TARGETS, 1, |d| d.to_vec())).unwrap();
+        let moved = with_edited(&bytes, TOPIC_TARGETS, 1, |d| {
+            let mut m = JointStates::decode(d).unwrap();
+            m.joints[3].position = Some(m.joints[3].position.unwrap() + 0.01);
+            encode(&m).unwrap()
+        });
+        let err = format!("{:#}", read_session(&moved).unwrap_err());
+        assert!(
+            err.contains("episode 0, tick 2") && err.contains(TOPIC_TARGETS),
+            "{err}"
+        );
+        let drawn = with_edited(&bytes, TOPIC_ATTENTION, 2, |d| {
+            let mut m = ImageAnnotations::decode(d).unwrap();
+            m.points[0].points[1].x += 1.0;
+            encode(&m).unwrap()
+        });
+        let err = format!("{:#}", read_session(&drawn).unwrap_err());
+        assert!(
+            err.contains("episode 0, tick 3") && err.contains("TD points"),
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read(&p).unwrap(),
+            bytes,
+            "the session file is untouched"
+        );
     }
 
     #[test]

@@ -49,12 +49,12 @@ pub const HEADROOM_I16: f64 = 1.25;
 /// How far below a channel's peak (in units of τ_BU) the BU logits' int16
 /// range reaches: `e^-40` ≈ 4e-18, far below a Q15 map entry.
 pub const BU_WINDOW_TAUS: f64 = 40.0;
-/// Q15 scale (probabilities, maps, hidden states).
-pub const Q15: f64 = 1.0 / 32768.0;
-/// Scale of the normalised joints (Q14, `units::JOINT_NORM_FRAC`).
-pub const Q14: f64 = 1.0 / 16384.0;
-/// Scale of the LSTM gate pre-activations (Q3.12).
-pub const Q12: f64 = 1.0 / 4096.0;
+/// Q15 scale (probabilities, maps, hidden states): `runtime::fixed`'s.
+pub const Q15: f64 = a3rnn_runtime::fixed::Q15_SCALE;
+/// Scale of the normalised joints (Q14): `runtime::units`'.
+pub const Q14: f64 = a3rnn_runtime::units::JOINT_NORM_SCALE;
+/// Scale of the LSTM gate pre-activations (Q3.12): `runtime::fixed`'s.
+pub const Q12: f64 = a3rnn_runtime::fixed::Q3_12_SCALE;
 
 /// Observed range of one activation point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -230,7 +230,7 @@ pub fn choose_formats(model: &A3Model, cal: &Calibration) -> Result<BTreeMap<Act
                 }
             }
             BuMap | TdMap | EncProbs | DecProbs | DecCaProbs => Format::i16(Q15),
-            BuPoints | TdPoints => Format::i16(1.0 / 32767.0),
+            BuPoints | TdPoints => Format::i16(1.0 / a3rnn_runtime::coords::COORD_ONE as f64),
             Joints => Format::i16(Q14),
             LstmTdHidden | LstmBuHidden | LstmJHidden | LstmSHidden => Format::i16(Q15),
             LstmTdCell | LstmBuCell | LstmJCell | LstmSCell => {

@@ -6,6 +6,7 @@ use super::{frame, model_joints};
 use a3rnn_data::dataset::Episode;
 use a3rnn_runtime::blob::{Act, Blob, DType};
 use a3rnn_runtime::config::{cap, JointBounds};
+use a3rnn_runtime::coords;
 use a3rnn_runtime::kernels::spatial_softmax_s16::PointQ15;
 use a3rnn_runtime::step::{self, ActData, Observation, Part, Plan, Probe, Scratch, State};
 use a3rnn_runtime::units;
@@ -100,7 +101,7 @@ impl Probe for Compare<'_> {
                 ActData::I16(x) => scale * x[i] as f64,
                 ActData::Points(p) => {
                     let pt: PointQ15 = p[i / 2];
-                    (if i % 2 == 0 { pt.x } else { pt.y }) as f64 / 32767.0
+                    coords::q15_to_unit_f64(if i.is_multiple_of(2) { pt.x } else { pt.y })
                 }
             }
         };
@@ -162,8 +163,9 @@ pub fn fidelity(
     let mut out = Fidelity::default();
     let mut stats = BTreeMap::new();
     let px = |a: [f32; 2], b: PointQ15| {
-        let dx = (a[0] as f64 - b.x as f64 / 32767.0) * 62.0;
-        let dy = (a[1] as f64 - b.y as f64 / 32767.0) * 62.0;
+        let px_per_unit = coords::IMAGE_PX_PER_UNIT as f64;
+        let dx = (a[0] as f64 - coords::q15_to_unit_f64(b.x)) * px_per_unit;
+        let dy = (a[1] as f64 - coords::q15_to_unit_f64(b.y)) * px_per_unit;
         (dx * dx + dy * dy).sqrt()
     };
     for e in episodes {

@@ -5,6 +5,7 @@
 //! ([`policy::TrainablePolicy`]); nothing below it depends on it.
 //!
 //! - [`api`]: the seam between model and harness.
+#![deny(unsafe_code, missing_docs)]
 pub mod adam;
 pub mod api;
 pub mod checkpoint;

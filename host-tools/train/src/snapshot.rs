@@ -133,7 +133,7 @@ pub fn render_frame(
     // BU overlay: the max over channels of the spatial-softmax maps, scaled to
     // this frame's peak, so a peaked map shows as one hot spot.
     let cells = feat * feat;
-    if cells > 0 && bu_maps.len() >= cells && bu_maps.len() % cells == 0 {
+    if cells > 0 && bu_maps.len() >= cells && bu_maps.len().is_multiple_of(cells) {
         let mut comb = vec![0.0f32; cells];
         for m in bu_maps.chunks_exact(cells) {
             for (c, v) in comb.iter_mut().zip(m) {

@@ -30,7 +30,7 @@ pub const JOINT_IO_ENTRIES: usize = crate::config::cap::JOINTS;
 /// Bytes of the whole header: the fixed part, then the joint I/O table at
 /// [`hdr::JOINT_IO`]. The tensor table starts here.
 pub const HEADER_LEN: usize = FIXED_HEADER_LEN + JOINT_IO_ENTRIES * JOINT_IO_ENTRY_LEN;
-const _: () = assert!(HEADER_LEN == 320 && HEADER_LEN % ALIGN == 0);
+const _: () = assert!(HEADER_LEN == 320 && HEADER_LEN.is_multiple_of(ALIGN));
 /// Bytes of one tensor-table entry.
 pub const ENTRY_LEN: usize = 48;
 /// Bytes of one activation-table entry.

@@ -1044,7 +1044,7 @@ impl<'a> Blob<'a> {
         }
         let total_len = r.u32(hdr::TOTAL_LEN)?;
         let total = total_len as usize;
-        if total < layout::MIN_LEN || total % 4 != 0 {
+        if total < layout::MIN_LEN || !total.is_multiple_of(4) {
             return Err(BlobError::BadTotalLen { found: total_len });
         }
         let bytes = bytes
@@ -1168,7 +1168,7 @@ impl<'a> Blob<'a> {
                     found: e.byte_len,
                 });
             }
-            if e.offset as usize % layout::ALIGN != 0 {
+            if !(e.offset as usize).is_multiple_of(layout::ALIGN) {
                 return Err(BlobError::Misaligned {
                     param,
                     kind,

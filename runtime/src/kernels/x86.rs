@@ -99,7 +99,7 @@ unsafe fn xcr0() -> u64 {
 /// they fit i32 (the conv's bound: module docs of `conv2d_s8`); lengths that
 /// do not match give the sum over the common prefix.
 pub(crate) fn window_2x4(x: [[&[i16]; 3]; 2], w: [&[i16]; 4]) -> [[i32; 4]; 2] {
-    if x[0][0].len() % 16 == 0 && avx2() {
+    if x[0][0].len().is_multiple_of(16) && avx2() {
         // SAFETY: the CPU and the OS run AVX2 (probed just above).
         unsafe { window_2x4_avx2(x, w) }
     } else {

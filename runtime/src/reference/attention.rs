@@ -74,7 +74,7 @@ pub fn mha_f32(
 ) {
     let (n_q, n_k) = (q.len() / d.max(1), k.len() / d.max(1));
     let hd = d / heads.max(1);
-    debug_assert!(heads > 0 && d % heads == 0 && scratch.len() >= n_k);
+    debug_assert!(heads > 0 && d.is_multiple_of(heads) && scratch.len() >= n_k);
     // Column i of these d × n matrices is token i.
     let qm = DMatrixView::from_slice(&q[..n_q * d], d, n_q);
     let km = DMatrixView::from_slice(&k[..n_k * d], d, n_k);

@@ -425,7 +425,7 @@ impl<'a> R<'_, 'a> {
             out_rq: self.act_rq(ctx, DType::I16)?,
         };
         let hd = mha.head_dim();
-        if heads == 0 || d % heads != 0 || hd > 64 || n_k == 0 {
+        if heads == 0 || !d.is_multiple_of(heads) || hd > 64 || n_k == 0 {
             return Err(PlanError::Shape(name));
         }
         let qkv = self.dense(in_w, in_b, d, name)?;

@@ -12,7 +12,6 @@
 use a3rnn_data::blob_writer::AlignedBlob;
 use a3rnn_data::fsutil::{check_output, AtomicFile};
 use a3rnn_firmware_sim::flash::{self, BootHeader, FlashImage, FLASH_SIZE};
-use a3rnn_firmware_sim::Controller;
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -47,7 +46,7 @@ pub struct FlashReport {
     /// The boot header written.
     pub header: BootHeader,
     /// The blob's own CRC-32 (what `a3 inspect` and the firmware's hello
-    /// report); the boot header's `blob_crc` covers the whole blob, this CRC too.
+    /// report); boot header v2's `blob_crc` is the same number (it identifies the blob).
     pub model_crc: u32,
     /// Tensors in the blob.
     pub tensors: usize,
@@ -175,7 +174,7 @@ pub fn flash_file(
     let aligned = AlignedBlob::from_bytes(&back);
     let img = FlashImage::parse(aligned.bytes())
         .map_err(|e| anyhow::anyhow!("read-back verify failed: {e}"))?;
-    if let Err(e) = Controller::boot_image(aligned.bytes()) {
+    if let a3rnn_firmware_sim::Boot::Safe(e) = a3rnn_firmware_sim::boot(aligned.bytes()) {
         bail!("read-back verify failed: {e}");
     }
     if *img.header() != header {

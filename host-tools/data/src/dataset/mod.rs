@@ -10,7 +10,7 @@ use anyhow::ensure;
 pub use mcap_io::{read_recording, write_mcap, DemosInfo, Recording};
 
 /// Bytes of one camera frame: 64×64 RGB, row 0 = top, u8.
-pub const FRAME_BYTES: usize = cap::IMG * cap::IMG * cap::IMG_C;
+pub use a3rnn_runtime::step::FRAME_BYTES;
 
 /// One demonstration, `len` ticks long.
 ///
@@ -57,17 +57,9 @@ impl Episode {
     }
 }
 
-/// The Panda's arm joint ranges, radians (`panda_joint1..7`, Franka's datasheet,
-/// the limits robosuite's model uses).
-pub const PANDA_JOINT_LIMITS: [[f32; 2]; 7] = [
-    [-2.8973, 2.8973],
-    [-1.7628, 1.7628],
-    [-2.8973, 2.8973],
-    [-3.0718, -0.0698],
-    [-2.8973, 2.8973],
-    [-0.0175, 3.7525],
-    [-2.8973, 2.8973],
-];
+/// The Panda's arm joint ranges, radians (`panda_joint1..7`): the runtime's one table
+/// (`units::PANDA_JOINT_LIMITS_URAD`, which the firmware's safety clamp reads too).
+pub use a3rnn_runtime::units::PANDA_JOINT_LIMITS_RAD as PANDA_JOINT_LIMITS;
 /// How far past [`PANDA_JOINT_LIMITS`] a measured joint may be (rad): the
 /// simulator's joint limits are soft, so a pushed joint overshoots slightly.
 pub const JOINT_LIMIT_SLACK: f32 = 0.05;

@@ -17,7 +17,7 @@ use anyhow::{bail, Context, Result};
 
 /// A point of a command (Q15 `(x, y)`) in the `[0, 1]` convention ([`coords`]).
 pub fn point_q15(p: (i16, i16)) -> [f32; 2] {
-    [p.0 as f32 / 32767.0, p.1 as f32 / 32767.0]
+    [coords::q15_to_unit(p.0), coords::q15_to_unit(p.1)]
 }
 
 /// The observation the host sends for measured arm joints (radians) and the
@@ -55,8 +55,8 @@ pub fn action_of(c: &Command) -> Action {
 /// point in the `[0, 1]` feature-map convention.
 pub fn image_px(p: [f32; 2]) -> [f32; 2] {
     [
-        coords::feat_to_image_px(p[0]) + 0.5,
-        coords::feat_to_image_px(p[1]) + 0.5,
+        coords::feat_to_foxglove_px(p[0]),
+        coords::feat_to_foxglove_px(p[1]),
     ]
 }
 

@@ -16,6 +16,7 @@ use crate::plant::protocol::{Observation, ARM_JOINTS};
 use crate::plant::{Plant, PlantError};
 use a3rnn_runtime::blob::Blob;
 use a3rnn_runtime::config::cap;
+use a3rnn_runtime::coords;
 use a3rnn_runtime::gripper::GripperRule;
 use a3rnn_runtime::step::{self, Observation as StepObs, Plan, Scratch, State};
 use a3rnn_runtime::units;
@@ -128,7 +129,7 @@ impl<'b> FixedPolicy<'b> {
 }
 
 fn point(p: &a3rnn_runtime::kernels::spatial_softmax_s16::PointQ15) -> [f32; 2] {
-    [p.x as f32 / 32767.0, p.y as f32 / 32767.0]
+    [coords::q15_to_unit(p.x), coords::q15_to_unit(p.y)]
 }
 
 impl Policy for FixedPolicy<'_> {

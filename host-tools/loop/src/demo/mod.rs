@@ -21,7 +21,7 @@ pub const TICKS: usize = 120;
 pub const STEPS_PER_TICK: u16 = 2;
 /// Weight of the newest gripper command in the recorded gripper value (exponential
 /// smoothing: `s ← s + GRIPPER_SMOOTH·(g − s)`; reaches 94% in four ticks).
-pub const GRIPPER_SMOOTH: f32 = 0.5;
+pub const GRIPPER_SMOOTH: f32 = a3rnn_runtime::gripper::SMOOTH;
 
 /// The recorded gripper value after a tick that issued command `g` from `s`.
 pub fn smooth_gripper(s: f32, g: f32) -> f32 {

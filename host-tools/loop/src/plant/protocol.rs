@@ -15,8 +15,8 @@ pub const VERSION: u16 = 1;
 pub const MAGIC: [u8; 4] = *b"A3PL";
 /// Largest frame either side accepts (a 64×64 observation is ~12.6 KB).
 pub const MAX_FRAME: usize = 1 << 22;
-/// Arm joints of the Panda.
-pub const ARM_JOINTS: usize = 7;
+/// Arm joints of the Panda (the runtime's count).
+pub use a3rnn_runtime::units::ARM_JOINTS;
 /// Bytes of an observation before the image.
 pub const OBS_FIXED_BYTES: usize = 4 + 8 + 79 * 4 + 1 + 4;
 

@@ -2,8 +2,9 @@
 //! here is invertible in its sign or value), so no pre-activation is stored.
 use super::Scalar;
 
-/// The LeakyReLU slope of model.md (0.3, as EIPL).
-pub const LEAKY_SLOPE: f64 = 0.3;
+/// The LeakyReLU slope of model.md (0.3, as EIPL): the runtime's, so trainer and
+/// fixed-point step cannot disagree.
+pub const LEAKY_SLOPE: f64 = a3rnn_runtime::fixed::LEAKY_SLOPE_F64;
 
 /// In-place LeakyReLU.
 pub fn leaky_relu<S: Scalar>(x: &mut [S]) {

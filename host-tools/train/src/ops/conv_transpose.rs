@@ -147,7 +147,7 @@ fn unpack_add<S: Scalar>(g: &ConvTGeom, dwt: &[S], dw: &mut [S]) {
 
 /// Whether `g` runs polyphase (the stride divides the kernel).
 fn use_phases(g: &ConvTGeom) -> bool {
-    g.conv.k % g.conv.stride == 0
+    g.conv.k.is_multiple_of(g.conv.stride)
 }
 
 /// Polyphase grid: `(kq, hp, wp, hq, wq)` — taps per phase side `kq = k/s`,

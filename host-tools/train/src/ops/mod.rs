@@ -191,6 +191,7 @@ macro_rules! impl_scalar {
 /// scalar loops paid the AVX→SSE transition penalty (libm `expf` went from 5 ns
 /// to ~200 ns per call), which made the whole trainer ~3× slower.
 #[inline]
+#[allow(unsafe_code)] // the crate's one unsafe block; see the SAFETY note below
 fn clear_upper_simd_state() {
     #[cfg(target_arch = "x86_64")]
     {

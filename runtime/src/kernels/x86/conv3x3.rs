@@ -42,12 +42,12 @@ const MAX_DIM: usize = 1 << 12;
 impl RowGeom {
     fn ok(&self) -> bool {
         self.cp > 0
-            && self.cp % 4 == 0
+            && self.cp.is_multiple_of(4)
             && self.cp <= MAX_DIM
             && (self.stride == 1 || self.stride == 2)
             && self.ow > 0
             && self.ow <= MAX_DIM
-            && (self.oc == 4 || (self.oc > 0 && self.oc % 8 == 0 && self.oc <= MAX_DIM))
+            && (self.oc == 4 || (self.oc > 0 && self.oc.is_multiple_of(8) && self.oc <= MAX_DIM))
     }
 
     /// int16 values each window row must hold: the padded pixels of the row
