@@ -91,6 +91,65 @@ pub fn joint_to_raw(dim: usize, v: f32) -> i32 {
     (if x >= 0.0 { x + 0.5 } else { x - 0.5 }) as i32
 }
 
+/// [`joint_to_raw`] in integers only, bit for bit (the test compares them on every
+/// class of f32): the boot-time check of a blob's joint I/O table runs it on the
+/// controller, whose FPU has no f64 (the f64 version pulls in software floating point).
+/// `v · raw_per_unit` of an f32 is exact in 45 bits, so the product and the rounding
+/// (half away from zero, saturating like `as i32`, NaN → 0) are done on the mantissa.
+pub fn joint_to_raw_int(dim: usize, v: f32) -> i32 {
+    let bits = v.to_bits();
+    let neg = bits >> 31 != 0;
+    let exp = ((bits >> 23) & 0xff) as i32;
+    let frac = (bits & 0x7f_ffff) as i64;
+    if exp == 0xff {
+        return if frac != 0 {
+            0
+        } else if neg {
+            i32::MIN
+        } else {
+            i32::MAX
+        };
+    }
+    // v = m · 2^e exactly.
+    let (m, e) = if exp == 0 {
+        (frac, -149)
+    } else {
+        (frac | 0x80_0000, exp - 150)
+    };
+    let k: i64 = if dim < ARM_JOINTS {
+        1_000_000
+    } else {
+        GRIPPER_ONE as i64
+    };
+    let p = m * k; // < 2^24 · 2^20 = 2^44
+    let mag: i64 = if e >= 0 {
+        // p · 2^e ≥ 2^31 once e ≥ 20 (m ≥ 2^23 for a normal number): saturates.
+        if e >= 20 {
+            i64::MAX
+        } else {
+            p << e
+        }
+    } else {
+        let s = (-e) as u32;
+        if s > 62 {
+            0
+        } else {
+            (p + (1i64 << (s - 1))) >> s
+        }
+    };
+    if neg {
+        if mag > 1i64 << 31 {
+            i32::MIN
+        } else {
+            (-mag) as i32
+        }
+    } else if mag > i32::MAX as i64 {
+        i32::MAX
+    } else {
+        mag as i32
+    }
+}
+
 /// A raw joint integer as its real value (rad, or gripper 0…1). Host side.
 pub fn raw_to_joint(dim: usize, raw: i32) -> f32 {
     (raw as f64 / raw_per_unit(dim)) as f32
@@ -99,6 +158,56 @@ pub fn raw_to_joint(dim: usize, raw: i32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_integer_joint_to_raw_is_the_f64_one_bit_for_bit() {
+        let edges = [
+            0.0,
+            -0.0,
+            0.5e-6,
+            -0.5e-6,
+            1.5e-6,
+            -2.5e-6,
+            1.0,
+            -1.0,
+            2.8973,
+            -3.0718,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1e-45,
+            -1e-45,
+            2147.4836,
+            -2147.4836,
+            2147.4837,
+            -2147.4838,
+            65535.99,
+            -65536.0,
+            1e30,
+            -1e30,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            // Exact ties of the gripper's Q15 (x.5 raw units): half away from zero.
+            1.0 / 65536.0,
+            -1.0 / 65536.0,
+            3.0 / 65536.0,
+            -3.0 / 65536.0,
+        ];
+        // Every f32 bit pattern class: a sweep with a large odd stride.
+        let sweep = (0..400_000u32).map(|k| f32::from_bits(k.wrapping_mul(10_737)));
+        let values = || edges.iter().copied().chain(sweep.clone());
+        for dim in [0, GRIPPER_DIM] {
+            for v in values() {
+                assert_eq!(
+                    joint_to_raw_int(dim, v),
+                    joint_to_raw(dim, v),
+                    "dim {dim}, v {v:e}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn raw_units_round_trip_and_saturate() {

@@ -71,7 +71,7 @@ pub use write::{encoded_len, write_into, ActRepr, BlobRepr, TensorRepr, WriteErr
 use crate::config::{cap, ConfigError, JointBounds, ModelConfig, Variant};
 use crate::fixed::Requant;
 use crate::params::{Param, Shape, MAX_RANK};
-use crate::units::joint_to_raw;
+use crate::units::joint_to_raw_int;
 use core::fmt;
 use layout::{entry as ent, hdr};
 
@@ -1327,7 +1327,8 @@ impl<'a> Blob<'a> {
                 bounds.min.get(dim).copied().unwrap_or_default(),
                 bounds.max.get(dim).copied().unwrap_or_default(),
             );
-            let expected = joint_to_raw(dim, min);
+            // Integers only: boot runs this on the controller (no f64 FPU).
+            let expected = joint_to_raw_int(dim, min);
             for (side, found) in [
                 (JointIoSide::Input, io.in_offset),
                 (JointIoSide::Output, io.out_offset),

@@ -1,0 +1,257 @@
+//! Nothing lost, as a careless user would try it: every output that names one of the
+//! command's inputs (by any path: the same name, `./x`, a hard link) or a special file is
+//! refused before any work, with both flags named, and the earlier file is byte-identical
+//! afterwards; every count and duration flag past its bound is refused by the parser,
+//! naming the flag.
+use a3rnn_data::blob_writer::{synthetic_spec, write_blob};
+use a3rnn_runtime::config::ModelConfig;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn a3(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_a3"))
+        .args(args)
+        .output()
+        .expect("a3 runs")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn refused(o: &Output, want: &[&str]) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "accepted: {err}");
+    for w in want {
+        assert!(err.contains(w), "missing {w:?} in: {err}");
+    }
+    err
+}
+
+/// A folder with a checkpoint-like file, a blob and a flash-image-like file (the
+/// refusals come before anything is read, so their contents only need to be kept).
+struct Files {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    ckpt: PathBuf,
+    blob: PathBuf,
+    calib: PathBuf,
+}
+
+fn files() -> Files {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().to_path_buf();
+    let ckpt = root.join("ckpt.safetensors");
+    std::fs::write(&ckpt, b"the only copy of a trained model").unwrap();
+    let blob = root.join("model.a3b");
+    std::fs::write(
+        &blob,
+        write_blob(&synthetic_spec(ModelConfig::default(), 4)).unwrap(),
+    )
+    .unwrap();
+    let calib = root.join("demos.mcap");
+    std::fs::write(&calib, b"a day of demonstrations").unwrap();
+    Files {
+        _dir: dir,
+        root,
+        ckpt,
+        blob,
+        calib,
+    }
+}
+
+#[test]
+fn quantize_out_naming_its_checkpoint_or_calibration_is_refused_and_both_kept() {
+    let f = files();
+    let before = (
+        std::fs::read(&f.ckpt).unwrap(),
+        std::fs::read(&f.calib).unwrap(),
+    );
+    let hard = f.root.join("hard-link-to-ckpt");
+    std::fs::hard_link(&f.ckpt, &hard).unwrap();
+    let dotted = f.root.join(".").join("ckpt.safetensors");
+    for (out, input) in [
+        (&f.ckpt, "--checkpoint"),
+        (&dotted, "--checkpoint"),
+        (&hard, "--checkpoint"),
+        (&f.calib, "--calib"),
+    ] {
+        let o = a3(&[
+            "quantize",
+            "--checkpoint",
+            s(&f.ckpt),
+            "--calib",
+            s(&f.calib),
+            "--out",
+            s(out),
+        ]);
+        refused(&o, &["--out", input, "same file"]);
+    }
+    assert_eq!(
+        (
+            std::fs::read(&f.ckpt).unwrap(),
+            std::fs::read(&f.calib).unwrap()
+        ),
+        before
+    );
+}
+
+#[test]
+fn verify_record_naming_its_image_or_checkpoint_is_refused_and_both_kept() {
+    let f = files();
+    let image = f.root.join("flash.bin");
+    let o = a3(&["flash", s(&f.blob), "--image", s(&image)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let before = std::fs::read(&image).unwrap();
+    for (rec, input) in [(&image, "--image"), (&f.ckpt, "--checkpoint")] {
+        let o = a3(&[
+            "verify",
+            "--image",
+            s(&image),
+            "--checkpoint",
+            s(&f.ckpt),
+            "--record",
+            s(rec),
+        ]);
+        refused(&o, &["--record", input, "same file"]);
+    }
+    assert_eq!(std::fs::read(&image).unwrap(), before);
+    assert_eq!(
+        std::fs::read(&f.ckpt).unwrap(),
+        b"the only copy of a trained model"
+    );
+}
+
+#[test]
+fn flash_into_its_own_blob_a_device_a_fifo_or_a_symlink_is_refused() {
+    let f = files();
+    let blob_before = std::fs::read(&f.blob).unwrap();
+    let o = a3(&["flash", s(&f.blob), "--image", s(&f.blob)]);
+    refused(&o, &["--image", "same file"]);
+    assert_eq!(std::fs::read(&f.blob).unwrap(), blob_before);
+    let o = a3(&["flash", s(&f.blob), "--image", "/dev/null"]);
+    refused(&o, &["--image", "character device"]);
+    let fifo = f.root.join("fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let o = a3(&["flash", s(&f.blob), "--image", s(&fifo)]);
+    refused(&o, &["FIFO"]);
+    let target = f.root.join("old-image.bin");
+    std::fs::write(&target, b"an image someone kept").unwrap();
+    let link = f.root.join("link.bin");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let o = a3(&["flash", s(&f.blob), "--image", s(&link)]);
+    refused(&o, &["symbolic link"]);
+    assert_eq!(std::fs::read(&target).unwrap(), b"an image someone kept");
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+}
+
+#[test]
+fn counts_sizes_and_durations_past_their_bounds_are_refused_by_name() {
+    let f = files();
+    let ck = s(&f.ckpt);
+    let image = f.root.join("flash.bin");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "eval",
+                "--checkpoint",
+                ck,
+                "--episodes",
+                "18446744073709551615",
+            ],
+            "--episodes",
+        ),
+        (
+            vec!["eval", "--checkpoint", ck, "--held-out-episodes", "10001"],
+            "--held-out-episodes",
+        ),
+        (vec!["eval", "--checkpoint", ck, "--ticks", "0"], "--ticks"),
+        (
+            vec![
+                "flash",
+                s(&f.blob),
+                "--image",
+                s(&image),
+                "--image-size",
+                "4294967296",
+            ],
+            "--image-size",
+        ),
+        (
+            vec![
+                "verify",
+                "--image",
+                s(&image),
+                "--checkpoint",
+                ck,
+                "--deadline-ms",
+                "NaN",
+            ],
+            "--deadline-ms",
+        ),
+        (
+            vec![
+                "verify",
+                "--image",
+                s(&image),
+                "--checkpoint",
+                ck,
+                "--deadline-ms",
+                "-1",
+            ],
+            "--deadline-ms",
+        ),
+        (
+            vec![
+                "verify",
+                "--image",
+                s(&image),
+                "--checkpoint",
+                ck,
+                "--deadline-ms",
+                "inf",
+            ],
+            "--deadline-ms",
+        ),
+        (
+            vec![
+                "train",
+                "--data",
+                s(&f.calib),
+                "--epochs",
+                "1",
+                "--threads",
+                "100000",
+            ],
+            "--threads",
+        ),
+        (
+            vec![
+                "quantize",
+                "--checkpoint",
+                ck,
+                "--calib",
+                s(&f.calib),
+                "--out",
+                "x.a3b",
+                "--calib-episodes",
+                "99999",
+            ],
+            "--calib-episodes",
+        ),
+    ];
+    for (argv, flag) in cases {
+        let o = a3(&argv);
+        let err = refused(&o, &[flag]);
+        // The parser refused it: no "error: " from a command that started work.
+        assert!(err.contains("invalid value"), "{argv:?}: {err}");
+    }
+    assert!(!image.exists(), "no flash image was written");
+}
