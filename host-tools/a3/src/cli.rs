@@ -29,6 +29,8 @@ pub enum Command {
     Flash(crate::cmd::flash::FlashArgs),
     /// Drive the simulated Panda with the firmware process in closed loop, the f32 model beside it.
     Verify(crate::cmd::verify::VerifyArgs),
+    /// Sweeps of trainings (variants × seeds) as resumable jobs, here or on Slurm: run, job, status, report.
+    Experiment(crate::cmd::experiment::ExperimentArgs),
     /// Feed a recorded session to a fresh firmware and check every command is bit-identical.
     Replay(crate::cmd::replay::ReplayArgs),
 }
@@ -49,5 +51,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Flash(args) => crate::cmd::flash::run(&args),
         Command::Verify(args) => crate::cmd::verify::run(&args),
         Command::Replay(args) => crate::cmd::replay::run(&args),
+        Command::Experiment(args) => crate::cmd::experiment::run(&args),
     }
 }

@@ -15,6 +15,9 @@
 //! | `--image-size` | ≤ 64 MiB | the header's lengths are u32; a controller's flash is 1–8 MiB |
 //! | `--deadline-ms` | finite, in (0, 60 000] | a tick budget in milliseconds |
 //! | `--deadline-insns` | 1..=10¹² | guest instructions per tick |
+//! | `--jobs` (experiment) | 1..=1000 | jobs at once; a sweep has at most 1000 |
+//! | `--max-resubmits` | ≤ 100 | resubmissions of one Slurm task |
+//! | `--poll` | finite, in [0.05, 3600] s | a look at the Slurm queue |
 //! | `--seed` (eval, verify) | seed + episodes ≤ 2⁶⁴ − 1 | episode k resets with seed + k (checked by the loop's plan) |
 use std::fmt::Display;
 use std::str::FromStr;
@@ -100,6 +103,25 @@ pub fn deadline_ms(s: &str) -> Result<f64, String> {
 /// `--deadline-insns`: 1..=[`MAX_DEADLINE_INSNS`].
 pub fn deadline_insns(s: &str) -> Result<u64, String> {
     in_range(s, 1, MAX_DEADLINE_INSNS)
+}
+
+/// `--jobs` of `a3 experiment run`: 1..=1000 (a sweep's most jobs).
+pub fn jobs(s: &str) -> Result<usize, String> {
+    in_range(s, 1, 1000)
+}
+/// `--max-resubmits`: 0..=100.
+pub fn resubmits(s: &str) -> Result<u32, String> {
+    in_range(s, 0, 100)
+}
+/// `--poll`: a finite number of seconds in [0.05, 3600].
+pub fn poll_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("{e}"))?;
+    if !(v.is_finite() && (0.05..=3600.0).contains(&v)) {
+        return Err(format!(
+            "{v}: seconds between looks at the queue, in [0.05, 3600]"
+        ));
+    }
+    Ok(v)
 }
 
 /// A list flag: at most [`MAX_LIST`] entries.

@@ -1,6 +1,7 @@
 //! One module per `a3` subcommand: its clap arguments and its `run`.
 pub mod collect;
 pub mod eval;
+pub mod experiment;
 pub mod flash;
 pub mod inspect;
 pub mod quantize;

@@ -1,0 +1,217 @@
+//! `DIR/report.md`: every result in one table over variants × seeds, the mean per
+//! variant, core-hours spent and an estimate for what is pending, and one picture
+//! of the loss curves per variant (`DIR/report/<variant>.png`).
+use crate::status::{status, State, SweepStatus};
+use crate::sweep::Sweep;
+use a3rnn_train::metrics_log::read_csv;
+use a3rnn_train::plot::{plot_panels, Panel};
+use anyhow::Result;
+use std::fmt::Write as _;
+
+/// Cost figures of a sweep.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Cost {
+    /// Core-hours of the finished jobs (`result.json`'s `core_seconds`).
+    pub spent_core_hours: f64,
+    /// Core-hours the epochs not yet done would take at the finished jobs' mean
+    /// core-seconds per epoch of their variant (all variants' mean when a variant
+    /// has none finished); `None` before any job is done.
+    pub pending_core_hours: Option<f64>,
+    /// Mean core-seconds per job over the finished ones.
+    pub per_job_core_seconds: Option<f64>,
+}
+
+/// The cost of a sweep as its status stands.
+pub fn cost(st: &SweepStatus) -> Cost {
+    let done: Vec<_> = st.jobs.iter().filter_map(|j| j.result.as_ref()).collect();
+    let spent: f64 = done.iter().map(|r| r.core_seconds).sum();
+    let per_epoch = |variant: Option<&str>| {
+        let rs: Vec<_> = done
+            .iter()
+            .filter(|r| variant.is_none_or(|v| r.variant == v))
+            .collect();
+        let epochs: u64 = rs.iter().map(|r| r.epochs).sum();
+        (epochs > 0).then(|| rs.iter().map(|r| r.core_seconds).sum::<f64>() / epochs as f64)
+    };
+    let all = per_epoch(None);
+    let pending = all.map(|all| {
+        st.jobs
+            .iter()
+            .filter(|j| j.state != State::Done)
+            .map(|j| {
+                let rate = per_epoch(Some(&j.variant)).unwrap_or(all);
+                rate * j.epochs.saturating_sub(j.epochs_done) as f64
+            })
+            // `+ 0.0`: an empty f64 sum is −0.0, which prints as "-0.0000".
+            .sum::<f64>()
+            / 3600.0
+            + 0.0
+    });
+    Cost {
+        spent_core_hours: spent / 3600.0,
+        pending_core_hours: pending,
+        per_job_core_seconds: (!done.is_empty()).then(|| spent / done.len() as f64),
+    }
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (m, var.sqrt())
+}
+
+/// Write `DIR/report.md` and the per-variant pictures; returns the report's text.
+pub fn write_report(sweep: &Sweep) -> Result<String> {
+    let st = status(sweep);
+    let c = cost(&st);
+    let spec = &sweep.spec;
+    let mut md = String::new();
+    let _ = writeln!(md, "# Sweep `{}`\n", spec.name);
+    let _ = writeln!(
+        md,
+        "{} jobs ({} variants × {} seeds, {} epochs each): {} done, {} running, {} failed, {} pending. \
+         Spec: `spec.toml`; per job: `jobs/<id>/`.\n",
+        st.jobs.len(),
+        spec.variants.len(),
+        spec.seeds.len(),
+        spec.epochs,
+        st.counts.done,
+        st.counts.running,
+        st.counts.failed,
+        st.counts.pending
+    );
+    let _ = writeln!(md, "## Cost\n");
+    let _ = writeln!(
+        md,
+        "- spent: {:.4} core-hours over {} finished jobs{}",
+        c.spent_core_hours,
+        st.counts.done,
+        c.per_job_core_seconds
+            .map_or(String::new(), |s| format!(" ({s:.1} core-s per job)"))
+    );
+    let _ = writeln!(
+        md,
+        "- pending: {}\n",
+        c.pending_core_hours.map_or(
+            "no estimate before a job is done".to_string(),
+            |h| format!(
+                "{h:.4} core-hours estimated (the finished jobs' core-seconds per epoch × epochs left)"
+            )
+        )
+    );
+    let _ = writeln!(md, "## Results (last epoch)\n");
+    let _ = writeln!(
+        md,
+        "| variant | seed | state | epochs | total | body | TD px to cube | TD ≤ 3 px | TD entropy | BU px to cube | core-s | attempts | id |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for j in &st.jobs {
+        match &j.result {
+            Some(r) => {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | done | {} | {:.4e} | {:.4e} | {:.2} | {:.0} % | {:.3} | {:.2} | {:.1} | {} | `{}` |",
+                    j.variant,
+                    j.seed,
+                    r.epochs,
+                    r.loss.total,
+                    r.loss.body,
+                    r.attn.td_px_dist,
+                    100.0 * r.attn.td_within_3px,
+                    r.attn.td_entropy,
+                    r.attn.bu_px_dist,
+                    r.core_seconds,
+                    r.attempts,
+                    j.id
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} | {}/{} | | | | | | | | {} | `{}` |",
+                    j.variant,
+                    j.seed,
+                    j.state.name(),
+                    j.epochs_done,
+                    j.epochs,
+                    j.attempts,
+                    j.id
+                );
+            }
+        }
+    }
+    let _ = writeln!(md, "\n## Per variant (mean ± sd over finished seeds)\n");
+    let _ = writeln!(
+        md,
+        "| variant | seeds done | total | body | TD px to cube | TD ≤ 3 px |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for v in &spec.variants {
+        let rs: Vec<_> = st
+            .jobs
+            .iter()
+            .filter(|j| j.variant == v.name())
+            .filter_map(|j| j.result.as_ref())
+            .collect();
+        if rs.is_empty() {
+            let _ = writeln!(md, "| {} | 0 | | | | |", v.name());
+            continue;
+        }
+        let col = |f: &dyn Fn(&crate::job::JobResult) -> f64| {
+            mean_sd(&rs.iter().map(|r| f(r)).collect::<Vec<_>>())
+        };
+        let (t, ts) = col(&|r| r.loss.total as f64);
+        let (b, bs) = col(&|r| r.loss.body as f64);
+        let (d, ds) = col(&|r| r.attn.td_px_dist as f64);
+        let (w, ws) = col(&|r| 100.0 * r.attn.td_within_3px as f64);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {t:.4e} ± {ts:.1e} | {b:.4e} ± {bs:.1e} | {d:.2} ± {ds:.2} | {w:.0} ± {ws:.0} % |",
+            v.name(),
+            rs.len()
+        );
+    }
+    let _ = writeln!(md, "\n## Loss curves\n");
+    let pics = sweep.dir.join("report");
+    std::fs::create_dir_all(&pics)?;
+    for v in &spec.variants {
+        let mut panels = Vec::new();
+        for j in st.jobs.iter().filter(|j| j.variant == v.name()) {
+            let rows = read_csv(&sweep.job_dir(&sweep.jobs[j.index]).join("losses.csv"))
+                .unwrap_or_default();
+            let curve = |f: fn(&a3rnn_train::metrics_log::EpochRow) -> f64| {
+                rows.iter().map(|r| (r.epoch as f64, f(r))).collect()
+            };
+            panels.push(Panel {
+                title: format!("seed {} total", j.seed),
+                points: curve(|r| r.loss.total as f64),
+                log_y: true,
+            });
+            panels.push(Panel {
+                title: format!("seed {} body", j.seed),
+                points: curve(|r| r.loss.body as f64),
+                log_y: true,
+            });
+            panels.push(Panel {
+                title: format!("seed {} TD px to cube", j.seed),
+                points: curve(|r| r.attn.td_px_dist as f64),
+                log_y: false,
+            });
+        }
+        let name = format!("{}.png", v.name());
+        plot_panels(&pics.join(&name), &panels, 3)?;
+        let _ = writeln!(
+            md,
+            "### {}\n\n![{} loss curves](report/{name})\n",
+            v.name(),
+            v.name()
+        );
+    }
+    a3rnn_data::fsutil::atomic_write_bytes(sweep.dir.join("report.md"), md.as_bytes())?;
+    Ok(md)
+}
