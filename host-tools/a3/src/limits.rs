@@ -17,7 +17,7 @@
 //! | `--deadline-insns` | 1..=10¹² | guest instructions per tick |
 //! | `--jobs` (experiment) | 1..=1000 | jobs at once; a sweep has at most 1000 |
 //! | `--max-resubmits` | ≤ 100 | resubmissions of one Slurm task |
-//! | `--poll` | finite, in [0.05, 3600] s | a look at the Slurm queue |
+//! | `--poll`, `--slurm-timeout` | finite, in [0.05, 3600] s | a look at the Slurm queue; one Slurm command |
 //! | `--seed` (eval, verify) | seed + episodes ≤ 2⁶⁴ − 1 | episode k resets with seed + k (checked by the loop's plan) |
 use std::fmt::Display;
 use std::str::FromStr;
@@ -113,7 +113,7 @@ pub fn jobs(s: &str) -> Result<usize, String> {
 pub fn resubmits(s: &str) -> Result<u32, String> {
     in_range(s, 0, 100)
 }
-/// `--poll`: a finite number of seconds in [0.05, 3600].
+/// `--poll`, `--slurm-timeout`: a finite number of seconds in [0.05, 3600].
 pub fn poll_seconds(s: &str) -> Result<f64, String> {
     let v: f64 = s.trim().parse().map_err(|e| format!("{e}"))?;
     if !(v.is_finite() && (0.05..=3600.0).contains(&v)) {

@@ -92,7 +92,7 @@ pub fn run_local(sweep: &Sweep, opts: &LocalOptions) -> Result<LocalSummary> {
                             Some(c) => format!("exit status {c}"),
                             None => "killed by a signal".into(),
                         };
-                        bar.println(format!("job {} failed: {how}", sweep.jobs[k].id));
+                        bar.suspend(|| eprintln!("job {} failed: {how}", sweep.jobs[k].id));
                         summary.failed.push((k, sweep.jobs[k].id.clone(), how));
                     }
                 }

@@ -448,10 +448,8 @@ pub fn run_slurm(sweep: &Sweep, opts: &SlurmOptions) -> Result<SlurmSummary> {
             let n = resubmits.entry(k).or_insert(0);
             if *n < opts.max_resubmits {
                 *n += 1;
-                bar.println(format!(
-                    "{how}; resubmitting ({} of {})",
-                    n, opts.max_resubmits
-                ));
+                // On stderr with or without the bar (a hidden bar drops its println).
+                bar.suspend(|| eprintln!("{how}; resubmitting ({n} of {})", opts.max_resubmits));
                 summary.resubmitted.push((k, how));
                 again.insert(k);
             } else {

@@ -99,6 +99,10 @@ pub struct RunArgs {
     /// Slurm: seconds between two looks at the queue.
     #[arg(long, default_value_t = 10.0, value_parser = crate::limits::poll_seconds)]
     pub poll: f64,
+    /// Slurm: seconds each sbatch/squeue/sacct call may take before it is killed
+    /// and the run fails with a message (a controller that is down makes them hang).
+    #[arg(long, default_value_t = 60.0, value_parser = crate::limits::poll_seconds)]
+    pub slurm_timeout: f64,
     /// Slurm: submit and return without following the array (see `status`).
     #[arg(long)]
     pub no_follow: bool,
@@ -227,6 +231,7 @@ fn run_sweep(a: &RunArgs) -> Result<()> {
     slurm.account = a.account.clone();
     slurm.max_resubmits = a.max_resubmits;
     slurm.poll = Duration::from_secs_f64(a.poll);
+    slurm.cmd_timeout = Duration::from_secs_f64(a.slurm_timeout);
     slurm.follow = !a.no_follow;
     slurm.progress = !a.json;
     if a.executor == Executor::Slurm {
