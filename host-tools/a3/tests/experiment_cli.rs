@@ -455,7 +455,8 @@ fn slurm_error(sbatch_body: &str, extra: &[&str]) -> (String, PathBuf, tempfile:
     ];
     args.extend_from_slice(extra);
     let t0 = Instant::now();
-    let o = a3_env(&args, &[("PATH", &path_with(&bin))]);
+    // PATH is the fake folder alone: a real Slurm installed here must not answer.
+    let o = a3_env(&args, &[("PATH", bin.to_str().unwrap())]);
     assert!(
         t0.elapsed() < Duration::from_secs(30),
         "took {:?}",
@@ -497,7 +498,7 @@ fn slurm_failures_are_clear_errors_never_hangs() {
         "{err}"
     );
     // A hanging sbatch is killed at the deadline.
-    let (err, _, _t) = slurm_error("sleep 60", &["--slurm-timeout", "1"]);
+    let (err, _, _t) = slurm_error("exec /bin/sleep 60", &["--slurm-timeout", "1"]);
     assert!(
         err.contains("did not finish within 1.0 s") && err.contains("controller up"),
         "{err}"
@@ -544,4 +545,80 @@ fn a_tiny_sweep_runs_through_a_real_slurm() {
     ok(&a3(&["experiment", "report", out.to_str().unwrap()]));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("4 done"), "{md}");
+
+    // A task SIGKILLed on the node mid-run: Slurm accounts it failed, the executor
+    // resubmits it, it resumes from its checkpoint to the bits of a local run.
+    let spec = write_spec(t.path(), LONGER);
+    let local = t.path().join("local");
+    let out = t.path().join("killed");
+    let s = spec.to_str().unwrap();
+    ok(&a3(&[
+        "experiment",
+        "run",
+        s,
+        "--out",
+        local.to_str().unwrap(),
+        "--jobs",
+        "2",
+    ]));
+    let run = Command::new(A3)
+        .args([
+            "experiment",
+            "run",
+            s,
+            "--out",
+            out.to_str().unwrap(),
+            "--executor",
+            "slurm",
+            "--jobs",
+            "2",
+            "--time",
+            "0:10:00",
+            "--mem",
+            "500M",
+            "--poll",
+            "0.5",
+            "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let jd = out.join("tasks/0");
+    while !(logged_epochs(&jd) >= 3 && jd.join("ckpt.safetensors").exists()) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "task 0 logged no epochs in 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let attempt: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(jd.join("attempt.json")).unwrap()).unwrap();
+    assert!(
+        attempt["slurm_job"].as_str().unwrap().ends_with("_0"),
+        "{attempt}"
+    );
+    let pid = attempt["pid"].to_string();
+    assert!(Command::new("kill")
+        .args(["-KILL", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = run.wait_with_output().unwrap();
+    let j: serde_json::Value = serde_json::from_str(ok(&o).trim()).unwrap();
+    assert_eq!(j["done"], 2, "{j}");
+    assert_eq!(j["resubmitted"], serde_json::json!([0]), "{j}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(jd.join("result.json")).unwrap()).unwrap();
+    assert_eq!(r["attempts"], 2, "{r}");
+    assert!(r["resumed_from_epoch"].as_u64().unwrap() >= 1, "{r}");
+    for k in ["0", "1"] {
+        let a = Checkpoint::load(&local.join("tasks").join(k).join("ckpt.safetensors")).unwrap();
+        let b = Checkpoint::load(&out.join("tasks").join(k).join("ckpt.safetensors")).unwrap();
+        assert!(
+            bits(&a) == bits(&b) && a.adam == b.adam,
+            "job {k} differs from the local run"
+        );
+    }
 }

@@ -239,17 +239,23 @@ fn slurm_cmd(program: &str, args: &[String], opts: &SlurmOptions) -> Result<proc
     Ok(out)
 }
 
-/// Submit the tasks `indices` of the script; returns Slurm's job id.
-pub fn submit(sweep: &Sweep, opts: &SlurmOptions, indices: &BTreeSet<usize>) -> Result<String> {
-    let script = sweep.dir.join("sweep.sbatch");
+/// Fail with what to do when `sbatch` is not on `PATH`.
+fn require_sbatch(sweep: &Sweep) -> Result<()> {
     if proc::which("sbatch").is_none() {
         bail!(
             "sbatch is not on PATH: --executor slurm needs Slurm's client commands (Debian: \
              slurm-client; on a cluster, run this on a login node). The job-array script is \
              written: submit it by hand with `sbatch {}`, or run with --executor local",
-            script.display()
+            sweep.dir.join("sweep.sbatch").display()
         );
     }
+    Ok(())
+}
+
+/// Submit the tasks `indices` of the script; returns Slurm's job id.
+pub fn submit(sweep: &Sweep, opts: &SlurmOptions, indices: &BTreeSet<usize>) -> Result<String> {
+    let script = sweep.dir.join("sweep.sbatch");
+    require_sbatch(sweep)?;
     let k = opts.parallel.unwrap_or(indices.len()).max(1);
     let args = vec![
         "--parsable".to_string(),
@@ -279,10 +285,7 @@ pub fn submit(sweep: &Sweep, opts: &SlurmOptions, indices: &BTreeSet<usize>) -> 
         out.stdout.trim()
     );
     let path = sweep.dir.join("slurm.json");
-    let mut log: SlurmLog = std::fs::read_to_string(&path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
+    let mut log = read_log(sweep);
     log.submissions.push(Submission {
         job_id: id.clone(),
         indices: indices.iter().copied().collect(),
@@ -292,6 +295,14 @@ pub fn submit(sweep: &Sweep, opts: &SlurmOptions, indices: &BTreeSet<usize>) -> 
     });
     a3rnn_data::fsutil::atomic_write_bytes(&path, serde_json::to_string_pretty(&log)?.as_bytes())?;
     Ok(id)
+}
+
+/// `DIR/slurm.json` (empty when there is none).
+pub fn read_log(sweep: &Sweep) -> SlurmLog {
+    std::fs::read_to_string(sweep.dir.join("slurm.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default()
 }
 
 /// `123_4|RUNNING` lines → index → state, for lines of `job_id`.
@@ -400,8 +411,30 @@ pub fn run_slurm(sweep: &Sweep, opts: &SlurmOptions) -> Result<SlurmSummary> {
         summary.done = sweep.jobs.len();
         return Ok(summary);
     }
-    let mut current = submit(sweep, opts, &todo)?;
-    summary.job_ids.push(current.clone());
+    require_sbatch(sweep)?;
+    // Tasks of earlier submissions still in the queue (a `run` stopped while
+    // following, or `--no-follow`) are followed, not submitted twice: two processes
+    // would train the same job folder.
+    let mut live: Vec<(String, BTreeSet<usize>)> = Vec::new();
+    for sub in read_log(sweep).submissions {
+        let q = queued(&sub.job_id, opts)?;
+        let idx: BTreeSet<usize> = sub
+            .indices
+            .iter()
+            .copied()
+            .filter(|k| q.contains_key(k) && todo.contains(k))
+            .collect();
+        if !idx.is_empty() {
+            live.push((sub.job_id.clone(), idx));
+        }
+    }
+    let queued_before: BTreeSet<usize> = live.iter().flat_map(|(_, i)| i.iter().copied()).collect();
+    let fresh: BTreeSet<usize> = todo.difference(&queued_before).copied().collect();
+    if !fresh.is_empty() {
+        let id = submit(sweep, opts, &fresh)?;
+        summary.job_ids.push(id.clone());
+        live.push((id, fresh));
+    }
     if !opts.follow {
         summary.submitted_only = true;
         return Ok(summary);
@@ -410,8 +443,6 @@ pub fn run_slurm(sweep: &Sweep, opts: &SlurmOptions) -> Result<SlurmSummary> {
     if !opts.progress {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    // Job ids still followed, with the indices each ran.
-    let mut live: Vec<(String, BTreeSet<usize>)> = vec![(current.clone(), todo)];
     let mut resubmits: BTreeMap<usize, u32> = BTreeMap::new();
     let mut gave_up: BTreeMap<usize, String> = BTreeMap::new();
     loop {
@@ -457,9 +488,9 @@ pub fn run_slurm(sweep: &Sweep, opts: &SlurmOptions) -> Result<SlurmSummary> {
             }
         }
         if !again.is_empty() {
-            current = submit(sweep, opts, &again)?;
-            summary.job_ids.push(current.clone());
-            live.push((current.clone(), again));
+            let id = submit(sweep, opts, &again)?;
+            summary.job_ids.push(id.clone());
+            live.push((id, again));
         }
         if live.is_empty() {
             summary.done = n_done;
