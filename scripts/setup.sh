@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One-time set-up of this machine for a3rnn-edge; safe to re-run (each step is skipped when done).
 #  - the Cortex-M7 Rust target
-#  - Debian packages: the simulator's GL libraries and QEMU for the Cortex-M7 firmware
+#  - Debian packages: the simulator's GL libraries, QEMU for the Cortex-M7 firmware, Slurm for the sweep tests
 #  - the simulator's Python venv (robosuite/mujoco, pinned in host-tools/plant/requirements.txt)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,8 +22,9 @@ if ! rustup target list --installed | grep -q '^thumbv7em-none-eabihf$'; then
 fi
 
 # GL for the simulator; QEMU for the Cortex-M7 firmware; fontconfig/freetype + a font for plot text;
-# llvm-objdump + ar to check the Cortex-M7 step has no floating point.
-APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm pkg-config libfontconfig-dev libfreetype-dev fonts-dejavu-core llvm binutils"
+# llvm-objdump + ar to check the Cortex-M7 step has no floating point; a single-node Slurm (slurm-wlm, munge)
+# for the sweep tests (`scripts/slurm-local.sh`).
+APT_PKGS="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 qemu-system-arm pkg-config libfontconfig-dev libfreetype-dev fonts-dejavu-core llvm binutils slurm-wlm munge"
 missing=""
 for p in $APT_PKGS; do
     dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"

@@ -13,7 +13,11 @@ cargo clippy --workspace --all-targets -- -D warnings
 echo "== Cortex-M7 firmware (firmware-m7/: its own workspace, thumb only): fmt, clippy"
 cargo fmt --manifest-path firmware-m7/Cargo.toml --check
 cargo clippy --manifest-path firmware-m7/Cargo.toml --target thumbv7em-none-eabihf --release --lib --bins --examples -- -D warnings
-echo "== cargo test (tests/tests/qemu_m7.rs builds firmware-m7 and checks it bit-exact against the host under QEMU)"
+echo "== a single-node Slurm for the sweep tests (host-tools/a3/tests/experiment_cli.rs runs a sweep through it)"
+bash scripts/slurm-local.sh start
+export SLURM_CONF=${A3_SLURM_DIR:-/tmp/a3-slurm}/slurm.conf A3_SLURM=1
+trap 'bash scripts/slurm-local.sh stop' EXIT
+echo "== cargo test (host-tools/a3/tests/qemu_m7.rs builds firmware-m7 and checks it bit-exact against the host under QEMU)"
 cargo test --workspace
 echo "== runtime for Cortex-M7 (own invocation, so host features cannot leak in)"
 cargo build -p a3rnn-runtime --target thumbv7em-none-eabihf --release
