@@ -33,6 +33,8 @@ pub enum Command {
     Experiment(crate::cmd::experiment::ExperimentArgs),
     /// Feed a recorded session to a fresh firmware and check every command is bit-identical.
     Replay(crate::cmd::replay::ReplayArgs),
+    /// Judge whether a checkpoint's top-down attention settles on the cube (Table I's rule).
+    Judge(crate::cmd::judge::JudgeArgs),
 }
 
 /// Run one parsed command line.
@@ -51,6 +53,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Flash(args) => crate::cmd::flash::run(&args),
         Command::Verify(args) => crate::cmd::verify::run(&args),
         Command::Replay(args) => crate::cmd::replay::run(&args),
+        Command::Judge(args) => crate::cmd::judge::run(&args),
         Command::Experiment(args) => crate::cmd::experiment::run(&args),
     }
 }

@@ -12,6 +12,7 @@ pub mod checkpoint;
 #[cfg(test)]
 mod gradcheck;
 pub mod init;
+pub mod judge;
 pub mod metrics_log;
 pub mod model;
 pub mod ops;

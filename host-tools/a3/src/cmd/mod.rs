@@ -4,6 +4,7 @@ pub mod eval;
 pub mod experiment;
 pub mod flash;
 pub mod inspect;
+pub mod judge;
 pub mod quantize;
 pub mod replay;
 pub mod train;
