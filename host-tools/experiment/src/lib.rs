@@ -19,8 +19,10 @@
 //! - [`status`]: done/running/failed/pending from the folder's files.
 //! - [`local`], [`slurm`]: the executors; [`proc`]: external commands with a deadline.
 //! - [`report`]: `report.md`, cost.
+//! - [`judge`]: Table I over the sweep (each finished job's attention judged).
 #![deny(unsafe_code, missing_docs)]
 pub mod job;
+pub mod judge;
 pub mod local;
 pub mod proc;
 pub mod report;

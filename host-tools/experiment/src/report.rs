@@ -145,6 +145,7 @@ pub fn write_report(sweep: &Sweep) -> Result<String> {
             }
         }
     }
+    table_i(&mut md, sweep, &st);
     let _ = writeln!(md, "\n## Per variant (mean ± sd over finished seeds)\n");
     let _ = writeln!(
         md,
@@ -214,4 +215,79 @@ pub fn write_report(sweep: &Sweep) -> Result<String> {
     }
     a3rnn_data::fsutil::atomic_write_bytes(sweep.dir.join("report.md"), md.as_bytes())?;
     Ok(md)
+}
+
+/// The Table I section: per variant, the seeds whose attention settled (`a3 experiment
+/// judge`), beside the paper's figure; per job its share and distance.
+fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
+    use crate::judge::{paper_table_i, read_judge};
+    let judged: Vec<_> = st
+        .jobs
+        .iter()
+        .filter_map(|j| read_judge(&sweep.job_dir(&sweep.jobs[j.index])).map(|r| (j, r)))
+        .collect();
+    let _ = writeln!(md, "\n## Table I: does TD attention settle on the cube?\n");
+    if judged.is_empty() {
+        let _ = writeln!(
+            md,
+            "No job judged yet: `a3 experiment judge DIR --data DEMOS` (README \"The attention judge\").\n"
+        );
+        return;
+    }
+    let r0 = &judged[0].1;
+    let _ = writeln!(
+        md,
+        "Judged teacher-forced on `{}` at each job's last checkpoint: settled when ≥ {:.0} % of the \
+         reach-phase ticks have a TD point within {} px of the cube (`a3 judge`).\n",
+        r0.data,
+        100.0 * r0.share,
+        r0.radius_px
+    );
+    let _ = writeln!(md, "| variant | seeds settled (here) | paper (12 seeds) |");
+    let _ = writeln!(md, "|---|---|---|");
+    for v in &sweep.spec.variants {
+        let rs: Vec<_> = judged
+            .iter()
+            .filter(|(j, _)| j.variant == v.name())
+            .collect();
+        let settled = rs.iter().filter(|(_, r)| r.settled).count();
+        let _ = writeln!(
+            md,
+            "| {} | {settled} of {} judged ({}) | {} |",
+            v.name(),
+            rs.len(),
+            if rs.is_empty() {
+                "–".to_string()
+            } else {
+                format!("{:.0} %", 100.0 * settled as f64 / rs.len() as f64)
+            },
+            paper_table_i(v.name()).unwrap_or("–")
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n| variant | seed | epoch | settled | share within {} px | mean nearest TD px | within 8 px | within 16 px |",
+        r0.radius_px
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    for (j, r) in &judged {
+        let at = |px: f64| {
+            r.curve
+                .iter()
+                .find(|(x, _)| *x == px)
+                .map_or(f64::NAN, |c| c.1)
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {:.1} % | {:.1} | {:.1} % | {:.1} % |",
+            j.variant,
+            j.seed,
+            r.epoch,
+            if r.settled { "yes" } else { "no" },
+            100.0 * r.share_within,
+            r.mean_nearest_px,
+            100.0 * at(8.0),
+            100.0 * at(16.0)
+        );
+    }
 }

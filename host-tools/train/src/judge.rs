@@ -9,9 +9,10 @@
 //!   gripper command first closes (the arm moves to the cube; after the grasp the cube
 //!   moves with the hand, and any point on the hand is also near the cube).
 //! - **On the object**: a tick counts when at least one TD point is within
-//!   [`JudgeRule::radius_px`] = 4 image px of the cube's ground-truth pixel. The cube is
-//!   about 6 px wide in the 64 × 64 frame and TD points live on a 32 × 32 grid (2 px
-//!   cells), so 4 px is "on the cube or the cell next to its edge".
+//!   [`JudgeRule::radius_px`] = 4 image px of the cube's ground-truth pixel. The cube
+//!   covers about 4 × 6 px of the 64 × 64 frame (half-extents 2–3 px, measured on an
+//!   `a3 collect --frames` picture) and TD points live on a 32 × 32 grid (2 px cells), so
+//!   4 px is "on the cube or the cell next to its edge".
 //! - **Settled**: at least [`JudgeRule::share`] = 50 % of all reach-phase ticks count
 //!   (over every judged episode together): attention that only passes over the cube, or
 //!   sits on it for one place of three, does not.

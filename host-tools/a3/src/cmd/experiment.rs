@@ -29,8 +29,21 @@ pub enum ExperimentCommand {
     Job(JobArgs),
     /// Print each job's state: done, running, failed or pending.
     Status(StatusArgs),
-    /// Write DIR/report.md: results over variants × seeds, cost, loss curves.
+    /// Write DIR/report.md: results over variants × seeds, cost, loss curves, Table I.
     Report(ReportArgs),
+    /// Judge every finished job's attention (Table I's rule, `a3 judge`) on
+    /// demonstrations the models were not trained on; kept in jobs/<id>/judge.json.
+    Judge(JudgeSweepArgs),
+}
+
+/// Arguments of `a3 experiment judge`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct JudgeSweepArgs {
+    /// The sweep folder.
+    pub dir: PathBuf,
+    /// Demonstrations to judge on (e.g. `a3 collect --seed 2`), not the training set.
+    #[arg(long)]
+    pub data: PathBuf,
 }
 
 /// Which executor runs the jobs.
@@ -208,6 +221,28 @@ pub fn run(args: &ExperimentArgs) -> Result<()> {
                 c.spent_core_hours,
                 c.pending_core_hours
                     .map_or(String::new(), |h| format!(", ~{h:.4} pending"))
+            );
+            Ok(())
+        }
+        ExperimentCommand::Judge(a) => {
+            let sweep = Sweep::open(&a.dir)?;
+            let rule = a3rnn_train::judge::JudgeRule::default();
+            let v = a3rnn_experiment::judge::judge_sweep(&sweep, &a.data, rule, |k, r| {
+                let j = &sweep.jobs[k];
+                println!(
+                    "{}: epoch {}: {} ({:.1} % of reach ticks within {} px, nearest TD {:.1} px)",
+                    j.id,
+                    r.epoch,
+                    if r.settled { "settled" } else { "not settled" },
+                    100.0 * r.share_within,
+                    r.radius_px,
+                    r.mean_nearest_px
+                );
+            })?;
+            println!(
+                "{} of {} finished jobs settled",
+                v.iter().filter(|(_, r)| r.settled).count(),
+                v.len()
             );
             Ok(())
         }

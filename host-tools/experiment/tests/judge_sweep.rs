@@ -1,0 +1,74 @@
+//! Table I over a sweep: every finished job is judged once (a second call reuses its
+//! `judge.json`), unfinished jobs are not judged, and the report gets its Table I
+//! section with the paper's figures beside the sweep's.
+use a3rnn_experiment::job::{load_data, run_job};
+use a3rnn_experiment::judge::{judge_sweep_on, read_judge, JUDGE_FILE};
+use a3rnn_experiment::report::write_report;
+use a3rnn_experiment::sweep::Sweep;
+use a3rnn_train::judge::JudgeRule;
+use std::path::Path;
+
+const TINY: &str = r#"
+name = "tiny-judge"
+variants = ["a3rnn", "a2rnn"]
+seeds = [0]
+epochs = 2
+batch = 2
+ckpt_every = 1
+[data]
+synthetic = { episodes = 4, ticks = 10, seed = 1 }
+"#;
+
+#[test]
+fn finished_jobs_are_judged_once_and_the_report_shows_table_i() {
+    let t = tempfile::tempdir().unwrap();
+    let spec = t.path().join("spec.toml");
+    std::fs::write(&spec, TINY).unwrap();
+    let out = t.path().join("out");
+    let sweep = Sweep::create(&spec, &out).unwrap();
+    // Job 0 (a3rnn) finishes; job 1 (a2rnn) never runs.
+    run_job(&out, 0).unwrap();
+    let demos = load_data(&sweep).unwrap();
+    let label = Path::new("synthetic");
+    let mut seen = Vec::new();
+    let v = judge_sweep_on(&sweep, &demos, label, JudgeRule::default(), |k, _| {
+        seen.push(k)
+    })
+    .unwrap();
+    assert_eq!(seen, [0], "only the finished job is judged");
+    assert_eq!(v.len(), 1);
+    let dir0 = sweep.job_dir(&sweep.jobs[0]);
+    let rec = read_judge(&dir0).unwrap();
+    assert_eq!(rec.epoch, 2);
+    assert_eq!(rec.curve.len(), 16);
+    assert!(rec.share_within >= 0.0 && rec.share_within <= 1.0);
+    assert!(read_judge(&sweep.job_dir(&sweep.jobs[1])).is_none());
+    // Judged again: the record is reused, byte for byte.
+    let before = std::fs::read(dir0.join(JUDGE_FILE)).unwrap();
+    judge_sweep_on(&sweep, &demos, label, JudgeRule::default(), |_, _| {}).unwrap();
+    assert_eq!(std::fs::read(dir0.join(JUDGE_FILE)).unwrap(), before);
+    let md = write_report(&sweep).unwrap();
+    assert!(md.contains("## Table I"), "{md}");
+    assert!(
+        md.contains("| a3rnn | ") && md.contains("| 100 % |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| a2rnn | 0 of 0 judged (–) | 66.7 % |"),
+        "{md}"
+    );
+}
+
+#[test]
+fn a_sweep_with_nothing_judged_says_how_to_judge_it() {
+    let t = tempfile::tempdir().unwrap();
+    let spec = t.path().join("spec.toml");
+    std::fs::write(&spec, TINY).unwrap();
+    let out = t.path().join("out");
+    let sweep = Sweep::create(&spec, &out).unwrap();
+    let md = write_report(&sweep).unwrap();
+    assert!(
+        md.contains("No job judged yet: `a3 experiment judge"),
+        "{md}"
+    );
+}
