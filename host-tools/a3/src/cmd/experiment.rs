@@ -21,7 +21,7 @@ pub struct ExperimentArgs {
 /// The subcommands of `a3 experiment`.
 #[derive(clap::Subcommand, Debug, Clone)]
 pub enum ExperimentCommand {
-    /// Start or continue a sweep: one job per variant × seed of SPEC, in DIR/jobs/<id>/.
+    /// Start or continue a sweep: one job per variant × seed of SPEC, in `DIR/jobs/<id>/`.
     Run(RunArgs),
     /// Run one job of a sweep (what the executors start; a Slurm array task runs it
     /// with --index $SLURM_ARRAY_TASK_ID). Resumes from the job's checkpoint; a done
@@ -32,7 +32,7 @@ pub enum ExperimentCommand {
     /// Write DIR/report.md: results over variants × seeds, cost, loss curves, Table I.
     Report(ReportArgs),
     /// Judge every finished job's attention (Table I's rule, `a3 judge`) on
-    /// demonstrations the models were not trained on; kept in jobs/<id>/judge.json.
+    /// demonstrations the models were not trained on; kept in `jobs/<id>/judge.json`.
     Judge(JudgeSweepArgs),
 }
 
@@ -81,7 +81,7 @@ Examples:
 pub struct RunArgs {
     /// The sweep spec (TOML).
     pub spec: PathBuf,
-    /// Sweep folder (created): spec.toml, sweep.json, jobs/<id>/, sweep.sbatch.
+    /// Sweep folder (created): spec.toml, sweep.json, `jobs/<id>/`, sweep.sbatch.
     #[arg(long)]
     pub out: PathBuf,
     /// Where the jobs run.
