@@ -162,6 +162,31 @@ fn find_null(v: &serde_json::Value, at: &str) -> Option<String> {
     }
 }
 
+/// `safetensors::serialize` writes its JSON header from hash maps, in a random order,
+/// so the same checkpoint came out as different bytes each time. Rewrite the header with
+/// its keys sorted (serde_json's map is ordered), padded to its length: the file's bytes
+/// then depend on its content only. The data offsets are relative to the data section,
+/// which does not move.
+fn canonical_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let n = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .context("safetensors wrote no header length")? as usize;
+    let header = bytes
+        .get(8..8 + n)
+        .context("safetensors header past the end")?;
+    let v: serde_json::Value = serde_json::from_slice(header)?;
+    let sorted = serde_json::to_vec(&v)?;
+    ensure!(
+        sorted.len() <= n,
+        "the sorted safetensors header is longer than the written one"
+    );
+    bytes[8..8 + sorted.len()].copy_from_slice(&sorted);
+    bytes[8 + sorted.len()..8 + n].fill(b' ');
+    Ok(bytes)
+}
+
 fn le_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
@@ -333,7 +358,7 @@ impl Checkpoint {
                 }
             }
         }
-        Ok(safetensors::serialize(views, Some(meta))?)
+        canonical_header(safetensors::serialize(views, Some(meta))?)
     }
 
     /// The checks [`Checkpoint::save`] and [`Checkpoint::from_bytes`] both apply:
@@ -559,6 +584,31 @@ mod tests {
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(a), bits(b));
         }
+    }
+
+    #[test]
+    fn the_same_checkpoint_is_the_same_bytes_every_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = sample();
+        let files: Vec<Vec<u8>> = (0..4)
+            .map(|k| {
+                let p = dir.path().join(format!("c{k}.safetensors"));
+                c.save(&p).unwrap();
+                std::fs::read(&p).unwrap()
+            })
+            .collect();
+        assert!(
+            files.windows(2).all(|w| w[0] == w[1]),
+            "the header order moved"
+        );
+        // Still a plain safetensors file whose header is sorted JSON.
+        let n = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&files[0][8..8 + n]).unwrap();
+        assert!(header.starts_with("{\"__metadata__\""), "{}", &header[..40]);
+        assert_eq!(
+            Checkpoint::load(&dir.path().join("c3.safetensors")).unwrap(),
+            c
+        );
     }
 
     #[test]
