@@ -255,3 +255,27 @@ fn counts_sizes_and_durations_past_their_bounds_are_refused_by_name() {
     }
     assert!(!image.exists(), "no flash image was written");
 }
+
+#[test]
+fn collect_refuses_a_frames_folder_it_cannot_write_before_the_first_demonstration() {
+    // (As root a chmod'ed folder is still writable: /proc is not, for anyone.)
+    let f = files();
+    let out = f.root.join("d.mcap");
+    let t0 = std::time::Instant::now();
+    let o = a3(&[
+        "collect",
+        "--out",
+        s(&out),
+        "--frames",
+        "/proc/a3-no-such-folder/frames",
+    ]);
+    refused(&o, &["--frames", "cannot create the folder"]);
+    assert!(!out.exists(), "nothing recorded");
+    // Refused up front: the simulator (seconds to start) never ran.
+    assert!(
+        !String::from_utf8_lossy(&o.stderr).contains("simulator"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(t0.elapsed() < std::time::Duration::from_secs(30));
+}

@@ -59,7 +59,7 @@ pub struct VerifyArgs {
     pub frames: Option<PathBuf>,
     /// Tick budget: a tick whose cost is above it counts as a deadline miss
     /// (default: the 0.1 s control tick).
-    #[arg(long, default_value_t = 100.0, value_parser = limits::deadline_ms)]
+    #[arg(long, default_value_t = 100.0, value_parser = limits::deadline_ms, allow_hyphen_values = true)]
     pub deadline_ms: f64,
     /// Where the firmware runs: `host` (the firmware-sim process; tick cost in
     /// wall-clock ns) or `qemu-m7` (the Cortex-M7 build under QEMU; tick cost
