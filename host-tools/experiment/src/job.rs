@@ -54,6 +54,23 @@ pub struct JobResult {
     pub seq_ticks_per_s: f64,
     /// Host the last attempt ran on.
     pub host: String,
+    /// The attention judge's findings, when the spec has a `[judge]` section.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub judge: Option<JobJudge>,
+}
+
+/// What the judge found over a job's training (`[judge]`; every verdict is a row of
+/// `judge_epochs.csv`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct JobJudge {
+    /// Whether the last checkpoint's TD attention settled on the cube.
+    pub settled: bool,
+    /// Its share of reach-phase ticks within the radius.
+    pub share_within: f64,
+    /// Its mean nearest-TD-point distance to the cube, px.
+    pub mean_nearest_px: f64,
+    /// The first judged epoch at which the attention settled (`None`: never).
+    pub first_settled_epoch: Option<u64>,
 }
 
 /// The loss terms of an epoch, by `losses.csv` name.
@@ -195,7 +212,12 @@ pub fn read_error(job_dir: &Path) -> Option<JobError> {
 /// The dataset of the sweep: the demonstrations (checked against the fingerprint
 /// taken when the sweep started) or the synthetic set.
 pub fn load_data(sweep: &Sweep) -> Result<Dataset> {
-    match &sweep.spec.data {
+    load(&sweep.spec.data)
+}
+
+/// The demonstrations `data` names (refusing a file changed since the sweep started).
+pub fn load(data: &Data) -> Result<Dataset> {
+    match data {
         Data::Demos { path, bytes, fnv } => {
             let raw = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
             let now = format!("{:016x}", crate::spec::fnv1a64(&raw));
@@ -317,7 +339,19 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
         job.variant.name(),
         spec.epochs
     );
-    let out = train(&model, &data, &cfg, &opts)?;
+    let judge_data = match &spec.judge {
+        Some(j) => Some(match &j.demos {
+            Some(d) => load(d)?,
+            None => data.clone(),
+        }),
+        None => None,
+    };
+    let (out, judge) = match (&spec.judge, &judge_data) {
+        (Some(j), Some(demos)) => {
+            train_judged(&model, &data, &cfg, opts, j.every, demos, jd, resume_epoch)?
+        }
+        _ => (train(&model, &data, &cfg, &opts)?, None),
+    };
     let rows = read_csv(&jd.join("losses.csv"))?;
     let last = rows.last().copied().unwrap_or_default();
     let earlier: f64 = rows
@@ -342,6 +376,7 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
         core_seconds: cpu + earlier,
         seq_ticks_per_s: out.summary.seq_ticks_per_s,
         host,
+        judge,
     };
     // Last: its presence means done.
     atomic_write_bytes(
@@ -349,4 +384,84 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
         serde_json::to_string_pretty(&r)?.as_bytes(),
     )?;
     Ok(r)
+}
+
+/// Train in segments of `every` epochs, judging the checkpoint after each (the trainer
+/// resumes bit-identically, so the bits are those of one uninterrupted run) and keeping
+/// every verdict in `judge_epochs.csv` (rows after `resume_epoch` from a killed attempt
+/// dropped) and the last in `judge.json`.
+#[allow(clippy::too_many_arguments)]
+fn train_judged(
+    model: &A3Model,
+    data: &Dataset,
+    cfg: &a3rnn_train::api::TrainConfig,
+    mut opts: TrainOptions,
+    every: u64,
+    demos: &Dataset,
+    jd: &Path,
+    resume_epoch: u64,
+) -> Result<(a3rnn_train::trainer::TrainOutcome, Option<JobJudge>)> {
+    use crate::judge::{judge_checkpoint, JUDGE_EPOCHS_FILE};
+    let total = opts.epochs;
+    let csv = jd.join(JUDGE_EPOCHS_FILE);
+    let mut rows: Vec<(u64, bool, f64, f64)> = read_judge_rows(&csv)
+        .into_iter()
+        .filter(|r| r.0 <= resume_epoch)
+        .collect();
+    let ckpt = jd.join(CKPT_NAME);
+    let mut done = resume_epoch;
+    let mut last = None;
+    while done < total || last.is_none() {
+        let next = ((done / every + 1) * every).min(total);
+        opts.epochs = next;
+        opts.resume = ckpt.exists().then(|| ckpt.clone());
+        opts.force = !ckpt.exists();
+        let out = train(model, data, cfg, &opts)?;
+        let rec = judge_checkpoint(&ckpt, demos, Path::new("judge data"))?;
+        rows.retain(|r| r.0 < rec.epoch);
+        rows.push((
+            rec.epoch,
+            rec.settled,
+            rec.share_within,
+            rec.mean_nearest_px,
+        ));
+        let mut text = String::from("epoch,settled,share_within,mean_nearest_px\n");
+        for (e, st, sh, px) in &rows {
+            text.push_str(&format!("{e},{},{sh},{px}\n", u8::from(*st)));
+        }
+        atomic_write_bytes(&csv, text.as_bytes())?;
+        atomic_write_bytes(
+            jd.join(crate::judge::JUDGE_FILE),
+            serde_json::to_string_pretty(&rec)?.as_bytes(),
+        )?;
+        done = next;
+        last = Some((out, rec));
+    }
+    let (out, rec) = last.expect("the loop ran at least once");
+    let judge = JobJudge {
+        settled: rec.settled,
+        share_within: rec.share_within,
+        mean_nearest_px: rec.mean_nearest_px,
+        first_settled_epoch: rows.iter().find(|r| r.1).map(|r| r.0),
+    };
+    Ok((out, Some(judge)))
+}
+
+/// The rows of `judge_epochs.csv` (none when it is missing or unreadable).
+pub fn read_judge_rows(path: &Path) -> Vec<(u64, bool, f64, f64)> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((
+                f.first()?.parse().ok()?,
+                *f.get(1)? == "1",
+                f.get(2)?.parse().ok()?,
+                f.get(3)?.parse().ok()?,
+            ))
+        })
+        .collect()
 }

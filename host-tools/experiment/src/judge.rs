@@ -13,6 +13,30 @@ use std::path::Path;
 
 /// File name of a job's judged verdict.
 pub const JUDGE_FILE: &str = "judge.json";
+/// File name of a job's verdicts while it trained (`[judge]` in the spec).
+pub const JUDGE_EPOCHS_FILE: &str = "judge_epochs.csv";
+
+/// Judge the checkpoint at `ckpt_path` on `demos` (named `data` in the record) by the
+/// default rule.
+pub fn judge_checkpoint(ckpt_path: &Path, demos: &Dataset, data: &Path) -> Result<JudgeRecord> {
+    judge_checkpoint_by(ckpt_path, demos, data, JudgeRule::default())
+}
+
+fn judge_checkpoint_by(
+    ckpt_path: &Path,
+    demos: &Dataset,
+    data: &Path,
+    rule: JudgeRule,
+) -> Result<JudgeRecord> {
+    let ckpt = Checkpoint::load(ckpt_path)?;
+    let (model, params) = A3Model::from_checkpoint(&ckpt)?;
+    let traces: Vec<_> = demos
+        .episodes
+        .iter()
+        .map(|e| teacher_forced_trace(&model, &params, &ckpt.bounds, e))
+        .collect();
+    Ok(JudgeRecord::of(&judge(&traces, rule), data, ckpt.epoch))
+}
 
 /// What `judge.json` holds.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -100,13 +124,7 @@ pub fn judge_sweep_on(
                 continue;
             }
         }
-        let (model, params) = A3Model::from_checkpoint(&ckpt)?;
-        let traces: Vec<_> = demos
-            .episodes
-            .iter()
-            .map(|e| teacher_forced_trace(&model, &params, &ckpt.bounds, e))
-            .collect();
-        let rec = JudgeRecord::of(&judge(&traces, rule), data, ckpt.epoch);
+        let rec = judge_checkpoint_by(&ckpt_path, demos, data, rule)?;
         a3rnn_data::fsutil::atomic_write_bytes(
             dir.join(JUDGE_FILE),
             serde_json::to_string_pretty(&rec)?.as_bytes(),

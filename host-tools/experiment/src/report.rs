@@ -266,10 +266,10 @@ fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
     }
     let _ = writeln!(
         md,
-        "\n| variant | seed | epoch | settled | share within {} px | mean nearest TD px | within 8 px | within 16 px |",
+        "\n| variant | seed | epoch | settled | first settled at epoch | share within {} px | mean nearest TD px | within 8 px | within 16 px |",
         r0.radius_px
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     for (j, r) in &judged {
         let at = |px: f64| {
             r.curve
@@ -277,9 +277,17 @@ fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
                 .find(|(x, _)| *x == px)
                 .map_or(f64::NAN, |c| c.1)
         };
+        // Judged while training (`[judge]`): the first epoch it settled; judged after
+        // (`a3 experiment judge`): not known.
+        let first = match j.result.as_ref().and_then(|r| r.judge.as_ref()) {
+            Some(g) => g
+                .first_settled_epoch
+                .map_or("never".to_string(), |e| e.to_string()),
+            None => "–".to_string(),
+        };
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {:.1} % | {:.1} | {:.1} % | {:.1} % |",
+            "| {} | {} | {} | {} | {first} | {:.1} % | {:.1} | {:.1} % | {:.1} % |",
             j.variant,
             j.seed,
             r.epoch,

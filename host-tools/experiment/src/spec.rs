@@ -11,6 +11,8 @@
 //! | `after` | array of strings | `[]` | steps after training; none is built yet (issue 22: quantize, closed-loop eval), so any entry is refused |
 //! | `data.demos` | string | one of the two | demonstrations from `a3 collect` (relative to the spec's folder); the default model's dimensions |
 //! | `data.synthetic` | table | one of the two | `{ episodes, ticks, seed }`: the trainer's synthetic set at 16 px and `tiny_config`'s dimensions (tests, cost checks) |
+//! | `judge.demos` | string | — | judge each job's attention (Table I's rule, `a3 judge`) on these demonstrations (relative to the spec's folder; not the training set) every `judge.every` epochs; `judge.training_data = true` judges on the training data instead (tests) |
+//! | `judge.every` | integer | 10 | epochs between judgements: the job trains in segments of this many epochs (resuming is bit-identical, so the bits are those of one run) and records each verdict, and the first epoch it settled |
 //! | `recipe.*` | numbers, booleans | `a3 train`'s | `lr`, `alpha`, `beta`, `tau_td`, `tau_bu`, `learn_tau_td`, `blind_ticks`, `blind_frames`, `joint_only_epochs`, `tau_td_warm`, `tau_td_warm_epochs`, `joint_noise`, `image_noise`, `heatmap_sigma2`: the flags of `a3 train` of the same name (with `_` for `-`) |
 //!
 //! Unknown keys are refused (a typo would otherwise silently train the default),
@@ -45,6 +47,24 @@ struct SpecFile {
     data: DataFile,
     #[serde(default)]
     recipe: Recipe,
+    judge: Option<JudgeFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JudgeFile {
+    demos: Option<PathBuf>,
+    training_data: Option<bool>,
+    every: Option<u64>,
+}
+
+/// What each job is judged on, and how often (`[judge]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JudgeSpec {
+    /// The demonstrations (with their fingerprint), or `None`: the training data.
+    pub demos: Option<Data>,
+    /// Epochs between judgements.
+    pub every: u64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -145,6 +165,10 @@ pub struct Spec {
     pub recipe: Recipe,
     /// Adam's learning rate in force.
     pub lr: f32,
+    /// How each job's attention is judged while it trains (`None`: not judged; it does
+    /// not change what a job trains, so it is not part of the job ids).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub judge: Option<JudgeSpec>,
 }
 
 /// `--flag-name` → `recipe.flag_name` in the trainer's messages, so a refusal
@@ -179,6 +203,21 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     h
+}
+
+/// A demonstrations file named by `key`, relative to `base`, with its fingerprint.
+fn demos_file(key: &str, p: PathBuf, base: &Path) -> Result<Data> {
+    let path = if p.is_absolute() { p } else { base.join(p) };
+    let bytes =
+        std::fs::read(&path).with_context(|| format!("{key}: reading {}", path.display()))?;
+    let path = path
+        .canonicalize()
+        .with_context(|| format!("{key} {}", path.display()))?;
+    Ok(Data::Demos {
+        path,
+        bytes: bytes.len() as u64,
+        fnv: format!("{:016x}", fnv1a64(&bytes)),
+    })
 }
 
 impl Spec {
@@ -241,19 +280,7 @@ impl Spec {
             );
         }
         let data = match (f.data.demos, f.data.synthetic) {
-            (Some(p), None) => {
-                let path = if p.is_absolute() { p } else { base.join(p) };
-                let bytes = std::fs::read(&path)
-                    .with_context(|| format!("data.demos: reading {}", path.display()))?;
-                let path = path
-                    .canonicalize()
-                    .with_context(|| format!("data.demos {}", path.display()))?;
-                Data::Demos {
-                    path,
-                    bytes: bytes.len() as u64,
-                    fnv: format!("{:016x}", fnv1a64(&bytes)),
-                }
-            }
+            (Some(p), None) => demos_file("data.demos", p, base)?,
             (None, Some(s)) => {
                 ensure!(
                     (1..=10_000).contains(&s.episodes),
@@ -270,7 +297,30 @@ impl Spec {
             (Some(_), Some(_)) => bail!("data: give `demos` or `synthetic`, not both"),
             (None, None) => bail!("data: give `demos = \"FILE\"` or `synthetic = {{ .. }}`"),
         };
+        let judge = match f.judge {
+            None => None,
+            Some(j) => {
+                let every = j.every.unwrap_or(10);
+                ensure!(
+                    (1..=MAX_EPOCHS).contains(&every),
+                    "judge.every {every}: must be in 1..={MAX_EPOCHS}"
+                );
+                let demos = match (j.demos, j.training_data.unwrap_or(false)) {
+                    (Some(p), false) => Some(demos_file("judge.demos", p, base)?),
+                    (None, true) => None,
+                    (Some(_), true) => {
+                        bail!("judge: give `demos` or `training_data = true`, not both")
+                    }
+                    (None, false) => bail!(
+                        "judge: give `demos = \"FILE\"` (demonstrations the jobs do not train on) \
+                         or `training_data = true`"
+                    ),
+                };
+                Some(JudgeSpec { demos, every })
+            }
+        };
         let spec = Spec {
+            judge,
             name,
             variants,
             seeds: f.seeds,
@@ -495,6 +545,21 @@ alpha = 0.2
                 "synthetic = { episodes = 4, ticks = 6, seed = 1 }",
                 "demos = \"/nonexistent/demos.mcap\"",
                 "data.demos: reading /nonexistent/demos.mcap",
+            ),
+            (
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }",
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }\n[judge]\nevery = 5",
+                "judge: give `demos",
+            ),
+            (
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }",
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }\n[judge]\ntraining_data = true\nevery = 0",
+                "judge.every 0",
+            ),
+            (
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }",
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }\n[judge]\ndemos = \"/nonexistent/j.mcap\"",
+                "judge.demos: reading /nonexistent/j.mcap",
             ),
         ];
         for (from, to, want) in cases {

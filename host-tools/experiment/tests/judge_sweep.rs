@@ -72,3 +72,63 @@ fn a_sweep_with_nothing_judged_says_how_to_judge_it() {
         "{md}"
     );
 }
+
+const JUDGED: &str = r#"
+name = "tiny-judged"
+variants = ["a3rnn"]
+seeds = [5]
+epochs = 3
+batch = 2
+ckpt_every = 1
+[data]
+synthetic = { episodes = 4, ticks = 10, seed = 1 }
+[judge]
+training_data = true
+every = 1
+"#;
+
+fn tensors(p: &Path) -> Vec<Vec<u32>> {
+    a3rnn_train::checkpoint::Checkpoint::load(p)
+        .unwrap()
+        .params
+        .values
+        .iter()
+        .map(|v| v.iter().map(|x| x.to_bits()).collect())
+        .collect()
+}
+
+#[test]
+fn a_job_judged_while_it_trains_records_every_verdict_and_keeps_the_unjudged_bits() {
+    let t = tempfile::tempdir().unwrap();
+    let spec = t.path().join("judged.toml");
+    std::fs::write(&spec, JUDGED).unwrap();
+    let out = t.path().join("judged");
+    let sweep = Sweep::create(&spec, &out).unwrap();
+    let r = match run_job(&out, 0).unwrap() {
+        a3rnn_experiment::job::Outcome::Trained(r) => r,
+        other => panic!("{other:?}"),
+    };
+    let g = r.judge.expect("the spec judges");
+    let jd = sweep.job_dir(&sweep.jobs[0]);
+    let rows = a3rnn_experiment::job::read_judge_rows(&jd.join("judge_epochs.csv"));
+    assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), [1, 2, 3]);
+    assert_eq!(
+        g.first_settled_epoch,
+        rows.iter().find(|r| r.1).map(|r| r.0)
+    );
+    assert_eq!(read_judge(&jd).unwrap().epoch, 3);
+    // The same job without [judge] (another sweep, the same job id): the same bits.
+    let plain = t.path().join("plain.toml");
+    let text = JUDGED.split("[judge]").next().unwrap();
+    std::fs::write(&plain, text).unwrap();
+    let out2 = t.path().join("plain");
+    let sweep2 = Sweep::create(&plain, &out2).unwrap();
+    assert_eq!(
+        sweep2.jobs[0].id, sweep.jobs[0].id,
+        "judging is not part of the id"
+    );
+    run_job(&out2, 0).unwrap();
+    let jd2 = sweep2.job_dir(&sweep2.jobs[0]);
+    assert!(tensors(&jd.join("ckpt.safetensors")) == tensors(&jd2.join("ckpt.safetensors")));
+    assert!(!jd2.join("judge_epochs.csv").exists());
+}
