@@ -8,17 +8,21 @@
 //! - [`config`]: model dimensions, variants, compiled capacities.
 //! - [`coords`]: the coordinate convention of attention points.
 //! - [`fixed`]: Q-formats, saturation, the one requantization rule.
-//! - [`kernels`]: one fixed-point kernel per file, each tested against f64.
+//! - [`kernels`]: one fixed-point kernel per op, a folder with its backends
+//!   (portable, Armv7E-M DSP, x86-64) where it has fast paths.
 //! - [`reference`](mod@reference): the f32 path of the same kernels.
 //! - [`units`]: raw joint units (micro-radians, Q15 gripper), Q14 normalised joints.
 //! - [`blob`]: model blob format v3: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]
-// `deny`, not `forbid`: two modules are allowed unsafe code, each block with
-// its safety argument: `kernels::dsp`, the Cortex-M DSP instructions (`asm!`;
-// the `core::arch::arm` intrinsics are unstable), and `kernels::x86` (with its
-// submodules), the SSE2/AVX2 intrinsics of the host's conv and pooling paths
-// and its AVX2 multiversioning. Nothing else may use it.
+// `deny`, not `forbid`: the ops' fast paths are allowed unsafe code, module
+// by module, each block with its safety argument: the Cortex-M DSP
+// instructions (`asm!`; the `core::arch::arm` intrinsics are unstable) in
+// `kernels::{conv2d_s8, dense_s16, attention_pool_s16}::dsp`; the host's
+// SSE2/AVX2 intrinsics in `kernels::conv2d_s8::x86::{broadcast, dot}`,
+// `kernels::attention_pool_s16::x86` and the conv's AVX2 epilogue
+// `fixed::fast::x86`; the AVX2 probe and multiversioning in `kernels::simd`.
+// Nothing else may use it.
 #![deny(unsafe_code)]
 
 pub mod blob;

@@ -160,6 +160,9 @@ mod tests {
     use super::*;
 
     #[test]
+    // The edge literals are written as decimals around the i32 µrad limit
+    // (±2147.483647 rad); f32 rounds them, which is what the test wants.
+    #[allow(clippy::excessive_precision)]
     fn the_integer_joint_to_raw_is_the_f64_one_bit_for_bit() {
         let edges = [
             0.0,

@@ -1,6 +1,11 @@
-//! Fixed-point kernels, one per file, named by operation and data type
-//! (CMSIS-NN style). Each is a plain reference kernel tested against an f64
-//! reference; error bounds are stated in each file's docs and test names.
+//! Fixed-point kernels, one per op, named by operation and data type
+//! (CMSIS-NN style): a file, or a folder when the op has fast paths, whose
+//! `mod.rs` holds the op's parameters, contract, shape check and dispatch and
+//! whose `portable.rs`/`dsp.rs` (Armv7E-M)/`x86.rs` (x86-64 host) are its
+//! backends, side by side (TFLM's `conv.cc` + `cmsis_nn/conv.cc`). Each
+//! portable kernel is tested against an f64 reference, each fast path against
+//! the portable kernel, bit for bit; error bounds are stated in each op's docs
+//! and test names. `simd` holds the one SIMD helper several ops share.
 //!
 //! Every kernel checks its slices against its shape first and returns
 //! [`ShapeError`] (naming itself, writing nothing) when they do not fit; it
@@ -9,26 +14,21 @@
 //! still counts one and holds the observed joints if it did.
 pub mod attention_pool_s16;
 pub mod conv2d_s8;
-// The x86-64 host's conv path (its buffers live on the stack).
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-mod conv2d_s8_wide;
 pub mod dense_s16;
 pub mod dense_s8;
-// The one module with unsafe code: the DSP instructions (see lib.rs).
-#[allow(unsafe_code)]
-pub(crate) mod dsp;
 pub mod exp_s16;
 pub mod layernorm_s16;
 pub mod lstm_s16;
 pub mod mha_s16;
 pub mod sigmoid_tanh_s16;
+// The SIMD helpers kernels share: the host's AVX2 probe and multiversioning
+// (unsafe: CPUID, XGETBV, the `#[target_feature]` call; see lib.rs).
+#[allow(unsafe_code)]
+pub(crate) mod simd;
 pub mod softmax_s16;
 pub mod spatial_softmax_s16;
-// The second module with unsafe code: SSE2/AVX2 intrinsics for the host (see
-// lib.rs).
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-#[allow(unsafe_code)]
-mod x86;
+
+pub(crate) use simd::on_avx2;
 
 /// A kernel's arguments do not fit its shape (a slice too short or too long,
 /// a parameter outside its range): nothing was written. Carries the kernel's
@@ -39,23 +39,6 @@ pub struct ShapeError(pub &'static str);
 impl core::fmt::Display for ShapeError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "{}: the arguments do not fit the shape", self.0)
-    }
-}
-
-/// Run `f` compiled for AVX2 on an x86-64 host whose CPU runs it; `None` (`f`
-/// not run) elsewhere, and the caller runs the same code as built. Only for
-/// integer code, whose results do not depend on the vector width: the bits
-/// are the same. `f` should be the only caller of an `#[inline(always)]`
-/// body, so that it is inlined into the AVX2 function (a closure with two
-/// callers is not, and stays baseline code).
-#[inline(always)]
-pub(crate) fn on_avx2<R>(f: impl FnOnce() -> R) -> Option<R> {
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    return x86::on_avx2(f);
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
-    {
-        let _ = f;
-        None
     }
 }
 

@@ -1,8 +1,9 @@
-//! BU pooling's sums for 32 channels in AVX2 (`attention_pool_s16`): two map
+//! The x86-64 host's path of BU pooling ([`bu_pool_s16`](super::bu_pool_s16)):
+//! its sums for 32 channels in AVX2: two map
 //! positions per `VPMADDWD` (the pair of map weights broadcast, against the
 //! two positions' features interleaved and widened to int16).
 
-use super::avx2;
+use crate::kernels::simd::avx2;
 use core::arch::x86_64::{
     __m256i, _mm256_add_epi32, _mm256_castsi256_si128, _mm256_cvtepi8_epi16,
     _mm256_extracti128_si256, _mm256_loadu_si256, _mm256_madd_epi16, _mm256_set1_epi32,

@@ -16,7 +16,10 @@
 //! because it is exactly the rational result rounded once — the test below
 //! checks it against an i128 rational reference — and it is one instruction
 //! sequence on Cortex-M7 (`SMULL` + add + shift). Every kernel calls
-//! [`Requant::apply`]; none re-derives it inline.
+//! [`Requant::apply`]; none re-derives it inline. The exact fast forms of the
+//! rule that the kernels' epilogues run (`SMMUL`/`SMMULR` on Armv7E-M, AVX2
+//! lanes on the host) are in `fixed::fast`, beside it, each tested against
+//! [`Requant::apply`].
 //!
 //! # Q-formats used
 //! | name | type | real value | used for |
@@ -28,6 +31,8 @@
 //! | Q0.15 (= Q15) | `i16` | `q / 2^15` | sigmoid/tanh outputs, LSTM hidden state |
 //! | int16 symmetric | `i16` | `s·q` | recurrent-part activations, LSTM cell state |
 //! | int32 | `i32` | `s_in·s_w·q` | accumulators and biases |
+
+pub(crate) mod fast;
 
 /// Q15 one: `1.0` would be 32768, which does not fit; the largest value is 32767.
 pub const Q15_ONE: i32 = 1 << 15;
@@ -326,6 +331,43 @@ pub fn requant_to_i8(acc: i32, rq: impl Into<PreparedRequant>, zero_point: i32) 
 #[inline(always)]
 pub fn requant_to_i16(acc: i32, rq: Requant) -> i16 {
     sat_i16(rq.apply(acc))
+}
+
+/// The output integer of a requantizing kernel whose result may be `i8` or
+/// `i16` (the conv: int8 maps, int16 BU logits). Every path saturates its
+/// requantized value to `[MIN, MAX]` and stores it with [`ConvOut::narrow`],
+/// so one rule serves both widths.
+pub trait ConvOut: Copy + Default + sealed::Sealed + 'static {
+    /// Smallest value.
+    const MIN: i32;
+    /// Largest value.
+    const MAX: i32;
+    /// A value already in `[MIN, MAX]` as this type.
+    fn narrow(v: i32) -> Self;
+}
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for i8 {}
+    impl Sealed for i16 {}
+}
+
+impl ConvOut for i8 {
+    const MIN: i32 = i8::MIN as i32;
+    const MAX: i32 = i8::MAX as i32;
+    #[inline(always)]
+    fn narrow(v: i32) -> i8 {
+        v as i8
+    }
+}
+
+impl ConvOut for i16 {
+    const MIN: i32 = i16::MIN as i32;
+    const MAX: i32 = i16::MAX as i32;
+    #[inline(always)]
+    fn narrow(v: i32) -> i16 {
+        v as i16
+    }
 }
 
 /// Fused LeakyReLU in the integer domain, applied *before* requantization:

@@ -6,12 +6,21 @@
 //!
 //! Layouts: `f_TD` int8 affine **HWC** (`f[hw·D + k]`, zero point `zp_f`, scale
 //! `s_f`), as the conv kernels write it; maps Q15 **CHW** (`m[n·HW + hw]`), as
-//! [`spatial_softmax_s16`](super::spatial_softmax_s16) writes them; tokens int16
+//! [`spatial_softmax_s16`](crate::kernels::spatial_softmax_s16) writes them; tokens int16
 //! symmetric row-major (`q[n·D + k]`).
 
-use super::softmax_s16::PRE_SHIFT_I32;
-use super::spatial_softmax_s16::{map_requant_i32, softmax_map, MapShape, PointQ15};
-use super::ShapeError;
+use crate::kernels::softmax_s16::PRE_SHIFT_I32;
+use crate::kernels::spatial_softmax_s16::{map_requant_i32, softmax_map, MapShape, PointQ15};
+use crate::kernels::ShapeError;
+
+// The Armv7E-M path of the pooling sums (`SMLAxy`; unsafe: `asm!`, see lib.rs).
+#[cfg_attr(not(a3_dsp), allow(dead_code))]
+#[allow(unsafe_code)]
+mod dsp;
+// The x86-64 host's AVX2 pooling sums (unsafe: intrinsics, see lib.rs).
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[allow(unsafe_code)]
+mod x86;
 use crate::config::cap;
 use crate::fixed::{requant_to_i16, round_shift_i64, sat_i32, Requant};
 use nalgebra::ComplexField;
@@ -94,13 +103,13 @@ pub fn bu_pool_s16_portable(
     bu_pool(maps, n_maps, feat, shape, feat_zp, rq, out, false, false)
 }
 
-/// The host's AVX2 sums for 32 channels (`x86::pool::pool32`) where `on` and
+/// The host's AVX2 sums for 32 channels (`x86.rs`, `pool32`) where `on` and
 /// the CPU runs them; `None` elsewhere.
 #[inline(always)]
 fn x86_pool32(on: bool, map: &[i16], feat: &[i8]) -> Option<[i32; cap::MAX_D]> {
     #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
     if on {
-        return super::x86::pool::pool32(map, feat);
+        return x86::pool32(map, feat);
     }
     let _ = (on, map, feat);
     None
@@ -145,7 +154,7 @@ fn bu_pool(
             if dsp && d == 32 && kc % 4 == 0 {
                 for (j, a) in acc[..kc].chunks_exact_mut(4).enumerate() {
                     let f = feat.get(k0 + 4 * j..).unwrap_or(&[]);
-                    a.copy_from_slice(&super::dsp::pool4_s16_s8::<32>(map, f));
+                    a.copy_from_slice(&dsp::pool4_s16_s8::<32>(map, f));
                 }
             } else if let Some(sums) = x86_pool32(x86 && d == 32, map, feat) {
                 acc = sums;
@@ -200,9 +209,9 @@ pub fn td_attention_s16(
     points: &mut [PointQ15],
 ) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
-    if let Some(r) =
-        super::on_avx2(|| td_attention_s16_body(queries, feat, p, scores, exps, maps, points))
-    {
+    if let Some(r) = crate::kernels::on_avx2(|| {
+        td_attention_s16_body(queries, feat, p, scores, exps, maps, points)
+    }) {
         return r;
     }
     td_attention_s16_body(queries, feat, p, scores, exps, maps, points)
@@ -233,7 +242,7 @@ fn td_attention_s16_body(
         || scores.len() < hw
         || exps.len() < hw
         || hw == 0
-        || hw > super::spatial_softmax_s16::MAX_MAP
+        || hw > crate::kernels::spatial_softmax_s16::MAX_MAP
         || d == 0
         || d > 128
     {
@@ -252,7 +261,7 @@ fn td_attention_s16_body(
         let offset = feat_zp * qsum;
         for (s, row) in scores.iter_mut().zip(feat.chunks_exact(d)) {
             // The DSP dot on Armv7E-M (exact, so the same bits as the portable one).
-            let dot = super::dense_s16::dot_s8_s16(row, q);
+            let dot = crate::kernels::dense_s16::dot_s8_s16(row, q);
             *s = dot - offset;
         }
         let sc = &*scores;
@@ -264,10 +273,10 @@ fn td_attention_s16_body(
 
 #[cfg(test)]
 mod tests {
-    use super::super::spatial_softmax_s16::tests::{make_map, reference_map};
-    use super::super::spatial_softmax_s16::MapShape;
-    use super::super::spatial_softmax_s16::{spatial_requant, spatial_softmax_s16};
     use super::*;
+    use crate::kernels::spatial_softmax_s16::tests::{make_map, reference_map};
+    use crate::kernels::spatial_softmax_s16::MapShape;
+    use crate::kernels::spatial_softmax_s16::{spatial_requant, spatial_softmax_s16};
     extern crate std;
     use rand::{rngs::SmallRng, Rng, SeedableRng};
     use std::vec::Vec;
@@ -298,7 +307,7 @@ mod tests {
             bu_pool(&maps, 4, &feat, shape, zp, rq, &mut want, false, false).unwrap();
             bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, true, false).unwrap();
             assert_eq!(got, want, "{h}x{w}");
-            // The host's AVX2 sums (x86::pool::pool32, where it runs).
+            // The host's AVX2 sums (x86.rs's pool32, where it runs).
             let mut got = std::vec![1i16; 4 * 32];
             bu_pool(&maps, 4, &feat, shape, zp, rq, &mut got, false, true).unwrap();
             assert_eq!(got, want, "x86, {h}x{w}");

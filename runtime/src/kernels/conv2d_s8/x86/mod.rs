@@ -1,17 +1,17 @@
-//! The x86-64 host path of [`conv2d_3x3_s8`](super::conv2d_s8::conv2d_3x3_s8),
+//! The x86-64 host paths of [`conv2d_3x3_s8`](super::conv2d_3x3_s8),
 //! activations and weights widened to int16 for `PMADDWD`. Two paths:
 //!
 //! - **broadcast** (`conv_bcast`, AVX2, what runs on the model's layers): 4
 //!   or a multiple of 8 output channels, every multiplier in the AVX2
 //!   epilogue's form ([`Finish8`]). Input rows are widened into a ring of
 //!   three as the output rows need them; weights packed once per call;
-//!   `x86::conv3x3` then sums a block of pixels × output channels in
+//!   [`broadcast`] then sums a block of pixels × output channels in
 //!   registers by broadcasting four inputs at a time against packed weight
 //!   vectors, and runs the epilogue there.
 //! - **dot** (`conv_dot`, SSE2, or AVX2 where it runs): every other shape
 //!   within the buffers. The whole padded input is widened once, weight rows
-//!   are padded to 16 values, and `x86::window_2x4` sums two pixels × four
-//!   channels as dot products.
+//!   are padded to 16 values, and [`dot::window_2x4`] sums two pixels ×
+//!   four channels as dot products.
 //!
 //! Compiled for x86-64 only: the buffers (the dot path's ~100 KB, the broadcast
 //! path's ~25 KB) live on the stack, which a microcontroller does not have to
@@ -26,10 +26,18 @@
 //! the outputs are bit-identical (tested below against the portable kernel,
 //! and on the whole step: `tests/step_default_model.rs`).
 
-use super::conv2d_s8::{check, finish, Conv2dS8Params, ConvOut};
-use super::x86::{conv3x3, window_2x4, Finish8};
+use super::{check, finish, Conv2dS8Params, ConvOut};
 use crate::config::cap;
+use crate::fixed::fast::x86::Finish8;
 use crate::fixed::{PreparedRequant, Requant, RequantRows};
+use dot::window_2x4;
+
+// The two paths' inner loops: SSE2/AVX2 intrinsics (unsafe, each block with
+// its safety argument; see lib.rs).
+#[allow(unsafe_code)]
+mod broadcast;
+#[allow(unsafe_code)]
+mod dot;
 
 /// Widest padded channel count the buffers hold.
 const MAX_CP: usize = cap::MAX_CH;
@@ -66,7 +74,7 @@ pub(crate) fn conv<T: ConvOut>(
 /// model's 32-wide rows of 32 channels; trunk 1's 64 × 4 is less).
 const MAX_ROW: usize = (cap::FEAT + 2) * MAX_CP;
 
-/// The broadcast path (`x86::conv3x3`, AVX2): `4` or a multiple of 8 output
+/// The broadcast path ([`broadcast`], AVX2): `4` or a multiple of 8 output
 /// channels, every multiplier in [`Finish8`]'s form. Input rows are widened
 /// into a ring of three as the output rows need them (6.5 KB, not the whole
 /// padded map), weights packed once per call (≤ 18 KB). `false` (nothing
@@ -83,7 +91,7 @@ fn conv_bcast<T: ConvOut>(
     let (h, w, c, s) = (p.in_h, p.in_w, p.in_c, p.stride);
     let cp = (c + 3) & !3;
     let (ow, oc) = (p.out_w(), p.out_c);
-    let Some(wlen) = conv3x3::packed_len(cp, oc) else {
+    let Some(wlen) = broadcast::packed_len(cp, oc) else {
         return false;
     };
     if cp > MAX_CP
@@ -115,10 +123,10 @@ fn conv_bcast<T: ConvOut>(
     let Some(ws) = ws.get_mut(..wlen) else {
         return false;
     };
-    if !conv3x3::pack_weights(weights, c, cp, oc, ws) {
+    if !broadcast::pack_weights(weights, c, cp, oc, ws) {
         return false;
     }
-    let g = conv3x3::RowGeom {
+    let g = broadcast::RowGeom {
         cp,
         stride: s,
         ow,
@@ -139,13 +147,13 @@ fn conv_bcast<T: ConvOut>(
                 .and_then(|y| input.get(y * w * c..(y + 1) * w * c))
                 .filter(|_| next <= h);
             // Built for AVX2 too where it runs (the same values).
-            if super::on_avx2(|| widen_row(dst, src, c, cp, zp)).is_none() {
+            if crate::kernels::on_avx2(|| widen_row(dst, src, c, cp, zp)).is_none() {
                 widen_row(dst, src, c, cp, zp);
             }
             next += 1;
         }
         let r = |ky: usize| ring.get((oy * s + ky) % 3).map_or(&[][..], |r| &r[..]);
-        if !conv3x3::conv_row([r(0), r(1), r(2)], g, ws, &fins, out_row) {
+        if !broadcast::conv_row([r(0), r(1), r(2)], g, ws, &fins, out_row) {
             return false;
         }
     }
@@ -176,7 +184,7 @@ fn widen_row(dst: &mut [i16], src: Option<&[i8]>, c: usize, cp: usize, zp: i16) 
     }
 }
 
-/// The dot-product path (`x86::window_2x4`: SSE2, or AVX2 where it runs):
+/// The dot-product path ([`window_2x4`]: SSE2, or AVX2 where it runs):
 /// every shape within the buffers.
 #[inline(never)]
 fn conv_dot<T: ConvOut>(
@@ -229,7 +237,7 @@ fn conv_dot<T: ConvOut>(
         *r = requant.at(o).prepare();
     }
     // The epilogue eight channels at a time where AVX2 runs and the channels'
-    // multipliers allow it (`x86::Finish8`), else `finish` per output.
+    // multipliers allow it ([`Finish8`]), else `finish` per output.
     let mut fin8: [Option<Finish8<T>>; MAX_OC / 8] = [None; MAX_OC / 8];
     for (g, f) in fin8.iter_mut().enumerate().take(oc.div_ceil(8)) {
         // Lanes past the last channel repeat it; their results are dropped.
@@ -281,9 +289,9 @@ fn conv_dot<T: ConvOut>(
 
 #[cfg(test)]
 mod tests {
-    use super::super::conv2d_s8::conv2d_3x3_s8_portable;
-    use super::super::conv2d_s8::tests::{extreme_biases, i16_case, wide_requants};
     use super::*;
+    use crate::kernels::conv2d_s8::conv2d_3x3_s8_portable;
+    use crate::kernels::conv2d_s8::tests::{extreme_biases, i16_case, wide_requants};
     extern crate std;
     use rand::{rngs::SmallRng, Rng, SeedableRng};
     use std::vec::Vec;
@@ -415,7 +423,7 @@ mod tests {
             assert_eq!(got, want, "dispatch, case {case} {p:?}");
         }
         std::println!("broadcast path took {took}, refused {refused} of 400");
-        if super::super::x86::avx2_runs() {
+        if crate::kernels::simd::avx2_runs() {
             assert!(took > 350 && refused > 0, "took {took}, refused {refused}");
         }
     }
@@ -440,7 +448,7 @@ mod tests {
             assert!(conv_dot(&p, &x, &w, &b, rq[..].into(), &mut got));
             assert_eq!(got, want, "dot, case {case} {p:?}");
         }
-        if super::super::x86::avx2_runs() {
+        if crate::kernels::simd::avx2_runs() {
             assert!(took > 150, "broadcast took {took} of 160");
         }
     }

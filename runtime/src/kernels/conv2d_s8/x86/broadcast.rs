@@ -13,8 +13,8 @@
 //! any order of additions gives the portable kernel's integer sum, and
 //! [`Finish8`] is `finish` exactly; hence its bits.
 
-use super::{finish8_v, Finish8};
-use crate::kernels::conv2d_s8::ConvOut;
+use crate::fixed::fast::x86::{finish8_v, Finish8};
+use crate::fixed::ConvOut;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_castsi256_si128, _mm256_extracti128_si256,
     _mm256_hadd_epi32, _mm256_loadu_si256, _mm256_madd_epi16, _mm256_packs_epi16,

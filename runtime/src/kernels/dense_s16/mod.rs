@@ -23,7 +23,12 @@
 //! The int16 output is exactly the requantization rule applied to the exact
 //! integer sum (0 LSB); the i32 output is the exact sum.
 
-use super::ShapeError;
+use crate::kernels::ShapeError;
+
+// The Armv7E-M dot product (`SMLAD`; unsafe: `asm!`, see lib.rs).
+#[cfg_attr(not(a3_dsp), allow(dead_code))]
+#[allow(unsafe_code)]
+mod dsp;
 #[cfg(test)]
 use crate::fixed::Requant;
 use crate::fixed::{requant_to_i16, RequantRows};
@@ -76,7 +81,7 @@ pub fn dot_s8_s16(row: &[i8], x: &[i16]) -> i32 {
     {
         let n = row.len().min(x.len());
         let head = n & !3;
-        super::dsp::dot4_s8_s16(row, x)
+        dsp::dot4_s8_s16(row, x)
             + dot_s8_s16_portable(
                 row.get(head..n).unwrap_or(&[]),
                 x.get(head..n).unwrap_or(&[]),
@@ -136,7 +141,9 @@ pub fn dense_s16(
     output: &mut [i16],
 ) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
-    if let Some(r) = super::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output)) {
+    if let Some(r) =
+        crate::kernels::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output))
+    {
         return r;
     }
     dense_s16_body(p, input, weights, bias, requant, output)
