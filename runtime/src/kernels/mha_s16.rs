@@ -72,11 +72,37 @@ impl MhaParams {
     pub fn head_dim(&self) -> usize {
         self.d / self.heads.max(1)
     }
+
+    /// Whether slices of these lengths fit: exactly `n_q·d` queries, `n_k·d`
+    /// keys and values, `n_k` scratch and `n_q·d` outputs, `d` a multiple of
+    /// `heads` with heads at most 64 wide ([`SCORE_SHIFT`]), `n_k > 0`. The
+    /// check [`mha_s16`] runs first and the plan runs once at boot.
+    pub const fn shapes_ok(
+        &self,
+        q: usize,
+        k: usize,
+        v: usize,
+        scratch: usize,
+        out: usize,
+    ) -> bool {
+        let (n_q, n_k, d, heads) = (self.n_q, self.n_k, self.d, self.heads);
+        heads > 0
+            && d > 0
+            && d % heads == 0
+            && d / heads <= 64
+            && n_k > 0
+            && q == n_q * d
+            && k == n_k * d
+            && v == n_k * d
+            && scratch == n_k
+            && out == n_q * d
+    }
 }
 
 /// Multi-head attention (module docs). `scratch` holds `n_k` i64 (scores,
 /// then weights). Error bound: within 0.5 + 2^−6 output LSB of f64.
-/// Inconsistent shapes give [`ShapeError`] (nothing written).
+/// Shapes per [`MhaParams::shapes_ok`] (exact lengths), else [`ShapeError`]
+/// (nothing written).
 pub fn mha_s16(
     q: &[i16],
     k: &[i16],
@@ -103,16 +129,7 @@ fn mha_s16_body(
 ) -> Result<(), ShapeError> {
     let (n_q, n_k, d) = (p.n_q, p.n_k, p.d);
     let hd = p.head_dim();
-    let ok = p.heads > 0
-        && d > 0
-        && d % p.heads == 0
-        && hd <= 64
-        && n_k > 0
-        && q.len() >= n_q * d
-        && k.len() >= n_k * d
-        && v.len() >= n_k * d
-        && out.len() >= n_q * d
-        && scratch.len() >= n_k;
+    let ok = p.shapes_ok(q.len(), k.len(), v.len(), scratch.len(), out.len());
     let w = scratch.get_mut(..n_k);
     let (true, Some(w)) = (ok, w) else {
         return Err(ShapeError("mha_s16"));

@@ -176,6 +176,15 @@ mod tests {
             mha_s16(&q, &kv[..11], &kv, &mp, &mut scratch, &mut y),
             err("mha_s16")
         );
+        // Longer than the shape is refused too: the lengths are exact.
+        assert_eq!(
+            mha_s16(&q, &[1; 13], &kv, &mp, &mut scratch, &mut y),
+            err("mha_s16")
+        );
+        assert_eq!(
+            mha_s16(&q, &kv, &kv, &mp, &mut [0; 4], &mut y),
+            err("mha_s16")
+        );
         assert!(y.iter().all(|&v| v == 7));
         assert_eq!(mha_s16(&q, &kv, &kv, &mp, &mut scratch, &mut y), Ok(()));
 

@@ -13,11 +13,10 @@ use super::{front, front_mut, part_mut};
 use super::{ActData, Part, Probe, Tally};
 use crate::blob::Act;
 use crate::config::cap;
-use crate::fixed::{leaky_relu_acc, requant_to_i16, sat_i16, sat_i32, Requant, LEAKY_SLOPE};
-use crate::kernels::dense_s16::{dense_s16, dot_s8_s16, DENSE_S16_MAX_IN};
+use crate::fixed::{sat_i16, Requant};
+use crate::kernels::dense_s16::{dense_leaky_s16, dense_residual_s16, dense_s16};
 use crate::kernels::layernorm_s16::layernorm_s16;
 use crate::kernels::mha_s16::mha_s16;
-use crate::kernels::on_avx2;
 
 const TOK_BU: usize = cap::MAX_N_BU * cap::MAX_D;
 const TOK_TD: usize = cap::MAX_N_TD * cap::MAX_D;
@@ -38,38 +37,11 @@ fn add_sat(a: i32, b: i32, tally: &mut Tally) -> i16 {
     q
 }
 
-/// Accumulator of one weight row over an input of any length (chunks of the
-/// i32-safe length, summed in i64, saturated once), plus the bias.
-#[inline(always)]
-fn row_acc(row: &[i8], bias: i32, x: &[i16]) -> i32 {
-    let mut acc = bias as i64;
-    for (wc, xc) in row.chunks(DENSE_S16_MAX_IN).zip(x.chunks(DENSE_S16_MAX_IN)) {
-        acc += dot_s8_s16(wc, xc) as i64;
-    }
-    sat_i32(acc)
-}
-
-/// The rows of `l`: weight row, bias, requant (Plan::new: `in_len > 0`, `w`
-/// holds `out_len` rows, `b` and `rq` `out_len` entries).
-fn rows<'l>(l: &'l Dense) -> impl Iterator<Item = (&'l [i8], i32, Requant)> + 'l {
-    let rows = l.w.chunks_exact(l.p.in_len.max(1)).zip(l.b);
-    rows.enumerate().map(|(r, (w, &b))| (w, b, l.rq.at(r)))
-}
-
-/// A dense layer with LeakyReLU on the accumulator.
-fn dense_leaky(l: &Dense, x: &[i16], out: &mut [i16]) {
-    // Built for AVX2 too on the host where it runs (same bits).
-    if let Some(r) = on_avx2(|| dense_leaky_body(l, x, out)) {
-        return r;
-    }
-    dense_leaky_body(l, x, out)
-}
-
-#[inline(always)]
-fn dense_leaky_body(l: &Dense, x: &[i16], out: &mut [i16]) {
-    for (o, (w, b, rq)) in out.iter_mut().zip(rows(l)) {
-        *o = requant_to_i16(leaky_relu_acc(row_acc(w, b, x), LEAKY_SLOPE), rq);
-    }
+/// A dense layer with LeakyReLU on the accumulator, over the front of `x`
+/// into the front of `out`.
+fn dense_leaky(l: &Dense, x: &[i16], out: &mut [i16], tally: &mut Tally) {
+    let (x, out) = (front(x, l.p.in_len), front_mut(out, l.p.out_len));
+    tally.ran(dense_leaky_s16(&l.p, x, l.w, l.b, l.rq, out));
 }
 
 /// One dense layer over the front of `x` into the front of `out`.
@@ -90,19 +62,9 @@ struct Bufs<'t> {
 /// `x ← res_rq(x) + rq(W·branch)` row by row, saturated and counted: the
 /// output projection (or FFN2) of each token with its residual.
 fn project_add(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], tally: &mut Tally) {
-    // Built for AVX2 too on the host where it runs (same bits).
-    if let Some(r) = on_avx2(|| project_add_body(l, res_rq, branch, x, tally)) {
-        return r;
-    }
-    project_add_body(l, res_rq, branch, x, tally)
-}
-
-#[inline(always)]
-fn project_add_body(l: &Dense, res_rq: Requant, branch: &[i16], x: &mut [i16], tally: &mut Tally) {
-    for (xr, (w, b, rq)) in x.iter_mut().zip(rows(l)) {
-        let branch = requant_to_i16(row_acc(w, b, branch), rq) as i32;
-        *xr = add_sat(branch, res_rq.apply(*xr as i32), tally);
-    }
+    let (branch, x) = (front(branch, l.p.in_len), front_mut(x, l.p.out_len));
+    let sat = tally.ran(dense_residual_s16(&l.p, branch, l.w, l.b, l.rq, res_rq, x));
+    tally.sat += sat;
 }
 
 /// `x ← x + out_proj(attention(LN(x), kv))`; `kv = None` is self-attention
@@ -256,9 +218,8 @@ pub(super) fn queries<'t, P: Probe>(
     let (ctx, rest) = rest.split_at_mut(TOK_BU);
     let (hid, cat) = rest.split_at_mut(cap::MAX_N_BU * cap::MAX_FFN);
 
-    let hs = plan.query1.p.in_len;
     let nqh = plan.query1.p.out_len;
-    dense_leaky(&plan.query1, front(h_shared, hs), qh);
+    dense_leaky(&plan.query1, h_shared, qh, tally);
     probe.act(
         Act::QueryHidden,
         Part::whole(nqh),
@@ -281,7 +242,7 @@ pub(super) fn queries<'t, P: Probe>(
                 *o = sat_i16(f.bu_rq.apply(t as i32));
             }
             let nh = f.w1.p.out_len;
-            dense_leaky(&f.w1, front(cat, (ntd + nbu) * d), hid);
+            dense_leaky(&f.w1, cat, hid, tally);
             probe.act(
                 Act::FuseHidden,
                 Part::whole(nh),

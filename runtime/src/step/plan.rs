@@ -7,7 +7,7 @@ use crate::blob::{Act, Blob, DType, JointIo, Kind};
 use crate::config::{cap, Fusion, ModelConfig};
 use crate::fixed::{Requant, RequantRows, LEAKY_SLOPE};
 use crate::kernels::conv2d_s8::Conv2dS8Params;
-use crate::kernels::dense_s16::{DenseS16Params, DENSE_S16_MAX_IN};
+use crate::kernels::dense_s16::DenseS16Params;
 use crate::kernels::layernorm_s16::LayerNormS16Params;
 use crate::kernels::lstm_s16::LstmS16Weights;
 use crate::kernels::mha_s16::MhaParams;
@@ -251,6 +251,15 @@ pub struct Plan<'a> {
     pub blind_frames: bool,
 }
 
+/// Which kernel runs a dense layer, so the plan runs that kernel's check.
+#[derive(Clone, Copy)]
+enum DenseKernel {
+    /// `dense_s16`.
+    Plain,
+    /// `dense_leaky_s16` or `dense_residual_s16`.
+    Fused,
+}
+
 struct R<'b, 'a>(&'b Blob<'a>);
 
 impl<'a> R<'_, 'a> {
@@ -291,19 +300,26 @@ impl<'a> R<'_, 'a> {
     fn act_rq(&self, a: Act, want: DType) -> Result<Requant, PlanError> {
         Ok(self.act(a, want)?.requant)
     }
+    /// A dense layer checked by the shape check of the kernel that runs it
+    /// (`kernel`): [`DenseS16Params::shapes_ok`] for `dense_s16`, rows up to
+    /// `DENSE_S16_MAX_IN`, or [`DenseS16Params::fused_shapes_ok`] for the
+    /// fused kernels, rows of any length.
     fn dense(
         &self,
-        w: Param,
-        b: Param,
+        (w, b): (Param, Param),
         in_len: usize,
+        kernel: DenseKernel,
         name: &'static str,
     ) -> Result<Dense<'a>, PlanError> {
         let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
         let out_len = bv.len();
         let p = DenseS16Params { in_len, out_len };
-        // Long inputs (variant (4)) are run in chunks of DENSE_S16_MAX_IN.
-        let ok = in_len > 0 && wv.len() == in_len * out_len && rq.len() == out_len;
-        if !ok || (in_len > DENSE_S16_MAX_IN && w != Param::FuseMlpW1) {
+        let lens = (in_len, wv.len(), bv.len(), rq.len(), out_len);
+        let ok = match kernel {
+            DenseKernel::Plain => p.shapes_ok(lens.0, lens.1, lens.2, lens.3, lens.4),
+            DenseKernel::Fused => p.fused_shapes_ok(lens.0, lens.1, lens.2, lens.3, lens.4),
+        };
+        if !ok {
             return Err(PlanError::Shape(name));
         }
         Ok(Dense {
@@ -324,11 +340,7 @@ impl<'a> R<'_, 'a> {
         leaky: bool,
         name: &'static str,
     ) -> Result<Conv<'a>, PlanError> {
-        // `hw` = (input side, output side); the stride is 1 or 2 (so the
-        // output-size division below cannot divide by zero).
-        if stride != 1 && stride != 2 {
-            return Err(PlanError::Shape(name));
-        }
+        // `hw` = (input side, output side).
         let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
         let out_c = bv.len();
         let in_c = wv.len() / (9 * out_c.max(1));
@@ -342,12 +354,10 @@ impl<'a> R<'_, 'a> {
             output_zp: zps.1,
             leaky: leaky.then_some(LEAKY_SLOPE),
         };
-        if hw.0 == 0 {
-            return Err(PlanError::Shape(name));
-        }
-        let out = p.out_h() * p.out_w() * out_c;
-        if !p.shapes_ok(hw.0 * hw.0 * in_c, wv.len(), bv.len(), rq.len(), out) || p.out_h() != hw.1
-        {
+        // The kernel's own check on the lengths the step passes (its buffers
+        // are sized by the shape), and the output side the plan expects.
+        let ok = p.shapes_ok(p.input_len(), wv.len(), bv.len(), rq.len(), p.output_len());
+        if !ok || p.out_h() != hw.1 {
             return Err(PlanError::Shape(name));
         }
         Ok(Conv {
@@ -424,12 +434,13 @@ impl<'a> R<'_, 'a> {
             score_rq: self.act_rq(probs, DType::I16)?,
             out_rq: self.act_rq(ctx, DType::I16)?,
         };
-        let hd = mha.head_dim();
-        if heads == 0 || !d.is_multiple_of(heads) || hd > 64 || n_k == 0 {
+        // The lengths the step passes: n_q query and n_k key/value tokens
+        // of d, n_k scores (its score buffer holds `cap::MAX_N_BU`).
+        if !mha.shapes_ok(n_q * d, n_k * d, n_k * d, n_k, n_q * d) || n_k > cap::MAX_N_BU {
             return Err(PlanError::Shape(name));
         }
-        let qkv = self.dense(in_w, in_b, d, name)?;
-        let out = self.dense(out_w, out_b, d, name)?;
+        let qkv = self.dense((in_w, in_b), d, DenseKernel::Plain, name)?;
+        let out = self.dense((out_w, out_b), d, DenseKernel::Fused, name)?;
         if qkv.p.out_len != 3 * d || out.p.out_len != d {
             return Err(PlanError::Shape(name));
         }
@@ -449,8 +460,8 @@ impl<'a> R<'_, 'a> {
         name: &'static str,
     ) -> Result<FfnBlock<'a>, PlanError> {
         let [ln_w, ln_b, w1, b1, w2, b2] = ps;
-        let w1 = self.dense(w1, b1, d, name)?;
-        let w2 = self.dense(w2, b2, w1.p.out_len, name)?;
+        let w1 = self.dense((w1, b1), d, DenseKernel::Plain, name)?;
+        let w2 = self.dense((w2, b2), w1.p.out_len, DenseKernel::Fused, name)?;
         if w2.p.out_len != d || w1.p.out_len > cap::MAX_FFN {
             return Err(PlanError::Shape(name));
         }
@@ -510,16 +521,9 @@ impl<'a> Plan<'a> {
             (feat, feat),
             1,
             (z_t2, z_td),
-            false,
+            true,
             "cnn.td_head",
         )?;
-        let td_head = Conv {
-            p: Conv2dS8Params {
-                leaky: Some(LEAKY_SLOPE),
-                ..td_head.p
-            },
-            ..td_head
-        };
         if trunk1.p.in_c != cap::IMG_C
             || trunk2.p.in_c != trunk1.p.out_c
             || td_head.p.in_c != trunk2.p.out_c
@@ -561,16 +565,18 @@ impl<'a> Plan<'a> {
         } else {
             None
         };
-        let query1 = r.dense(QueryW1, QueryB1, hs, "query_mlp.0")?;
-        let query2 = r.dense(QueryW2, QueryB2, query1.p.out_len, "query_mlp.2")?;
+        let query1 = r.dense((QueryW1, QueryB1), hs, DenseKernel::Fused, "query_mlp.0")?;
+        let q2 = (QueryW2, QueryB2);
+        let query2 = r.dense(q2, query1.p.out_len, DenseKernel::Plain, "query_mlp.2")?;
         if query2.p.out_len != ntd * d || query1.p.out_len > cap::MAX_FFN {
             return Err(PlanError::Shape("query_mlp"));
         }
         let fusion = match cfg.variant.fusion() {
             Fusion::None => FusionPlan::None,
             Fusion::Mlp => {
-                let w1 = r.dense(FuseMlpW1, FuseMlpB1, (ntd + nbu) * d, "fusion.mlp.0")?;
-                let w2 = r.dense(FuseMlpW2, FuseMlpB2, w1.p.out_len, "fusion.mlp.2")?;
+                let (p1, p2) = ((FuseMlpW1, FuseMlpB1), (FuseMlpW2, FuseMlpB2));
+                let w1 = r.dense(p1, (ntd + nbu) * d, DenseKernel::Fused, "fusion.mlp.0")?;
+                let w2 = r.dense(p2, w1.p.out_len, DenseKernel::Plain, "fusion.mlp.2")?;
                 if w2.p.out_len != ntd * d || w1.p.out_len > cap::MAX_FFN {
                     return Err(PlanError::Shape("fusion.mlp"));
                 }
@@ -636,7 +642,7 @@ impl<'a> Plan<'a> {
             }
         };
         let n_mod = if cfg.variant.has_bu() { 3 } else { 2 };
-        let head_j = r.dense(HeadJW, HeadJB, h, "head.j")?;
+        let head_j = r.dense((HeadJW, HeadJB), h, DenseKernel::Plain, "head.j")?;
         if head_j.p.out_len != nj {
             return Err(PlanError::Shape("head.j"));
         }

@@ -22,6 +22,11 @@
 //! # Error bound
 //! The int16 output is exactly the requantization rule applied to the exact
 //! integer sum (0 LSB); the i32 output is the exact sum.
+//!
+//! # Files
+//! `mod.rs` (this: shapes, [`dot_s8_s16`], [`dense_s16`], [`dense_s16_acc`]),
+//! `dsp.rs` (the Armv7E-M dot product, `SMLAD`), `fused.rs` (rows of any
+//! length with a fused epilogue: [`dense_leaky_s16`], [`dense_residual_s16`]).
 
 use crate::kernels::ShapeError;
 
@@ -29,9 +34,12 @@ use crate::kernels::ShapeError;
 #[cfg_attr(not(a3_dsp), allow(dead_code))]
 #[allow(unsafe_code)]
 mod dsp;
+mod fused;
+
 #[cfg(test)]
 use crate::fixed::Requant;
 use crate::fixed::{requant_to_i16, RequantRows};
+pub use fused::{dense_leaky_s16, dense_residual_s16};
 
 /// Longest input row for which the i32 accumulator cannot overflow.
 pub const DENSE_S16_MAX_IN: usize = 256;
