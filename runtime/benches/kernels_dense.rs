@@ -52,7 +52,7 @@ fn bench_conv(c: &mut Criterion) {
         let mut out = vec![0i8; p.output_len()];
         g.throughput(Throughput::Elements(p.macs() as u64));
         // The dispatched kernel (on an x86-64 host with AVX2 the broadcast
-        // path, `conv2d_s8_wide`) beside the portable reference it is
+        // path, `conv2d_s8::x86`) beside the portable reference it is
         // bit-identical to.
         g.bench_function(name, |bch| {
             bch.iter(|| {

@@ -10,7 +10,6 @@
 //! - [`fixed`]: Q-formats, saturation, the one requantization rule.
 //! - [`kernels`]: one fixed-point kernel per op, a folder with its backends
 //!   (portable, Armv7E-M DSP, x86-64) where it has fast paths.
-//! - [`reference`](mod@reference): the f32 path of the same kernels.
 //! - [`units`]: raw joint units (micro-radians, Q15 gripper), Q14 normalised joints.
 //! - [`blob`]: model blob format v3: checked view over flash bytes.
 #![no_std]
@@ -32,6 +31,5 @@ pub mod fixed;
 pub mod gripper;
 pub mod kernels;
 pub mod params;
-pub mod reference;
 pub mod step;
 pub mod units;

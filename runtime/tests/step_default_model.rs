@@ -2,10 +2,11 @@
 //! gives the commands the portable kernels gave: 60 ticks of seeded noise,
 //! black and white frames and random joints, state carried, hashed. The
 //! constant was recorded with every kernel portable (below), so every host
-//! fast path (`kernels::x86`) is held to the portable bits on the real
+//! fast path (the kernels' `x86` backends) is held to the portable bits on the real
 //! model's shapes and multipliers. Re-record it whenever `model.a3b` changes
 //! (`cargo test -p a3rnn-runtime --test step_default_model -- --nocapture`
-//! prints the hash).
+//! prints the hash). The refusal of a plan edited after boot is tested in
+//! the crate (`step/tests.rs`: a plan's fields are the crate's).
 use a3rnn_runtime::blob::Blob;
 use a3rnn_runtime::config::cap;
 use a3rnn_runtime::step::{self, Observation, Plan, Scratch, State, FRAME_BYTES};
@@ -63,36 +64,3 @@ fn default_model_commands_equal_the_portable_kernels_bits() {
 /// forced to `conv2d_3x3_s8_portable` and the AVX2 pooling off (every kernel
 /// portable); the AVX2/SSE2 paths give the same hash.
 const EXPECTED: u64 = 0x7a02_8604_9ad8_1b80;
-
-/// A plan whose shapes no longer fit its weights (which `Plan::new` never
-/// makes; here edited after boot) is not run on part of a buffer: the kernel
-/// refuses, and the tick holds the observed joints with `status::REFUSED`.
-#[test]
-fn a_kernel_refusal_holds_the_observed_joints_and_says_so() {
-    let (words, len) = default_blob();
-    let blob = Blob::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..len]).expect("blob");
-    let plan = Plan::new(&blob).expect("plan");
-    let frame = vec![128u8; FRAME_BYTES];
-    let mut joints = [0i32; cap::JOINTS];
-    joints[0] = 123_456;
-    joints[7] = 20_000;
-    let obs = Observation {
-        image: &frame,
-        joints,
-    };
-    let mut conv_broken = plan;
-    conv_broken.trunk2.p.out_c -= 1;
-    let mut head_broken = plan;
-    head_broken.head_j.p.out_len -= 1;
-    for (what, bad) in [("trunk 2", conv_broken), ("joint head", head_broken)] {
-        let (mut state, mut scratch) = (Box::<State>::default(), Box::<Scratch>::default());
-        let cmd = step::step(&bad, &mut state, &mut scratch, &obs);
-        assert_eq!(cmd.status, step::status::REFUSED, "{what}");
-        assert_eq!(cmd.joints, joints, "{what}: the observed joints are held");
-        assert_eq!((cmd.n_td, cmd.n_bu), (0, 0), "{what}");
-    }
-    let (mut state, mut scratch) = (Box::<State>::default(), Box::<Scratch>::default());
-    let cmd = step::step(&plan, &mut state, &mut scratch, &obs);
-    assert_eq!(cmd.status & step::status::REFUSED, 0);
-    assert_ne!(cmd.joints, joints, "the planned step runs the model");
-}

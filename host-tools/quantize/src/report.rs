@@ -155,7 +155,7 @@ pub fn fidelity(
 ) -> anyhow::Result<Fidelity> {
     let plan = Plan::new(blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut scratch = Box::<Scratch>::default();
-    let hw = plan.feat * plan.feat;
+    let hw = plan.feat() * plan.feat();
     let nj = cap::JOINTS;
     let mut sq = vec![0.0f64; nj];
     let (mut td_sum, mut td_max, mut td_n) = (0.0f64, 0.0f64, 0usize);

@@ -128,7 +128,7 @@ fn blind_ticks_and_held_frames_are_honoured_like_the_f32_step() {
     let blob = AlignedBlob::from_bytes(&bytes);
     let parsed = blob.parse().unwrap();
     let plan = Plan::new(&parsed).unwrap();
-    assert_eq!((plan.blind_ticks, plan.blind_frames), (6, true));
+    assert_eq!((plan.blind_ticks(), plan.blind_frames()), (6, true));
     let held = [&t.data.episodes[4]];
     let f = fidelity(&t.model, &t.params, &t.data.bounds, &parsed, &held, || {}).unwrap();
     eprintln!(

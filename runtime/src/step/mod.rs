@@ -9,7 +9,7 @@
 //! recurrent [`State`] (plain data, reset = `Default`), and the one activation
 //! arena [`Scratch`] ([`SCRATCH_BYTES`], sized from [`crate::config::cap`]).
 //!
-//! Files, one per part of the model (model.md's names): [`plan`] (boot-time
+//! Files, one per part of the model (model.md's names): `plan` (boot-time
 //! resolution and checks), `cnn` (trunk and heads), `attend` (BU spatial
 //! softmax and pooling, TD attention), `fusion` (Transformer encoder-decoder,
 //! variant (4)'s MLP), `hlstm` (the four cells and the joint head).
@@ -55,7 +55,7 @@ mod attend;
 mod cnn;
 mod fusion;
 mod hlstm;
-pub mod plan;
+mod plan;
 
 pub use plan::{Plan, PlanError};
 
@@ -419,3 +419,6 @@ pub fn step_probed<P: Probe>(
         if sat > 0 { status::SATURATED } else { 0 } | if blind { status::BLIND } else { 0 };
     cmd
 }
+
+#[cfg(test)]
+mod tests;

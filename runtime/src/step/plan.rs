@@ -206,49 +206,52 @@ pub struct BuPlan<'a> {
     pub cell: LstmS16Weights<'a>,
 }
 
-/// Everything [`super::step`] reads, resolved from the blob at boot.
+/// Everything [`super::step`] reads, resolved from the blob at boot. Its
+/// fields are the crate's (a plan is made only by [`Plan::new`], so every
+/// kernel's shape check has passed on it); other crates read what they need
+/// through the accessors below.
 #[derive(Clone, Copy, Debug)]
 pub struct Plan<'a> {
     /// The blob's config.
-    pub cfg: ModelConfig,
+    pub(crate) cfg: ModelConfig,
     /// Bytes of one observation image.
-    pub frame_len: usize,
+    pub(crate) frame_len: usize,
     /// Feature map shape (`feat × feat`).
-    pub feat: usize,
+    pub(crate) feat: usize,
     /// Trunk conv 1 (stride 2).
-    pub trunk1: Conv<'a>,
+    pub(crate) trunk1: Conv<'a>,
     /// Trunk conv 2.
-    pub trunk2: Conv<'a>,
+    pub(crate) trunk2: Conv<'a>,
     /// TD head.
-    pub td_head: Conv<'a>,
+    pub(crate) td_head: Conv<'a>,
     /// Zero point of `f_TD`.
-    pub td_zp: i32,
+    pub(crate) td_zp: i32,
     /// BU branch (absent for A²RNN).
-    pub bu: Option<BuPlan<'a>>,
+    pub(crate) bu: Option<BuPlan<'a>>,
     /// Query MLP layer 1 (LeakyReLU).
-    pub query1: Dense<'a>,
+    pub(crate) query1: Dense<'a>,
     /// Query MLP layer 2.
-    pub query2: Dense<'a>,
+    pub(crate) query2: Dense<'a>,
     /// Fusion.
-    pub fusion: FusionPlan<'a>,
+    pub(crate) fusion: FusionPlan<'a>,
     /// TD attention exponent requant.
-    pub td_rq: Requant,
+    pub(crate) td_rq: Requant,
     /// LSTM_TD.
-    pub lstm_td: LstmS16Weights<'a>,
+    pub(crate) lstm_td: LstmS16Weights<'a>,
     /// LSTM_J.
-    pub lstm_j: LstmS16Weights<'a>,
+    pub(crate) lstm_j: LstmS16Weights<'a>,
     /// Shared cell.
-    pub lstm_s: LstmS16Weights<'a>,
+    pub(crate) lstm_s: LstmS16Weights<'a>,
     /// Joint head.
-    pub head_j: Dense<'a>,
+    pub(crate) head_j: Dense<'a>,
     /// PredJoints → Q14 (the blind-tick feedback).
-    pub feedback_rq: Requant,
+    pub(crate) feedback_rq: Requant,
     /// Raw joint units ↔ the model's.
-    pub joint_io: [JointIo; cap::JOINTS],
+    pub(crate) joint_io: [JointIo; cap::JOINTS],
     /// Episode ticks `1..blind_ticks` feed back the joint prediction.
-    pub blind_ticks: u16,
+    pub(crate) blind_ticks: u16,
     /// Hold the first frame during the blind ticks.
-    pub blind_frames: bool,
+    pub(crate) blind_frames: bool,
 }
 
 /// Which kernel runs a dense layer, so the plan runs that kernel's check.
@@ -692,6 +695,31 @@ impl<'a> Plan<'a> {
             blind_ticks: blob.recipe().blind_ticks,
             blind_frames: blob.recipe().blind_frames,
         })
+    }
+
+    /// The blob's model config.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    /// Bytes of one observation image (`img·img·3`).
+    pub fn frame_len(&self) -> usize {
+        self.frame_len
+    }
+
+    /// Side of the feature maps (`feat × feat`).
+    pub fn feat(&self) -> usize {
+        self.feat
+    }
+
+    /// Episode ticks `1..blind_ticks` feed back the joint prediction (0 = off).
+    pub fn blind_ticks(&self) -> u16 {
+        self.blind_ticks
+    }
+
+    /// Whether the first frame is held during the blind ticks.
+    pub fn blind_frames(&self) -> bool {
+        self.blind_frames
     }
 
     /// Feature map shape of `f_TD` (HWC).

@@ -149,7 +149,7 @@ impl Policy for FixedPolicy<'_> {
             cmd.status & step::status::BAD_IMAGE == 0,
             "the image has {} bytes, the blob's model takes {}",
             image.len(),
-            self.plan.frame_len
+            self.plan.frame_len()
         );
         self.saturations += cmd.saturations as u64;
         let mut targets = [0.0f32; ARM_JOINTS];

@@ -391,7 +391,7 @@ mod tests {
     #[test]
     fn conv_row_and_packing_refuse_what_does_not_fit() {
         let Some(f) = Finish8::new([0; 8], [Requant::from_f64(0.01).unwrap(); 8], None, 0) else {
-            std::println!("no AVX2 on this CPU: conv3x3 is not used here");
+            std::println!("no AVX2 on this CPU: the broadcast path is not used here");
             return;
         };
         let g = RowGeom {
