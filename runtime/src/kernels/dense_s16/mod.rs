@@ -22,11 +22,24 @@
 //! # Error bound
 //! The int16 output is exactly the requantization rule applied to the exact
 //! integer sum (0 LSB); the i32 output is the exact sum.
+//!
+//! # Files
+//! `mod.rs` (this: shapes, [`dot_s8_s16`], [`dense_s16`], [`dense_s16_acc`]),
+//! `dsp.rs` (the Armv7E-M dot product, `SMLAD`), `fused.rs` (rows of any
+//! length with a fused epilogue: [`dense_leaky_s16`], [`dense_residual_s16`]).
 
-use super::ShapeError;
+use crate::kernels::ShapeError;
+
+// The Armv7E-M dot product (`SMLAD`; unsafe: `asm!`, see lib.rs).
+#[cfg_attr(not(a3_dsp), allow(dead_code))]
+#[allow(unsafe_code)]
+mod dsp;
+mod fused;
+
 #[cfg(test)]
 use crate::fixed::Requant;
 use crate::fixed::{requant_to_i16, RequantRows};
+pub use fused::{dense_leaky_s16, dense_residual_s16};
 
 /// Longest input row for which the i32 accumulator cannot overflow.
 pub const DENSE_S16_MAX_IN: usize = 256;
@@ -76,7 +89,7 @@ pub fn dot_s8_s16(row: &[i8], x: &[i16]) -> i32 {
     {
         let n = row.len().min(x.len());
         let head = n & !3;
-        super::dsp::dot4_s8_s16(row, x)
+        dsp::dot4_s8_s16(row, x)
             + dot_s8_s16_portable(
                 row.get(head..n).unwrap_or(&[]),
                 x.get(head..n).unwrap_or(&[]),
@@ -136,7 +149,9 @@ pub fn dense_s16(
     output: &mut [i16],
 ) -> Result<(), ShapeError> {
     // The same code built for AVX2 on the host where it runs (same bits).
-    if let Some(r) = super::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output)) {
+    if let Some(r) =
+        crate::kernels::on_avx2(|| dense_s16_body(p, input, weights, bias, requant, output))
+    {
         return r;
     }
     dense_s16_body(p, input, weights, bias, requant, output)

@@ -13,8 +13,8 @@
 //! any order of additions gives the portable kernel's integer sum, and
 //! [`Finish8`] is `finish` exactly; hence its bits.
 
-use super::{finish8_v, Finish8};
-use crate::kernels::conv2d_s8::ConvOut;
+use crate::fixed::fast::x86::{finish8_v, Finish8};
+use crate::fixed::ConvOut;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_castsi256_si128, _mm256_extracti128_si256,
     _mm256_hadd_epi32, _mm256_loadu_si256, _mm256_madd_epi16, _mm256_packs_epi16,
@@ -391,7 +391,7 @@ mod tests {
     #[test]
     fn conv_row_and_packing_refuse_what_does_not_fit() {
         let Some(f) = Finish8::new([0; 8], [Requant::from_f64(0.01).unwrap(); 8], None, 0) else {
-            std::println!("no AVX2 on this CPU: conv3x3 is not used here");
+            std::println!("no AVX2 on this CPU: the broadcast path is not used here");
             return;
         };
         let g = RowGeom {
