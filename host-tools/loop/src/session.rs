@@ -55,10 +55,9 @@ pub const TOPIC_COMMAND: &str = "/a3/command";
 pub const TOPIC_COMMAND_F32: &str = "/a3/command_f32";
 /// Topic of the attention points over the image.
 pub const TOPIC_ATTENTION: &str = "/attention";
-/// Topic of the measured joints.
-pub const TOPIC_JOINTS: &str = "/joint_states";
-/// Topic of the firmware's joint targets.
-pub const TOPIC_TARGETS: &str = "/joint_targets";
+/// Topics shared with the demonstrations (one home: `dataset::mcap_io`): the measured
+/// joints, and the joint targets (here the firmware's), so one Foxglove layout shows both.
+pub use a3rnn_data::dataset::mcap_io::{TOPIC_JOINTS, TOPIC_TARGETS};
 /// Topic of the f32 model's joint targets.
 pub const TOPIC_TARGETS_F32: &str = "/joint_targets_f32";
 /// Topic of the episode records.
