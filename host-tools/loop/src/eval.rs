@@ -2,6 +2,7 @@
 //! them), running them with any [`Policy`], and the success counts. What `a3 eval` and
 //! `a3 verify` share.
 use crate::control::{run_episode, Approach, ClosedLoopPlant, Policy};
+use crate::judge::{judge, JudgeRule, Trace, Verdict};
 use anyhow::{ensure, Context, Result};
 use serde::Serialize;
 
@@ -38,6 +39,10 @@ pub struct EpisodeResult {
     /// Why it failed, or how close it came: see [`Approach`].
     #[serde(flatten)]
     pub approach: Approach,
+    /// Its TD attention against the cube, tick by tick (in the report as the judge's
+    /// verdict over all episodes, not per tick).
+    #[serde(skip)]
+    pub attention: Trace,
 }
 
 /// The report of `a3 eval`.
@@ -57,6 +62,9 @@ pub struct EvalReport {
     pub held_out_success_rate: f64,
     /// Every episode.
     pub per_episode: Vec<EpisodeResult>,
+    /// Table I's judge in closed loop, over every episode's reach phase (until the
+    /// policy closes the gripper): does the TD attention settle on the cube?
+    pub attention: Verdict,
 }
 
 fn rate(k: usize, n: usize) -> f64 {
@@ -91,6 +99,7 @@ pub fn episode_plan(
 
 /// Success counts over the episodes that ran.
 pub fn summarize(per_episode: Vec<EpisodeResult>) -> EvalReport {
+    let traces: Vec<Trace> = per_episode.iter().map(|r| r.attention.clone()).collect();
     let count = |h: bool| {
         let e: Vec<_> = per_episode.iter().filter(|r| r.held_out == h).collect();
         (e.len(), e.iter().filter(|r| r.lifted_at.is_some()).count())
@@ -105,6 +114,7 @@ pub fn summarize(per_episode: Vec<EpisodeResult>) -> EvalReport {
         held_out_successes,
         held_out_success_rate: rate(held_out_successes, held_out_episodes),
         per_episode,
+        attention: judge(&traces, JudgeRule::default()),
     }
 }
 
@@ -158,6 +168,7 @@ pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
             seed,
             lifted_at: outcome.lifted_at,
             approach: outcome.approach,
+            attention: outcome.attention,
         };
         on_episode(&r);
         per_episode.push(r);

@@ -8,6 +8,7 @@
 //! - [`control`]: the `Policy` trait, the fixed-point and firmware policies, one episode.
 //! - [`session`]: `session.mcap`, what `a3 verify` records and `a3 replay` reads.
 //! - [`eval`]: which episodes run (trained and held-out places), running them, success counts.
+//! - [`judge`]: Table I's judge over attention traces (does TD attention settle on the cube?).
 //! - [`measure`]: fixed-vs-f32 divergence and the firmware's tick cost.
 //! - [`replay`]: a session against a fresh firmware, bit for bit.
 //!
@@ -19,6 +20,7 @@ pub mod control;
 #[cfg(feature = "demo")]
 pub mod demo;
 pub mod eval;
+pub mod judge;
 pub mod link;
 pub mod measure;
 pub mod plant;

@@ -183,4 +183,78 @@ mod tests {
         assert_eq!(lifted, Some(2));
         assert_eq!(plant.commands.len(), 2, "stops stepping once lifted");
     }
+
+    /// Like [`Ramp`], with TD points at `look` (image px).
+    struct Looker {
+        look: [f32; 2],
+    }
+    impl Trainable for Looker {
+        fn init(&self, _: u64) -> ParamStore {
+            ParamStore::default()
+        }
+        fn forward_backward(
+            &self,
+            _: &mut ParamStore,
+            _: &crate::api::Batch,
+            _: &crate::api::TrainConfig,
+            _: u64,
+        ) -> (crate::api::LossTerms, crate::api::AttnMetrics) {
+            Default::default()
+        }
+        type State = ();
+        fn zero_state(&self) {}
+        fn step(&self, _: &ParamStore, _: &mut (), _: &[u8], j: &[f32]) -> TickView {
+            let f = |px: f32| a3rnn_runtime::coords::image_px_to_feat(px);
+            let mut next = j.to_vec();
+            next[0] += 0.25;
+            next[7] = 1.0;
+            TickView {
+                joints_next: next,
+                td_points: vec![[f(self.look[0]), f(self.look[1])], [0.0, 0.0]],
+                ..Default::default()
+            }
+        }
+    }
+
+    #[test]
+    fn the_closed_loop_records_where_td_looked_and_the_judge_reads_it() {
+        use a3rnn_loop::judge::{judge, JudgeRule};
+        let bounds = JointBounds {
+            min: [-1.0; 8],
+            max: [1.0; 8],
+        };
+        let params = ParamStore::default();
+        let run = |look: [f32; 2]| {
+            let mut plant = FakePlant {
+                joints: [0.0; 7],
+                gripper: 0.0,
+                commands: Vec::new(),
+            };
+            let model = Looker { look };
+            let mut policy = TrainablePolicy::new(&model, &params, bounds);
+            run_episode(&mut policy, &mut plant, [0.0, 0.0], 1, 20, 5).unwrap()
+        };
+        // The fake plant's cube is at (32, 32); the gripper closes at tick 0, so the
+        // reach phase is empty: nothing to judge, not settled.
+        let on = run([32.0, 33.0]);
+        assert_eq!(
+            on.attention.nearest_px.len(),
+            2,
+            "one distance per tick acted on"
+        );
+        assert!(on
+            .attention
+            .nearest_px
+            .iter()
+            .all(|&d| (d - 1.0).abs() < 1e-4));
+        assert_eq!(on.attention.reach_end, 0);
+        assert!(!judge(std::slice::from_ref(&on.attention), JudgeRule::default()).settled);
+        // With the whole episode as reach phase: on the cube settles, a corner does not.
+        let whole = |mut t: a3rnn_loop::judge::Trace| {
+            t.reach_end = t.nearest_px.len();
+            judge(&[t], JudgeRule::default())
+        };
+        assert!(whole(on.attention).settled);
+        assert!(!whole(run([1.0, 1.0]).attention).settled);
+    }
 }

@@ -119,6 +119,7 @@ pub fn print_report(r: &EvalReport, json: bool) -> Result<()> {
             r.held_out_episodes,
             100.0 * r.held_out_success_rate
         );
+        println!("{}", attention_line(&r.attention));
     }
     Ok(())
 }
@@ -166,4 +167,19 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let report = report?;
     closed.context("closing the plant")?;
     print_report(&report, args.json)
+}
+
+/// The closed-loop judge's line (Table I's rule, `a3 judge`'s numbers, on the episodes
+/// just run: the reach phase ends when the policy first closes the gripper).
+pub fn attention_line(v: &a3rnn_loop::judge::Verdict) -> String {
+    format!(
+        "closed-loop attention: TD {} on the cube — {:.1} % of {} reach-phase ticks within {} px \
+         (needs {:.0} %), nearest TD point {:.1} px from the cube on average",
+        if v.settled { "SETTLED" } else { "not settled" },
+        100.0 * v.share_within,
+        v.ticks,
+        v.rule.radius_px,
+        100.0 * v.rule.share,
+        v.mean_nearest_px
+    )
 }

@@ -108,6 +108,8 @@ pub struct VerifyReport {
     pub faults: Faults,
     /// Per-episode results, as `a3 eval`.
     pub per_episode: Vec<EpisodeResult>,
+    /// The firmware's TD attention judged in closed loop (Table I's rule), as `a3 eval`.
+    pub attention: a3rnn_loop::judge::Verdict,
     /// Where the session was recorded.
     pub session: Option<PathBuf>,
 }
@@ -290,6 +292,7 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
             seed,
             lifted_at: outcome.lifted_at,
             approach: outcome.approach,
+            attention: outcome.attention,
         };
         if let Some(w) = sh.rec.as_mut() {
             w.end_episode(EpisodeRec {
@@ -341,6 +344,7 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         link_faults: faults.rejected(),
         faults,
         per_episode: eval.per_episode,
+        attention: eval.attention,
         session: args.record.clone(),
     })
 }
@@ -397,6 +401,7 @@ pub fn run(args: &VerifyArgs) -> Result<()> {
             );
         }
     }
+    println!("{}", super::eval::attention_line(&r.attention));
     println!(
         "link: {} frames accepted, {} dropped",
         r.faults.accepted, r.link_faults

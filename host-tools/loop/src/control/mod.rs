@@ -196,12 +196,15 @@ impl Approach {
 }
 
 /// What one closed-loop episode did.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Outcome {
     /// First tick at which the success flag was up.
     pub lifted_at: Option<usize>,
     /// How close it came.
     pub approach: Approach,
+    /// Where its TD attention was, tick by tick, against the cube's pixel; the reach
+    /// phase ends when the policy first closes the gripper (Table I's judge, closed loop).
+    pub attention: crate::judge::Trace,
 }
 
 /// Run one episode: reset at `cube_xy`, then up to `ticks` policy steps.
@@ -220,11 +223,16 @@ pub fn run_episode<Po: Policy + ?Sized, P: ClosedLoopPlant>(
         closest_m: f32::INFINITY,
         ..Approach::default()
     };
+    let (mut td, mut cube) = (Vec::new(), Vec::new());
+    let attention = |td: &[Vec<[f32; 2]>], cube: &[[f32; 2]], a: &Approach| {
+        crate::judge::Trace::of_points(td, cube, a.closed_at.unwrap_or(td.len()))
+    };
     for t in 0..ticks {
         approach.observe(&obs, start_z);
         if obs.success {
             return Ok(Outcome {
                 lifted_at: Some(t),
+                attention: attention(&td, &cube, &approach),
                 approach,
             });
         }
@@ -246,11 +254,14 @@ pub fn run_episode<Po: Policy + ?Sized, P: ClosedLoopPlant>(
         if a.gripper > 0.5 && approach.closed_at.is_none() {
             approach.closed_at = Some(t);
         }
+        td.push(a.td_points.clone());
+        cube.push(obs.cube_px);
         obs = plant.command(a.targets, a.gripper, repeat)?;
     }
     approach.observe(&obs, start_z);
     Ok(Outcome {
         lifted_at: obs.success.then_some(ticks),
+        attention: attention(&td, &cube, &approach),
         approach,
     })
 }

@@ -5,7 +5,6 @@ use super::Dims;
 use crate::api::{AttnMetrics, TickView};
 use crate::ops::spatial_softmax;
 use crate::ops::Scalar;
-use a3rnn_runtime::coords::feat_to_image_px;
 
 /// What the last tick's view reads (all frames).
 pub(super) struct Shown<'a, S> {
@@ -90,12 +89,8 @@ pub(super) fn query_bu_cos_into<S: Scalar>(qa: &[S], qbu: &[S], d: usize, out: &
     }));
 }
 
-/// Distance in image pixels from an attention point (`[0,1]²` map coordinates)
-/// to a pixel such as the cube's.
-pub fn point_px_dist(p: [f32; 2], px: [f32; 2]) -> f64 {
-    let (x, y) = (feat_to_image_px(p[0]), feat_to_image_px(p[1]));
-    (((x - px[0]).powi(2) + (y - px[1]).powi(2)) as f64).sqrt()
-}
+/// The one distance from an attention point to a pixel (the judge's).
+pub use a3rnn_loop::judge::point_px_dist;
 
 /// TD/BU attention metrics against the cube pixel (frames with a NaN cube pixel skipped).
 pub(super) fn metrics<S: Scalar>(
