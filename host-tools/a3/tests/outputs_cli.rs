@@ -174,6 +174,20 @@ fn counts_sizes_and_durations_past_their_bounds_are_refused_by_name() {
         ),
         (vec!["eval", "--checkpoint", ck, "--ticks", "0"], "--ticks"),
         (
+            vec!["eval", "--checkpoint", ck, "--places", "0,0;0.5,0"],
+            "--places",
+        ),
+        (
+            vec![
+                "eval",
+                "--checkpoint",
+                ck,
+                "--grid",
+                "-0.1:0.1:200,0:0.1:100",
+            ],
+            "--grid",
+        ),
+        (
             vec![
                 "flash",
                 s(&f.blob),

@@ -28,6 +28,8 @@ fn verify_drives_the_plant_with_the_firmware_and_its_session_replays_bit_exactly
             ticks,
             repeat: a3rnn_loop::demo::STEPS_PER_TICK,
             seed: 1_000_000,
+            places: None,
+            grid: None,
         },
         record: Some(record.clone()),
         frames: Some(dir.path().join("frames")),

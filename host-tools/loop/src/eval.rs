@@ -32,6 +32,9 @@ pub struct EpisodeResult {
     pub cube_xy: [f32; 2],
     /// Whether the place is held out (not in the training set).
     pub held_out: bool,
+    /// Whether the place lies inside the training region: the box the trained places
+    /// span, widened by the demonstrations' ±5 mm variation.
+    pub in_training_region: bool,
     /// Plant reset seed.
     pub seed: u64,
     /// First tick at which the success flag was up.
@@ -119,7 +122,7 @@ pub fn summarize(per_episode: Vec<EpisodeResult>) -> EvalReport {
 }
 
 /// Which episodes to run and how: what `a3 eval` and `a3 verify` share.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Episodes {
     /// Episodes at the trained cube places (cycled through the places).
     pub episodes: usize,
@@ -131,12 +134,47 @@ pub struct Episodes {
     pub repeat: u16,
     /// First plant reset seed (episode k uses seed + k).
     pub seed: u64,
+    /// Explicit cube places (one episode each), instead of the trained and held-out
+    /// places; empty: those.
+    pub places: Vec<[f32; 2]>,
+}
+
+/// How far the demonstrations place the cube from its nominal place (`a3 collect`).
+pub const PLACE_JITTER_M: f32 = 0.005;
+
+/// Whether `p` lies in the box `trained` spans, widened by [`PLACE_JITTER_M`].
+pub fn in_training_region(trained: &[[f32; 2]], p: [f32; 2]) -> bool {
+    (0..2).all(|k| {
+        let lo = trained.iter().map(|t| t[k]).fold(f32::INFINITY, f32::min);
+        let hi = trained
+            .iter()
+            .map(|t| t[k])
+            .fold(f32::NEG_INFINITY, f32::max);
+        p[k] >= lo - PLACE_JITTER_M && p[k] <= hi + PLACE_JITTER_M
+    })
 }
 
 impl Episodes {
     /// The plan over `trained` places: (place, held out) per episode.
     /// Refused when episode k's reset seed, `seed + k`, would wrap.
     pub fn plan(&self, trained: &[[f32; 2]]) -> Result<Vec<([f32; 2], bool)>> {
+        if !self.places.is_empty() {
+            for (k, &p) in self.places.iter().enumerate() {
+                crate::plant::check_place(&format!("place {k}"), p)?;
+            }
+            ensure!(
+                self.seed.checked_add(self.places.len() as u64).is_some(),
+                "--seed {}: episode k resets with seed + k, so with {} places it must be at most {}",
+                self.seed,
+                self.places.len(),
+                u64::MAX - self.places.len() as u64
+            );
+            return Ok(self
+                .places
+                .iter()
+                .map(|&p| (p, !trained.contains(&p)))
+                .collect());
+        }
         let n = self.episodes as u64 + self.held_out_episodes as u64;
         ensure!(
             self.seed.checked_add(n).is_some(),
@@ -157,6 +195,7 @@ pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
     mut on_episode: impl FnMut(&EpisodeResult),
 ) -> Result<EvalReport> {
     let plan = args.plan(trained)?;
+    let region = |p: [f32; 2]| in_training_region(trained, p);
     let mut per_episode = Vec::new();
     for (k, (cube_xy, held_out)) in plan.into_iter().enumerate() {
         let seed = args.seed + k as u64;
@@ -165,6 +204,7 @@ pub fn evaluate<Po: Policy + ?Sized, P: ClosedLoopPlant>(
         let r = EpisodeResult {
             cube_xy,
             held_out,
+            in_training_region: region(cube_xy),
             seed,
             lifted_at: outcome.lifted_at,
             approach: outcome.approach,
@@ -206,11 +246,45 @@ mod tests {
             ticks: 10,
             repeat: 5,
             seed: u64::MAX - 3,
+            places: Vec::new(),
         };
         assert_eq!(e.plan(&[[0.0, 0.0], [0.0, 0.1]]).unwrap().len(), 3);
         e.seed = u64::MAX - 2;
         let err = e.plan(&[[0.0, 0.0], [0.0, 0.1]]).unwrap_err().to_string();
         assert!(err.contains("--seed") && err.contains("at most"), "{err}");
+    }
+
+    #[test]
+    fn explicit_places_are_planned_once_each_and_off_table_ones_refused() {
+        let trained = [[0.0, -0.1], [0.0, 0.0], [0.0, 0.1]];
+        let mut e = Episodes {
+            episodes: 3,
+            held_out_episodes: 2,
+            ticks: 10,
+            repeat: 5,
+            seed: 7,
+            places: vec![[0.0, 0.0], [0.05, 0.02], [0.0, 0.104]],
+        };
+        let plan = e.plan(&trained).unwrap();
+        assert_eq!(
+            plan,
+            vec![
+                ([0.0, 0.0], false),
+                ([0.05, 0.02], true),
+                ([0.0, 0.104], true)
+            ]
+        );
+        assert!(in_training_region(&trained, [0.0, 0.104]));
+        assert!(
+            !in_training_region(&trained, [0.05, 0.02]),
+            "off the line of places"
+        );
+        assert!(!in_training_region(&trained, [0.0, 0.2]));
+        e.places.push([0.31, 0.0]);
+        let err = e.plan(&trained).unwrap_err().to_string();
+        assert!(err.contains("place 3") && err.contains("±0.3 m"), "{err}");
+        e.places = vec![[f32::NAN, 0.0]];
+        assert!(e.plan(&trained).is_err());
     }
 
     #[test]

@@ -65,9 +65,8 @@ pub struct CollectArgs {
 
 /// Ticks whose frames `--frames` saves: start, above the cube, grasp, lifted, end.
 const FRAME_TICKS: [usize; 5] = [0, 40, 66, 100, 119];
-/// Largest |x| and |y| of a cube place, metres: the Lift table is 0.8 m square,
-/// centred at the origin; places stay 10 cm inside its edges.
-pub const MAX_PLACE_M: f32 = 0.3;
+/// Largest |x| and |y| of a cube place, metres (the plant's).
+pub use a3rnn_loop::plant::MAX_PLACE_M;
 /// Most cube places (`--places-y` entries): demonstration seeds give each place a block of 10 000.
 pub const MAX_PLACES: usize = 100;
 /// Most demonstrations per place: each gets a block of 100 seeds.

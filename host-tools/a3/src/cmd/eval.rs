@@ -17,7 +17,7 @@ use anyhow::{Context, Result};
 use std::path::PathBuf;
 
 /// The episodes `a3 eval` and `a3 verify` run (one set of flags for both).
-#[derive(clap::Args, Debug, Clone, PartialEq, Eq)]
+#[derive(clap::Args, Debug, Clone, PartialEq)]
 pub struct EpisodeArgs {
     /// Episodes at the trained cube places (cycled through the places).
     #[arg(long, default_value_t = 3, value_parser = limits::episodes)]
@@ -34,7 +34,19 @@ pub struct EpisodeArgs {
     /// First plant reset seed (episode k uses seed + k).
     #[arg(long, default_value_t = 1_000_000)]
     pub seed: u64,
+    /// Cube places to evaluate at, one episode each, in the task's table frame
+    /// (metres): "x,y;x,y;…". Instead of the trained and held-out places.
+    #[arg(long, value_parser = crate::limits::places, allow_hyphen_values = true, conflicts_with_all = ["episodes", "held_out_episodes", "grid"])]
+    pub places: Option<Places>,
+    /// A grid of cube places, one episode each: "X0:X1:NX,Y0:Y1:NY" (metres; NX × NY
+    /// places from X0 to X1 and Y0 to Y1, both ends included).
+    #[arg(long, value_parser = crate::limits::grid, allow_hyphen_values = true, conflicts_with_all = ["episodes", "held_out_episodes"])]
+    pub grid: Option<Places>,
 }
+
+/// A list of cube places parsed from `--places` or `--grid`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Places(pub Vec<[f32; 2]>);
 
 impl EpisodeArgs {
     /// The loop's plan of these flags.
@@ -45,6 +57,11 @@ impl EpisodeArgs {
             ticks: self.ticks,
             repeat: self.repeat,
             seed: self.seed,
+            places: self
+                .places
+                .as_ref()
+                .or(self.grid.as_ref())
+                .map_or(Vec::new(), |p| p.0.clone()),
         }
     }
 }
@@ -57,6 +74,8 @@ impl Default for EpisodeArgs {
             ticks: TICKS,
             repeat: STEPS_PER_TICK,
             seed: 1_000_000,
+            places: None,
+            grid: None,
         }
     }
 }

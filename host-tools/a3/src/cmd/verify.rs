@@ -289,6 +289,7 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         let r = EpisodeResult {
             cube_xy,
             held_out,
+            in_training_region: a3rnn_loop::eval::in_training_region(&ckpt.places, cube_xy),
             seed,
             lifted_at: outcome.lifted_at,
             approach: outcome.approach,

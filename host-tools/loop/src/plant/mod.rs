@@ -12,6 +12,22 @@ pub mod protocol;
 pub mod venv;
 
 pub use bridge::{Plant, PlantError};
+
+/// Largest |x| and |y| of a cube place, metres: the Lift table is 0.8 m square, centred
+/// at the origin; places stay 10 cm inside its edges (and within the Panda's reach).
+pub const MAX_PLACE_M: f32 = 0.3;
+
+/// Refuse a cube place the plant cannot honour, with the reason (`what` names it).
+pub fn check_place(what: &str, xy: [f32; 2]) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        xy.iter().all(|v| v.is_finite() && v.abs() <= MAX_PLACE_M),
+        "{what} ({}, {}): a cube place must be within ±{MAX_PLACE_M} m of the table's centre in x \
+         and y (the Lift table is 0.8 m square; places stay 10 cm inside its edges)",
+        xy[0],
+        xy[1]
+    );
+    Ok(())
+}
 pub use protocol::{Hello, Image, Observation};
 
 use anyhow::Context;
