@@ -12,7 +12,7 @@ use a3rnn_train::model::{synthetic_episodes, A3Model};
 use a3rnn_train::trainer::{train, TrainOptions, CKPT_NAME};
 use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Value of `result.json`'s `format`.
@@ -348,7 +348,15 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
     };
     let (out, judge) = match (&spec.judge, &judge_data) {
         (Some(j), Some(demos)) => {
-            train_judged(&model, &data, &cfg, opts, j.every, demos, jd, resume_epoch)?
+            // The judge record names the file the spec names (not the absolute
+            // path: the report is read on other machines).
+            let label = match &j.demos {
+                Some(Data::Demos { path, .. }) => path.file_name().map(PathBuf::from),
+                _ => None,
+            };
+            let label = label.unwrap_or_else(|| PathBuf::from("the synthetic judge set"));
+            let judge = (demos, label.as_path());
+            train_judged(&model, &data, &cfg, opts, j.every, judge, jd, resume_epoch)?
         }
         _ => (train(&model, &data, &cfg, &opts)?, None),
     };
@@ -397,7 +405,7 @@ fn train_judged(
     cfg: &a3rnn_train::api::TrainConfig,
     mut opts: TrainOptions,
     every: u64,
-    demos: &Dataset,
+    (demos, label): (&Dataset, &Path),
     jd: &Path,
     resume_epoch: u64,
 ) -> Result<(a3rnn_train::trainer::TrainOutcome, Option<JobJudge>)> {
@@ -417,7 +425,7 @@ fn train_judged(
         opts.resume = ckpt.exists().then(|| ckpt.clone());
         opts.force = !ckpt.exists();
         let out = train(model, data, cfg, &opts)?;
-        let rec = judge_checkpoint(&ckpt, demos, Path::new("judge data"))?;
+        let rec = judge_checkpoint(&ckpt, demos, label)?;
         rows.retain(|r| r.0 < rec.epoch);
         rows.push((
             rec.epoch,

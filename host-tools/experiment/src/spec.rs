@@ -13,7 +13,7 @@
 //! | `data.synthetic` | table | one of the two | `{ episodes, ticks, seed }`: the trainer's synthetic set at 16 px and `tiny_config`'s dimensions (tests, cost checks) |
 //! | `judge.demos` | string | — | judge each job's attention (Table I's rule, `a3 judge`) on these demonstrations (relative to the spec's folder; not the training set) every `judge.every` epochs; `judge.training_data = true` judges on the training data instead (tests) |
 //! | `judge.every` | integer | 10 | epochs between judgements: the job trains in segments of this many epochs (resuming is bit-identical, so the bits are those of one run) and records each verdict, and the first epoch it settled |
-//! | `recipe.*` | numbers, booleans | `a3 train`'s | `lr`, `alpha`, `beta`, `tau_td`, `tau_bu`, `learn_tau_td`, `blind_ticks`, `blind_frames`, `joint_only_epochs`, `tau_td_warm`, `tau_td_warm_epochs`, `joint_noise`, `image_noise`, `heatmap_sigma2`: the flags of `a3 train` of the same name (with `_` for `-`) |
+//! | `recipe.*` | numbers, booleans | `a3 train`'s | `lr`, `alpha`, `beta`, `tau_td`, `tau_bu`, `learn_tau_td`, `blind_ticks`, `blind_frames`, `joint_only_epochs`, `tau_td_warm`, `tau_td_warm_epochs`, `joint_noise`, `image_noise`, `heatmap_sigma2`, `fovea_border` (`"zero"`/`"edge"`): the flags of `a3 train` of the same name (with `_` for `-`) |
 //!
 //! Unknown keys are refused (a typo would otherwise silently train the default),
 //! and every value is checked by the same rule `a3 train` applies to its flag; a
@@ -21,6 +21,7 @@
 use a3rnn_runtime::config::{ModelConfig, Variant};
 use a3rnn_train::api::TrainConfig;
 use a3rnn_train::model::tiny_config;
+use a3rnn_train::ops::bilinear::Border;
 use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -139,6 +140,11 @@ pub struct Recipe {
     pub image_noise: Option<f32>,
     /// `--heatmap-sigma2`.
     pub heatmap_sigma2: Option<f32>,
+    /// `a3 train --fovea-border`: `"zero"` or `"edge"`. Left out of the
+    /// serialized spec when absent, so the ids of sweeps written before the
+    /// option existed do not change.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fovea_border: Option<Border>,
 }
 
 /// A checked spec with every default filled in: what `sweep.json` stores and what a
@@ -416,6 +422,7 @@ impl Spec {
             joint_only_epochs: r.joint_only_epochs.unwrap_or(0),
             tau_td_warm: r.tau_td_warm.unwrap_or(0.0),
             tau_td_warm_epochs: r.tau_td_warm_epochs.unwrap_or(0),
+            fovea_border: r.fovea_border.unwrap_or(p.fovea_border),
             ..p
         }
     }

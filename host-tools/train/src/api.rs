@@ -2,6 +2,7 @@
 //! training harness (optimizer, checkpoints, CLI, metrics, plots, eval).
 //!
 //! The harness only sees these types, so either side can change inside.
+use crate::ops::bilinear::Border;
 use a3rnn_data::dataset::Episode;
 use a3rnn_runtime::config::{JointBounds, LossSwitches, ModelConfig};
 
@@ -86,6 +87,9 @@ pub struct TrainConfig {
     pub tau_td_warm: f32,
     /// Epochs of the TD temperature schedule (see `tau_td_warm`).
     pub tau_td_warm_epochs: u64,
+    /// What the foveal cuts (features and target) read outside the maps: zero,
+    /// as the paper's, or the nearest border cell (named option).
+    pub fovea_border: Border,
 }
 
 impl TrainConfig {
@@ -106,6 +110,7 @@ impl TrainConfig {
             joint_only_epochs: 0,
             tau_td_warm: 0.0,
             tau_td_warm_epochs: 0,
+            fovea_border: Border::Zero,
         }
     }
 

@@ -15,6 +15,7 @@
 //! Everything `--resume` and `a3 eval` need is in the one file.
 use super::adam::{Adam, AdamConfig};
 use super::api::{ParamStore, TrainConfig};
+use super::ops::bilinear::Border;
 use a3rnn_runtime::config::{JointBounds, LossSwitches, ModelConfig};
 use anyhow::{bail, ensure, Context, Result};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -91,6 +92,14 @@ struct RecipeRepr {
     tau_td_warm: f32,
     #[serde(default)]
     tau_td_warm_epochs: u64,
+    /// Omitted when it is the paper's (zero), so a checkpoint of the default
+    /// recipe keeps the bytes older versions wrote.
+    #[serde(default, skip_serializing_if = "is_zero_border")]
+    fovea_border: Border,
+}
+
+fn is_zero_border(b: &Border) -> bool {
+    *b == Border::Zero
 }
 
 #[derive(Serialize, Deserialize)]
@@ -120,6 +129,7 @@ fn recipe_of(t: &TrainConfig) -> RecipeRepr {
         joint_only_epochs: t.joint_only_epochs,
         tau_td_warm: t.tau_td_warm,
         tau_td_warm_epochs: t.tau_td_warm_epochs,
+        fovea_border: t.fovea_border,
     }
 }
 
@@ -144,6 +154,7 @@ fn train_of(model: ModelConfig, r: RecipeRepr) -> TrainConfig {
         joint_only_epochs: r.joint_only_epochs,
         tau_td_warm: r.tau_td_warm,
         tau_td_warm_epochs: r.tau_td_warm_epochs,
+        fovea_border: r.fovea_border,
     }
 }
 
@@ -557,6 +568,7 @@ mod tests {
                 joint_only_epochs: 30,
                 tau_td_warm: 0.5,
                 tau_td_warm_epochs: 20,
+                fovea_border: Border::Zero,
             },
             bounds: JointBounds {
                 min: [-1.0; cap::JOINTS],
@@ -579,6 +591,18 @@ mod tests {
         c.save(&path).unwrap();
         let back = Checkpoint::load(&path).unwrap();
         assert_eq!(back, c);
+        // The optional key: written only when not the paper's, read back.
+        let mut edge = sample();
+        edge.train.fovea_border = Border::Edge;
+        let meta = |c: &Checkpoint| {
+            let bytes = c.encode().unwrap();
+            let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+            header.metadata().clone().unwrap()["train_config"].clone()
+        };
+        assert!(!meta(&c).contains("fovea_border"));
+        assert!(meta(&edge).contains(r#""fovea_border":"edge""#));
+        edge.save(&path).unwrap();
+        assert_eq!(Checkpoint::load(&path).unwrap(), edge);
         // Bit-identical, not merely equal (−0.0 vs 0.0, subnormal-adjacent values).
         for (a, b) in back.params.values.iter().zip(&c.params.values) {
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

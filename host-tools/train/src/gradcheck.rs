@@ -6,7 +6,7 @@
 use super::api::{Batch, Trainable};
 use super::model::{self, term, A3Model, BatchData, RunOpts, N_TERMS};
 use super::ops::activations as act;
-use super::ops::bilinear::{self, MapDims};
+use super::ops::bilinear::{self, Border, MapDims};
 use super::ops::conv2d::{self, ConvGeom, ConvWs};
 use super::ops::conv_transpose::{self, ConvTGeom, ConvTWs};
 use super::ops::mha::{self, MhaDims};
@@ -408,24 +408,57 @@ fn lstm_bptt_over_three_steps_matches_finite_differences() {
 #[test]
 fn bilinear_cut_backward_matches_finite_differences_in_map_and_centre() {
     let mut rng = StdRng::seed_from_u64(11);
-    let md = MapDims { h: 6, w: 5, c: 2 };
-    let map = rnd(&mut rng, md.h * md.w * md.c, 1.0);
-    let p = 3;
-    let r = rnd(&mut rng, p * p * md.c, 1.0);
-    // Centres off the integer grid (bilinear is not differentiable on it), one near the border.
-    for (cy, cx) in [(2.3, 1.6), (0.4, 3.7)] {
-        let fwd = |m: &[f64], cy: f64, cx: f64| {
-            let mut o = vec![0.0; p * p * md.c];
-            bilinear::forward(&md, m, cy, cx, p, &mut o);
-            dot(&o, &r)
+    for border in [bilinear::Border::Zero, bilinear::Border::Edge] {
+        let md = MapDims {
+            h: 6,
+            w: 5,
+            c: 2,
+            border,
         };
-        let mut dm = vec![0.0; map.len()];
-        let (gy, gx) = bilinear::backward(&md, &map, cy, cx, p, &r, Some(&mut dm));
-        assert_grad("bilinear.map", &map, &dm, &|v| fwd(v, cy, cx));
-        assert_grad("bilinear.centre", &[cy, cx], &[gy, gx], &|v| {
-            fwd(&map, v[0], v[1])
-        });
+        let map = rnd(&mut rng, md.h * md.w * md.c, 1.0);
+        let p = 3;
+        let r = rnd(&mut rng, p * p * md.c, 1.0);
+        // Centres off the integer grid (bilinear is not differentiable on it):
+        // inside, near the border, and with samples beyond it on both axes.
+        for (cy, cx) in [(2.3, 1.6), (0.4, 3.7), (-0.6, 4.3)] {
+            let fwd = |m: &[f64], cy: f64, cx: f64| {
+                let mut o = vec![0.0; p * p * md.c];
+                bilinear::forward(&md, m, cy, cx, p, &mut o);
+                dot(&o, &r)
+            };
+            let mut dm = vec![0.0; map.len()];
+            let (gy, gx) = bilinear::backward(&md, &map, cy, cx, p, &r, Some(&mut dm));
+            assert_grad("bilinear.map", &map, &dm, &|v| fwd(v, cy, cx));
+            assert_grad("bilinear.centre", &[cy, cx], &[gy, gx], &|v| {
+                fwd(&map, v[0], v[1])
+            });
+        }
     }
+}
+
+#[test]
+fn bilinear_border_zero_reads_zero_and_edge_reads_the_nearest_cell() {
+    let map: Vec<f64> = (0..12).map(|v| v as f64 + 1.0).collect();
+    let cut = |border| {
+        let md = MapDims {
+            h: 3,
+            w: 4,
+            c: 1,
+            border,
+        };
+        let mut o = vec![0.0; 9];
+        // Centre on cell (0, 0): the first row and column of the cut are outside.
+        bilinear::forward(&md, &map, 0.0, 0.0, 3, &mut o);
+        o
+    };
+    assert_eq!(
+        cut(bilinear::Border::Zero),
+        [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 5.0, 6.0]
+    );
+    assert_eq!(
+        cut(bilinear::Border::Edge),
+        [1.0, 1.0, 2.0, 1.0, 1.0, 2.0, 5.0, 5.0, 6.0]
+    );
 }
 
 #[test]
@@ -509,7 +542,7 @@ fn tiny(variant: Variant) -> ModelConfig {
 /// read every term's value from one pair of runs; the analytic gradient of each
 /// term comes from its own backward with only that term on.
 fn model_check(variant: Variant, terms: &[usize], learn_tau: bool, tau_td: f32, spread: f64) {
-    model_check_fed_back(variant, terms, learn_tau, tau_td, spread, 0);
+    model_check_fed_back(variant, terms, learn_tau, tau_td, spread, 0, Border::Zero);
 }
 
 /// [`model_check`] with the first `blind_ticks` ticks feeding back the joint
@@ -521,6 +554,7 @@ fn model_check_fed_back(
     tau_td: f32,
     spread: f64,
     blind_ticks: usize,
+    fovea_border: Border,
 ) {
     let cfg = ModelConfig {
         tau_td,
@@ -554,6 +588,7 @@ fn model_check_fed_back(
     let opts = |weights| RunOpts {
         weights,
         sigma2: 0.1,
+        fovea_border,
         learn_tau_td: learn_tau,
         tau_td: cfg.tau_td as f64,
         joint_noise: 0.05,
@@ -661,7 +696,15 @@ fn fed_back_joint_inputs_are_differentiated_through() {
         0.3,
         0.3,
         3,
+        Border::Zero,
     );
+}
+
+#[test]
+fn foveal_terms_with_edge_cuts_match_finite_differences() {
+    // Spread 1.0 pushes TD points to the border, where the edge rule differs.
+    let fov = [term::FOV_ENC, term::FOV_DEC, term::REG_FOV];
+    model_check_fed_back(Variant::A3rnn, &fov, false, 0.3, 1.0, 0, Border::Edge);
 }
 
 #[test]
@@ -755,6 +798,7 @@ fn step_matches_training_forward(blind_ticks: usize, blind_frames: bool) {
     };
     let data = BatchData::<f32>::from_batch(&cfg, &batch);
     let opts = RunOpts {
+        fovea_border: Border::Zero,
         weights: [0.0; N_TERMS],
         sigma2: 0.1,
         learn_tau_td: false,

@@ -214,6 +214,11 @@ pub fn resume_differences(c: &Checkpoint, cfg: &TrainConfig, opts: &TrainOptions
     cmp("--image-noise", f(a.image_noise), f(b.image_noise));
     cmp("--heatmap-sigma2", f(a.heatmap_sigma2), f(b.heatmap_sigma2));
     cmp(
+        "--fovea-border",
+        a.fovea_border.name().into(),
+        b.fovea_border.name().into(),
+    );
+    cmp(
         "--learn-tau-td",
         a.learn_tau_td.to_string(),
         b.learn_tau_td.to_string(),

@@ -5,6 +5,7 @@ use a3rnn_runtime::config::{ModelConfig, Variant};
 use a3rnn_train::adam::AdamConfig;
 use a3rnn_train::api::{TrainConfig, Trainable};
 use a3rnn_train::model::A3Model;
+use a3rnn_train::ops::bilinear::Border;
 use a3rnn_train::snapshot::SnapshotPlan;
 use a3rnn_train::trainer::{is_run_folder, train, TrainOptions, TrainSummary};
 use anyhow::{Context, Result};
@@ -95,6 +96,12 @@ pub struct TrainArgs {
     /// σ² of the peripheral heatmaps, in `[0, 1]` units.
     #[arg(long, default_value_t = 0.1)]
     pub heatmap_sigma2: f32,
+    /// What the foveal cuts read beyond the image's edge (features and target
+    /// patch alike): `zero`, as the paper's, or `edge`, the nearest border
+    /// pixel (a named option). With zeros a TD point in a corner has mostly
+    /// zeros to reconstruct, which makes the corner the cheapest place to look.
+    #[arg(long, default_value = "zero", value_parser = parse_border)]
+    pub fovea_border: Border,
     /// Write the checkpoint every N epochs (always at the end too); 0 = end only.
     #[arg(long, default_value_t = 50, value_parser = crate::limits::epochs)]
     pub ckpt_every: u64,
@@ -132,6 +139,14 @@ pub fn parse_variant(s: &str) -> Result<Variant, String> {
     })
 }
 
+/// clap value parser for `--fovea-border`.
+pub fn parse_border(s: &str) -> Result<Border, String> {
+    [Border::Zero, Border::Edge]
+        .into_iter()
+        .find(|b| b.name() == s)
+        .ok_or_else(|| format!("unknown border `{s}`; one of zero, edge"))
+}
+
 impl TrainArgs {
     /// The model and loss recipe these flags ask for, checked
     /// ([`TrainConfig::check`]: every number finite and in range, the flag named).
@@ -167,6 +182,7 @@ impl TrainArgs {
             joint_only_epochs: self.joint_only_epochs,
             tau_td_warm: self.tau_td_warm.unwrap_or(0.0),
             tau_td_warm_epochs: self.tau_td_warm_epochs.unwrap_or(0),
+            fovea_border: self.fovea_border,
         };
         cfg.check()?;
         Ok(cfg)

@@ -5,7 +5,7 @@
 use super::weights::{Rec, G, W};
 use super::{add_to, feat_px, zeros, Dims, FOV_FEAT, FOV_IMG, PER_CHUNK, REC_CH};
 use crate::ops::activations::{leaky_relu, leaky_relu_backward, sigmoid, sigmoid_backward};
-use crate::ops::bilinear::{self, MapDims};
+use crate::ops::bilinear::{self, Border, MapDims};
 use crate::ops::conv2d::{self, ConvGeom, ConvWs};
 use crate::ops::conv_transpose::{self, ConvTGeom, ConvTWs};
 use crate::ops::{heatmap, Scalar};
@@ -280,22 +280,27 @@ pub(super) struct Foveal<S> {
     /// Whether a term needs it (else the sides are empty).
     pub(super) on: bool,
     pub(super) sides: [FovBuf<S>; 2],
+    /// What the cuts read outside the maps.
+    border: Border,
     g0: ConvTGeom,
     g2: ConvGeom,
 }
 
-/// The feature and image maps the cuts read.
-fn maps(dm: &Dims) -> (MapDims, MapDims) {
+/// The feature and image maps the cuts read (both with the same border rule,
+/// so a cut and its target cover the same content).
+fn maps(dm: &Dims, border: Border) -> (MapDims, MapDims) {
     let (feat, img) = (dm.feat, dm.img);
     let fmd = MapDims {
         h: feat,
         w: feat,
         c: dm.d,
+        border,
     };
     let imd = MapDims {
         h: img,
         w: img,
         c: 3,
+        border,
     };
     (fmd, imd)
 }
@@ -308,6 +313,7 @@ impl<S: Scalar> Foveal<S> {
         dm: &Dims,
         w: &W<S>,
         on: bool,
+        border: Border,
         ftd: &[S],
         pts: [&[S]; 2],
         images: &[S],
@@ -318,6 +324,7 @@ impl<S: Scalar> Foveal<S> {
         let mut fv = Foveal {
             on,
             sides: Default::default(),
+            border,
             g0: ConvTGeom::new(FOV_FEAT, FOV_FEAT, dm.d, REC_CH, 4, 2, 1),
             g2: ConvGeom::new(FOV_IMG, FOV_IMG, REC_CH, 3, 3, 1, 1),
         };
@@ -327,7 +334,7 @@ impl<S: Scalar> Foveal<S> {
         let (b, feat, hw, d, ntd) = (dm.b, dm.feat, dm.hw, dm.d, dm.ntd);
         let nr = (dm.t - 1) * b;
         let img_len = dm.img * dm.img * 3;
-        let (fmd, imd) = maps(dm);
+        let (fmd, imd) = maps(dm, border);
         let np = nr * ntd;
         let fpl = FOV_FEAT * FOV_FEAT * d;
         let fil = FOV_IMG * FOV_IMG * 3;
@@ -417,19 +424,17 @@ impl<S: Scalar> Foveal<S> {
             let (gw, gb) = (&mut *gr.up.w, &mut *gr.up.b);
             let dp = Some(&mut dpatch[..]);
             conv_transpose::backward(&self.g0, &fb.patch, np, up.w, &dh1, dp, gw, gb, ctws, par);
-            cut_backward(dm, ftd, pts[side], images, &dpatch, &dtg[side], dftd, dpts);
+            let cut = (ftd, pts[side], images, self.border);
+            cut_backward(dm, cut, &dpatch, &dtg[side], dftd, dpts);
         }
     }
 }
 
 /// Backward of one side's cuts: the feature cut into `dftd` and the points,
 /// the target cut (its centre depends on the point) into the points.
-#[allow(clippy::too_many_arguments)]
 fn cut_backward<S: Scalar>(
     dm: &Dims,
-    ftd: &[S],
-    pts: &[S],
-    images: &[S],
+    (ftd, pts, images, border): (&[S], &[S], &[S], Border),
     dpatch: &[S],
     dtg: &[S],
     dftd: &mut [S],
@@ -438,7 +443,7 @@ fn cut_backward<S: Scalar>(
     let (b, feat, hw, d, ntd) = (dm.b, dm.feat, dm.hw, dm.d, dm.ntd);
     let nr = (dm.t - 1) * b;
     let img_len = dm.img * dm.img * 3;
-    let (fmd, imd) = maps(dm);
+    let (fmd, imd) = maps(dm, border);
     let fpl = FOV_FEAT * FOV_FEAT * d;
     let fil = FOV_IMG * FOV_IMG * 3;
     let fs = S::from_f64((feat - 1) as f64);

@@ -36,6 +36,7 @@
 //!   `ln τ_TD`), present only when [`A3Model::learn_tau_td`] is set.
 use super::api::{AttnMetrics, Batch, LossTerms, ParamStore, TickView, TrainConfig, Trainable};
 use super::init;
+use super::ops::bilinear::Border;
 use super::ops::conv2d::ConvWs;
 use super::ops::conv_transpose::ConvTWs;
 use super::ops::Scalar;
@@ -134,6 +135,8 @@ pub struct RunOpts {
     pub weights: [f64; N_TERMS],
     /// σ² of the peripheral heatmaps.
     pub sigma2: f64,
+    /// What the foveal cuts read outside the maps.
+    pub fovea_border: Border,
     /// Use the learned `attn.log_tau_td` (must be present).
     pub learn_tau_td: bool,
     /// τ_TD when it is not learned: the model config's, or the epoch's value of
@@ -490,7 +493,19 @@ impl A3Model {
         prof.mark("fov_fwd");
         let pts = [pttd, &heads.phtd[..]];
         let (cws, ctws) = (&mut ws.conv, &mut ws.convt);
-        let fov = Foveal::forward(&dm, &w, fov_on, ftd, pts, &data.images, cws, ctws, par);
+        let border = opts.fovea_border;
+        let fov = Foveal::forward(
+            &dm,
+            &w,
+            fov_on,
+            border,
+            ftd,
+            pts,
+            &data.images,
+            cws,
+            ctws,
+            par,
+        );
 
         prof.mark("losses");
         // ---------------- Losses (values and their gradients) ----------------
@@ -849,6 +864,7 @@ impl Trainable for A3Model {
         let opts = RunOpts {
             weights: term_weights(&self.cfg, &cfg.losses, cfg.alpha as f64, cfg.beta as f64),
             sigma2: cfg.heatmap_sigma2 as f64,
+            fovea_border: cfg.fovea_border,
             learn_tau_td: cfg.learn_tau_td,
             tau_td: cfg.model.tau_td as f64,
             joint_noise: cfg.joint_noise as f64,

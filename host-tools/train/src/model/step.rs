@@ -620,6 +620,7 @@ mod tests {
         let opts = RunOpts {
             weights: [0.0; N_TERMS],
             sigma2: 0.1,
+            fovea_border: Default::default(),
             learn_tau_td: params.index(LOG_TAU_TD).is_some(),
             tau_td: m.cfg.tau_td as f64,
             joint_noise: 0.0,

@@ -1,13 +1,38 @@
 //! Bilinear patch cut (model.md §4, foveal reconstruction): a `p×p` patch of a
-//! channels-last map sampled around a real-valued centre, zero outside the map,
-//! differentiable in the map and in the centre.
+//! channels-last map sampled around a real-valued centre, differentiable in the
+//! map and in the centre. Outside the map a sample reads zero (the paper's cut,
+//! [`Border::Zero`]) or the nearest border cell ([`Border::Edge`], a named option).
 //!
 //! Sample `(i, j)` sits at `(cy + i − (p−1)/2, cx + j − (p−1)/2)` in index units,
 //! so a 5×5 cut of the 32×32 map at feature column `cx` and a 10×10 cut of the
 //! 64×64 image at `2·cx + 0.5` cover the same pixels.
 use super::Scalar;
 
-/// A `h×w×c` map.
+/// What a sample outside the map reads.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Border {
+    /// Zero (`grid_sample`'s default padding, as the paper's cut): a cut at a
+    /// corner is mostly zeros, in the features and in the target alike.
+    #[default]
+    Zero,
+    /// The nearest cell of the map (replicate padding): a cut at a corner shows
+    /// the corner's own content, so a border point is no cheaper to reconstruct
+    /// than the content it sits on.
+    Edge,
+}
+
+impl Border {
+    /// The flag's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Border::Zero => "zero",
+            Border::Edge => "edge",
+        }
+    }
+}
+
+/// A `h×w×c` map and what is read outside it.
 #[derive(Clone, Copy, Debug)]
 pub struct MapDims {
     /// Height.
@@ -16,15 +41,22 @@ pub struct MapDims {
     pub w: usize,
     /// Channels.
     pub c: usize,
+    /// Samples outside the map.
+    pub border: Border,
 }
 
 #[inline]
 fn corner(m: &MapDims, y: isize, x: isize) -> Option<usize> {
-    if y < 0 || x < 0 || y >= m.h as isize || x >= m.w as isize {
-        None
-    } else {
-        Some((y as usize * m.w + x as usize) * m.c)
-    }
+    let inside = y >= 0 && x >= 0 && y < m.h as isize && x < m.w as isize;
+    let (y, x) = match (inside, m.border) {
+        (true, _) => (y as usize, x as usize),
+        (false, Border::Zero) => return None,
+        (false, Border::Edge) => (
+            y.clamp(0, m.h as isize - 1) as usize,
+            x.clamp(0, m.w as isize - 1) as usize,
+        ),
+    };
+    Some((y * m.w + x) * m.c)
 }
 
 /// Cut a `p×p×c` patch of `map` centred at `(cy, cx)` into `out` (overwrites).
