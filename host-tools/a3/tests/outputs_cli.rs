@@ -123,6 +123,46 @@ fn verify_record_naming_its_image_or_checkpoint_is_refused_and_both_kept() {
 }
 
 #[test]
+fn a_success_map_naming_an_input_is_refused_before_any_work_and_the_input_kept() {
+    let f = files();
+    let o = a3(&["eval", "--checkpoint", s(&f.ckpt), "--map", s(&f.ckpt)]);
+    refused(&o, &["--map", "--checkpoint", "same file"]);
+    let o = a3(&[
+        "eval",
+        "--checkpoint",
+        s(&f.ckpt),
+        "--blob",
+        s(&f.blob),
+        "--map",
+        s(&f.blob),
+    ]);
+    refused(&o, &["--map", "--blob", "same file"]);
+    let image = f.root.join("flash.bin");
+    let o = a3(&["flash", s(&f.blob), "--image", s(&image)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // An earlier session: the map must not be written over it.
+    let rec = f.root.join("s.mcap");
+    std::fs::write(&rec, b"an earlier session").unwrap();
+    let o = a3(&[
+        "verify",
+        "--image",
+        s(&image),
+        "--checkpoint",
+        s(&f.ckpt),
+        "--record",
+        s(&rec),
+        "--map",
+        s(&rec),
+    ]);
+    refused(&o, &["--map", "--record", "same file"]);
+    assert_eq!(std::fs::read(&rec).unwrap(), b"an earlier session");
+    assert_eq!(
+        std::fs::read(&f.ckpt).unwrap(),
+        b"the only copy of a trained model"
+    );
+}
+
+#[test]
 fn flash_into_its_own_blob_a_device_a_fifo_or_a_symlink_is_refused() {
     let f = files();
     let blob_before = std::fs::read(&f.blob).unwrap();

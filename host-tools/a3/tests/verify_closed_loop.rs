@@ -30,6 +30,7 @@ fn verify_drives_the_plant_with_the_firmware_and_its_session_replays_bit_exactly
             seed: 1_000_000,
             places: None,
             grid: None,
+            map: Some(dir.path().join("map.png")),
         },
         record: Some(record.clone()),
         frames: Some(dir.path().join("frames")),
@@ -41,6 +42,9 @@ fn verify_drives_the_plant_with_the_firmware_and_its_session_replays_bit_exactly
     };
     let r = verify(&args).unwrap();
     assert_eq!((r.episodes, r.held_out_episodes), (1, 1));
+    // The success map: one PNG of the two places' cells.
+    let map = std::fs::read(dir.path().join("map.png")).unwrap();
+    assert_eq!(&map[..8], b"\x89PNG\r\n\x1a\n");
     assert_eq!(r.divergence.ticks, 2 * ticks as u64);
     assert_eq!(r.link_faults, 0, "a clean link drops nothing");
     // hello + per episode a reset and its observations.

@@ -15,7 +15,7 @@
 //! recording instead (complete, every value valid) and prints its episode count.
 use a3rnn_data::dataset::mcap_io::{read_recording, DemosInfo, DemosWriter};
 use a3rnn_data::dataset::Episode;
-use a3rnn_loop::demo::{self, DemoSpec};
+use a3rnn_loop::demo::{self, DemoSpec, Region};
 use anyhow::{ensure, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
@@ -45,6 +45,15 @@ pub struct CollectArgs {
     /// Demonstrations kept per place (1..=99).
     #[arg(long, default_value_t = 5)]
     pub per_place: u32,
+    /// Draw the cube places uniformly from this region of the table instead of
+    /// --places-y/--place-x: "X0:X1,Y0:Y1" (metres, table frame; seeded by
+    /// --seed), one demonstration per place, --episodes of them.
+    #[arg(long, value_parser = parse_region, allow_hyphen_values = true,
+          conflicts_with_all = ["places_y", "place_x", "per_place"], requires = "episodes")]
+    pub region: Option<Region>,
+    /// With --region: demonstrations, each at its own sampled place (1..=100).
+    #[arg(long, requires = "region")]
+    pub episodes: Option<u32>,
     /// Attempts per demonstration before giving up on it (each with a new seed; 1..=100).
     #[arg(long, default_value_t = 3)]
     pub max_tries: u32,
@@ -61,6 +70,26 @@ pub struct CollectArgs {
     /// print its episode count; exit status 1 with the reason if it is refused.
     #[arg(long = "check")]
     pub check_only: bool,
+}
+
+/// clap value parser for `--region "X0:X1,Y0:Y1"`.
+pub fn parse_region(s: &str) -> Result<Region, String> {
+    let axes: Vec<&str> = s.split(',').map(str::trim).collect();
+    let bad = || format!("`{s}`: write the region as X0:X1,Y0:Y1 (metres)");
+    if axes.len() != 2 {
+        return Err(bad());
+    }
+    let mut r = [[0f32; 2]; 2];
+    for (k, a) in axes.iter().enumerate() {
+        let f: Vec<&str> = a.split(':').map(str::trim).collect();
+        if f.len() != 2 {
+            return Err(bad());
+        }
+        for (i, v) in f.iter().enumerate() {
+            r[k][i] = v.parse().map_err(|e| format!("`{a}`: {e}"))?;
+        }
+    }
+    Region::new(r[0], r[1]).map_err(|e| e.to_string())
 }
 
 /// Ticks whose frames `--frames` saves: start, above the cube, grasp, lifted, end.
@@ -98,6 +127,12 @@ impl CollectArgs {
             "--place-x {}: must be a number of metres within ±{MAX_PLACE_M} (on the table)",
             self.place_x
         );
+        if let Some(n) = self.episodes {
+            ensure!(
+                (1..=MAX_PLACES as u32).contains(&n),
+                "--episodes {n}: must be 1..={MAX_PLACES} (each sampled place gets its block of seeds)"
+            );
+        }
         ensure!(
             (1..=MAX_PER_PLACE).contains(&self.per_place),
             "--per-place {}: must be 1..={MAX_PER_PLACE}",
@@ -157,9 +192,27 @@ impl CollectArgs {
         Ok(())
     }
 
+    /// The cube places and how many demonstrations each gets: the fixed places
+    /// (`--places-y` at `--place-x`, `--per-place` each), or `--episodes` places
+    /// drawn from `--region`, one each.
+    pub fn places(&self) -> Vec<([f32; 2], u32)> {
+        match (&self.region, self.episodes) {
+            (Some(r), Some(n)) => r
+                .sample(n as usize, self.seed)
+                .into_iter()
+                .map(|p| (p, 1))
+                .collect(),
+            _ => self
+                .places_y
+                .iter()
+                .map(|&y| ([self.place_x, y], self.per_place))
+                .collect(),
+        }
+    }
+
     /// Demonstrations asked for.
     pub fn total(&self) -> u64 {
-        self.places_y.len() as u64 * self.per_place as u64
+        self.places().iter().map(|p| p.1 as u64).sum()
     }
 
     /// Seed of attempt `attempt` of demonstration `k` at place `place`.
@@ -178,6 +231,14 @@ impl CollectArgs {
         f.insert("place_x".into(), self.place_x.to_string());
         f.insert("per_place".into(), self.per_place.to_string());
         f.insert("max_tries".into(), self.max_tries.to_string());
+        if let (Some(r), Some(n)) = (&self.region, self.episodes) {
+            // The fixed-place keys do not apply to a region's recording.
+            for k in ["places_y", "place_x", "per_place"] {
+                f.remove(k);
+            }
+            f.insert("region".into(), r.spec());
+            f.insert("episodes".into(), n.to_string());
+        }
         f
     }
 }
@@ -218,11 +279,17 @@ pub fn collect_into(
     let mut writer = DemosWriter::create(&args.out, &info)?;
     let (mut tried, mut kept) = (0u32, 0u32);
     let mut frames = Vec::new();
-    for (place, &y) in args.places_y.iter().enumerate() {
-        for k in 0..args.per_place {
+    let region = args.region.is_some();
+    for (place, (xy, count)) in args.places().into_iter().enumerate() {
+        for k in 0..count {
             for a in 0..args.max_tries {
                 let seed = args.demo_seed(place, k, a);
-                let spec = DemoSpec::new(place as u32, [args.place_x, y], seed);
+                let mut spec = DemoSpec::new(place as u32, xy, seed);
+                if region {
+                    // A sampled place is already random: no ±5 mm jitter on top, so
+                    // the recorded place is the sample and stays inside the region.
+                    spec.cube_xy = xy;
+                }
                 tried += 1;
                 bar.set_message(format!("(tried {tried}) place {place} demo {k}"));
                 match attempt(&spec)? {
@@ -435,6 +502,63 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("does not exist"), "{err}");
+    }
+
+    #[test]
+    fn a_region_gives_seeded_places_one_demonstration_each_and_its_metadata() {
+        let a = parse(&["--region", "-0.05:0.05,-0.15:0.15", "--episodes", "30"]);
+        a.check().unwrap();
+        let p = a.places();
+        assert_eq!(p.len(), 30);
+        assert_eq!(a.total(), 30);
+        assert!(p
+            .iter()
+            .all(|&(xy, n)| n == 1 && a.region.unwrap().contains(xy)));
+        assert_eq!(
+            p,
+            parse(&["--region", "-0.05:0.05,-0.15:0.15", "--episodes", "30"]).places()
+        );
+        let other = parse(&[
+            "--region",
+            "-0.05:0.05,-0.15:0.15",
+            "--episodes",
+            "30",
+            "--seed",
+            "2",
+        ]);
+        assert_ne!(p, other.places());
+        let f = a.facts();
+        assert_eq!(f["region"], "-0.05:0.05,-0.15:0.15");
+        assert_eq!(f["episodes"], "30");
+        assert!(!f.contains_key("places_y") && !f.contains_key("per_place"));
+        // The fixed places are unchanged by the option's existence.
+        let d = parse(&[]).places();
+        assert_eq!(d, [([0.0, -0.1], 5), ([0.0, 0.0], 5), ([0.0, 0.1], 5)]);
+    }
+
+    #[test]
+    fn region_flags_are_refused_with_their_reason() {
+        let refuse = |argv: &[&str]| match Cli::try_parse_from(["a3"].iter().chain(argv)) {
+            Ok(c) => c.args.check().unwrap_err().to_string(),
+            Err(e) => e.to_string(),
+        };
+        assert!(refuse(&["--region", "0:0.1,0:0.1"]).contains("--episodes"));
+        assert!(refuse(&["--episodes", "5"]).contains("--region"));
+        assert!(refuse(&["--region", "0.1:0,0:0.1", "--episodes", "5"]).contains("FROM ≤ TO"));
+        assert!(refuse(&["--region", "0:0.1", "--episodes", "5"]).contains("X0:X1,Y0:Y1"));
+        assert!(refuse(&["--region", "0:0.5,0:0.1", "--episodes", "5"]).contains("within ±"));
+        assert!(refuse(&["--region", "0:a,0:0.1", "--episodes", "5"]).contains("invalid float"));
+        let e = refuse(&[
+            "--region",
+            "0:0.1,0:0.1",
+            "--episodes",
+            "5",
+            "--per-place",
+            "2",
+        ]);
+        assert!(e.contains("cannot be used with"), "{e}");
+        assert!(refuse(&["--region", "0:0.1,0:0.1", "--episodes", "0"]).contains("--episodes 0"));
+        assert!(refuse(&["--region", "0:0.1,0:0.1", "--episodes", "101"]).contains("1..=100"));
     }
 
     #[test]

@@ -14,7 +14,7 @@ use a3rnn_train::checkpoint::Checkpoint;
 use a3rnn_train::model::A3Model;
 use a3rnn_train::policy::TrainablePolicy;
 use anyhow::{Context, Result};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The episodes `a3 eval` and `a3 verify` run (one set of flags for both).
 #[derive(clap::Args, Debug, Clone, PartialEq)]
@@ -42,6 +42,11 @@ pub struct EpisodeArgs {
     /// places from X0 to X1 and Y0 to Y1, both ends included).
     #[arg(long, value_parser = crate::limits::grid, allow_hyphen_values = true, conflicts_with_all = ["episodes", "held_out_episodes"])]
     pub grid: Option<Places>,
+    /// Write the success map to this PNG: one cell per cube place, coloured by
+    /// the share of its episodes that lifted (red 0 → green 1), with its
+    /// successes/tries and the closest approach; trained places ringed.
+    #[arg(long)]
+    pub map: Option<PathBuf>,
 }
 
 /// A list of cube places parsed from `--places` or `--grid`.
@@ -76,6 +81,7 @@ impl Default for EpisodeArgs {
             seed: 1_000_000,
             places: None,
             grid: None,
+            map: None,
         }
     }
 }
@@ -143,8 +149,47 @@ pub fn print_report(r: &EvalReport, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// Refuse a `--map` that is one of `inputs` or not a plain file path (before any work).
+pub fn check_map(ep: &EpisodeArgs, inputs: &[(&str, &Path)]) -> Result<()> {
+    match &ep.map {
+        Some(m) => a3rnn_data::fsutil::check_output("--map", m, inputs),
+        None => Ok(()),
+    }
+}
+
+/// Write `--map` (if asked) from the episodes; says where unless `json`.
+pub fn write_map(
+    ep: &EpisodeArgs,
+    per_episode: &[EpisodeResult],
+    trained: &[[f32; 2]],
+    what: &str,
+    json: bool,
+) -> Result<()> {
+    let Some(path) = &ep.map else {
+        return Ok(());
+    };
+    let cells = a3rnn_loop::map::cells(per_episode);
+    let lifted: usize = cells.iter().map(|c| c.successes).sum();
+    let tries: usize = cells.iter().map(|c| c.tries).sum();
+    let title = format!(
+        "{what}: {lifted}/{tries} lifted over {} places",
+        cells.len()
+    );
+    a3rnn_loop::map::write_png(path, &cells, trained, &title)
+        .with_context(|| format!("writing the success map {}", path.display()))?;
+    if !json {
+        println!("success map → {}", path.display());
+    }
+    Ok(())
+}
+
 /// `a3 eval`: load the checkpoint, start the plant, run the episodes.
 pub fn run(args: &EvalArgs) -> Result<()> {
+    let mut inputs = vec![("--checkpoint", args.checkpoint.as_path())];
+    if let Some(b) = &args.blob {
+        inputs.push(("--blob", b.as_path()));
+    }
+    check_map(&args.episodes, &inputs)?;
     let ckpt = Checkpoint::load(&args.checkpoint)?;
     let (model, params) = A3Model::from_checkpoint(&ckpt)?;
     let blob = match &args.blob {
@@ -185,7 +230,19 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let closed = plant.close();
     let report = report?;
     closed.context("closing the plant")?;
-    print_report(&report, args.json)
+    print_report(&report, args.json)?;
+    let what = if args.blob.is_some() {
+        "a3 eval --blob (fixed point)"
+    } else {
+        "a3 eval (f32)"
+    };
+    write_map(
+        &args.episodes,
+        &report.per_episode,
+        &ckpt.places,
+        what,
+        args.json,
+    )
 }
 
 /// The closed-loop judge's line (Table I's rule, `a3 judge`'s numbers, on the episodes

@@ -200,16 +200,18 @@ fn ensure_image_of(ckpt: &Checkpoint, image: &std::path::Path) -> Result<()> {
 
 /// Run the verification; prints a line per episode unless `--json`.
 pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
-    if let Some(record) = &args.record {
-        let mut inputs = vec![
-            ("--image", args.image.as_path()),
-            ("--checkpoint", args.checkpoint.as_path()),
-        ];
-        if let Some(fw) = &args.firmware {
-            inputs.push(("--firmware", fw.as_path()));
-        }
-        a3rnn_data::fsutil::check_output("--record", record, &inputs)?;
+    let mut inputs = vec![
+        ("--image", args.image.as_path()),
+        ("--checkpoint", args.checkpoint.as_path()),
+    ];
+    if let Some(fw) = &args.firmware {
+        inputs.push(("--firmware", fw.as_path()));
     }
+    if let Some(record) = &args.record {
+        a3rnn_data::fsutil::check_output("--record", record, &inputs)?;
+        inputs.push(("--record", record.as_path()));
+    }
+    super::eval::check_map(&args.episodes, &inputs)?;
     let ckpt = Checkpoint::load(&args.checkpoint)?;
     ensure_image_of(&ckpt, &args.image)?;
     let (model, params) = A3Model::from_checkpoint(&ckpt)?;
@@ -332,6 +334,14 @@ pub fn verify(args: &VerifyArgs) -> Result<VerifyReport> {
         Target::QemuM7 => args.deadline_insns,
     };
     let divergence = div.report();
+    let what = "a3 verify (fixed point, through the firmware)";
+    super::eval::write_map(
+        &args.episodes,
+        &eval.per_episode,
+        &ckpt.places,
+        what,
+        args.json,
+    )?;
     Ok(VerifyReport {
         episodes: eval.episodes,
         success_rate: eval.success_rate,

@@ -23,6 +23,67 @@ pub const STEPS_PER_TICK: u16 = 2;
 /// smoothing: `s ← s + GRIPPER_SMOOTH·(g − s)`; reaches 94% in four ticks).
 pub const GRIPPER_SMOOTH: f32 = a3rnn_runtime::gripper::SMOOTH;
 
+/// A rectangle of the table that a collection draws its cube places from, uniformly (as
+/// robosuite's `UniformRandomSampler` does with its `x_range`/`y_range`), metres in the
+/// task's table frame. Built checked: ranges ordered and on the table.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Region {
+    x: [f32; 2],
+    y: [f32; 2],
+}
+
+impl Region {
+    /// The region `x[0] ≤ x ≤ x[1]`, `y[0] ≤ y ≤ y[1]`; refused when a range is reversed
+    /// or not finite, or a corner is off the plant's table (`plant::check_place`).
+    pub fn new(x: [f32; 2], y: [f32; 2]) -> anyhow::Result<Region> {
+        for (name, r) in [("x", x), ("y", y)] {
+            anyhow::ensure!(
+                r[0].is_finite() && r[1].is_finite() && r[0] <= r[1],
+                "region {name} range {}:{}: write it FROM:TO with FROM ≤ TO (metres)",
+                r[0],
+                r[1]
+            );
+        }
+        for (cx, cy) in [(x[0], y[0]), (x[1], y[1])] {
+            crate::plant::check_place("region corner", [cx, cy])?;
+        }
+        Ok(Region { x, y })
+    }
+
+    /// The x range, metres.
+    pub fn x(&self) -> [f32; 2] {
+        self.x
+    }
+
+    /// The y range, metres.
+    pub fn y(&self) -> [f32; 2] {
+        self.y
+    }
+
+    /// `n` places drawn uniformly from the region, a function of `seed` alone.
+    pub fn sample(&self, n: usize, seed: u64) -> Vec<[f32; 2]> {
+        let mut rng = SmallRng::seed_from_u64(seed ^ 0xA3_2E61_0000);
+        let mut draw = |r: [f32; 2]| {
+            if r[0] == r[1] {
+                r[0]
+            } else {
+                rng.gen_range(r[0]..=r[1])
+            }
+        };
+        (0..n).map(|_| [draw(self.x), draw(self.y)]).collect()
+    }
+
+    /// Whether `p` lies in the region.
+    pub fn contains(&self, p: [f32; 2]) -> bool {
+        (self.x[0]..=self.x[1]).contains(&p[0]) && (self.y[0]..=self.y[1]).contains(&p[1])
+    }
+
+    /// `X0:X1,Y0:Y1`, as `a3 collect --region` takes it.
+    pub fn spec(&self) -> String {
+        format!("{}:{},{}:{}", self.x[0], self.x[1], self.y[0], self.y[1])
+    }
+}
+
 /// The recorded gripper value after a tick that issued command `g` from `s`.
 pub fn smooth_gripper(s: f32, g: f32) -> f32 {
     s + GRIPPER_SMOOTH * (g - s)
@@ -304,6 +365,30 @@ pub fn replay(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn region_sampling_is_seeded_uniform_and_inside() {
+        let r = Region::new([-0.05, 0.05], [-0.15, 0.15]).unwrap();
+        let a = r.sample(200, 7);
+        assert_eq!(a, r.sample(200, 7), "the same seed gives the same places");
+        assert_ne!(a, r.sample(200, 8));
+        assert!(a.iter().all(|&p| r.contains(p)));
+        // Uniform: each half of each axis gets a fair share of 200 draws.
+        for k in 0..2 {
+            let below = a.iter().filter(|p| p[k] < 0.0).count();
+            assert!(
+                (70..=130).contains(&below),
+                "axis {k}: {below} of 200 below 0"
+            );
+        }
+        let line = Region::new([0.0, 0.0], [-0.1, 0.1]).unwrap();
+        assert!(line.sample(20, 1).iter().all(|p| p[0] == 0.0));
+        assert_eq!(line.spec(), "0:0,-0.1:0.1");
+        let err = |x, y| Region::new(x, y).unwrap_err().to_string();
+        assert!(err([0.1, -0.1], [0.0, 0.0]).contains("FROM ≤ TO"));
+        assert!(err([0.0, 0.0], [-0.5, 0.0]).contains("within ±"));
+        assert!(err([f32::NAN, 0.0], [0.0, 0.0]).contains("region x range"));
+    }
+
     use super::*;
 
     #[test]
