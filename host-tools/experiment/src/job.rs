@@ -57,6 +57,12 @@ pub struct JobResult {
     /// The attention judge's findings, when the spec has a `[judge]` section.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub judge: Option<JobJudge>,
+    /// The `quantize` step's figures (`after`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantized: Option<crate::after::QuantizeRecord>,
+    /// The `eval` step's figures (`after`): the quantized controller in closed loop.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_loop: Option<crate::after::ClosedLoopRecord>,
 }
 
 /// What the judge found over a job's training (`[judge]`; every verdict is a row of
@@ -360,6 +366,8 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
         }
         _ => (train(&model, &data, &cfg, &opts)?, None),
     };
+    // Calibrated on the training data, as `a3 quantize --calib` on it.
+    let after = crate::after::run_after(spec, jd, &data)?;
     let rows = read_csv(&jd.join("losses.csv"))?;
     let last = rows.last().copied().unwrap_or_default();
     let earlier: f64 = rows
@@ -385,6 +393,8 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
         seq_ticks_per_s: out.summary.seq_ticks_per_s,
         host,
         judge,
+        quantized: after.quantized,
+        closed_loop: after.closed_loop,
     };
     // Last: its presence means done.
     atomic_write_bytes(

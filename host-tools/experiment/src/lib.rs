@@ -9,18 +9,21 @@
 //! and otherwise the job resumes from its checkpoint, bit-identically (the
 //! trainer's resume, one thread per job).
 //!
-//! It builds on `a3rnn-train` (the trainer, checkpoints, plots) and `a3rnn-data`
-//! (datasets, atomic writes); it must not depend on the `a3` binary, whose path
-//! executors are given, nor on the simulator.
+//! It builds on `a3rnn-train` (the trainer, checkpoints, plots), `a3rnn-data`
+//! (datasets, atomic writes), `a3rnn-quantize` and `a3rnn-loop` (the steps after
+//! training: the blob, and the closed loop in the simulator, which only the `eval`
+//! step starts); it must not depend on the `a3` binary, whose path executors are given.
 //!
 //! - [`spec`]: the sweep spec (TOML) and its checks.
 //! - [`sweep`]: the sweep folder, stable job ids.
 //! - [`job`]: one job: train, resume, `result.json`.
+//! - [`after`]: the steps after training: quantize, closed-loop eval.
 //! - [`status`]: done/running/failed/pending from the folder's files.
 //! - [`local`], [`slurm`]: the executors; [`proc`]: external commands with a deadline.
 //! - [`report`]: `report.md`, cost.
 //! - [`judge`]: Table I over the sweep (each finished job's attention judged).
 #![deny(unsafe_code, missing_docs)]
+pub mod after;
 pub mod job;
 pub mod judge;
 pub mod local;

@@ -146,6 +146,7 @@ pub fn write_report(sweep: &Sweep) -> Result<String> {
         }
     }
     table_i(&mut md, sweep, &st);
+    after_steps(&mut md, &st);
     let _ = writeln!(md, "\n## Per variant (mean ± sd over finished seeds)\n");
     let _ = writeln!(
         md,
@@ -219,6 +220,55 @@ pub fn write_report(sweep: &Sweep) -> Result<String> {
 
 /// The Table I section: per variant, the seeds whose attention settled (`a3 experiment
 /// judge`), beside the paper's figure; per job its share and distance.
+/// The steps after training (`after`): each finished job's blob fidelity and its
+/// quantized controller in closed loop, with a link to its success map.
+fn after_steps(md: &mut String, st: &crate::status::SweepStatus) {
+    let rows: Vec<_> = st
+        .jobs
+        .iter()
+        .filter_map(|j| j.result.as_ref().map(|r| (j, r)))
+        .filter(|(_, r)| r.quantized.is_some())
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "\n## After training: the quantized controller (`after = [\"quantize\", \"eval\"]`)\n\n\
+         Fidelity of `model.a3b` against the f32 checkpoint on the held-out demonstrations; closed \
+         loop: its fixed-point step (the firmware's) drives the simulated Panda, as `a3 eval --blob`.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| variant | seed | worst joint RMSE (% range) | TD err px | min SQNR dB | trained lifted | held-out lifted | closed-loop TD settled (share ≤ R, mean px) | map |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    for (j, r) in rows {
+        let q = r.quantized.as_ref().expect("filtered on quantized");
+        let (cl, map) = match &r.closed_loop {
+            Some(c) => (
+                format!(
+                    "{}/{} | {}/{} | {} ({:.0} %, {:.1} px)",
+                    c.successes,
+                    c.episodes,
+                    c.held_out_successes,
+                    c.held_out_episodes,
+                    if c.attention_settled { "yes" } else { "no" },
+                    100.0 * c.attention_share_within,
+                    c.attention_mean_nearest_px
+                ),
+                format!("[map](jobs/{}/{})", j.id, crate::after::MAP_FILE),
+            ),
+            None => ("– | – | –".to_string(), "–".to_string()),
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.3} | {:.3} | {:.1} | {cl} | {map} |",
+            j.variant, j.seed, q.joint_rmse_pct, q.td_point_err_px, q.min_sqnr_db
+        );
+    }
+}
+
 fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
     use crate::judge::{paper_table_i, read_judge};
     let judged: Vec<_> = st

@@ -8,7 +8,8 @@
 //! | `epochs` | integer | required | epochs each job trains (1..=100 000) |
 //! | `batch` | integer | 5 | sequences per mini-batch (`a3 train --batch`) |
 //! | `ckpt_every` | integer | 10 | a checkpoint every N epochs: what a killed job loses at most |
-//! | `after` | array of strings | `[]` | steps after training; none is built yet (issue 22: quantize, closed-loop eval), so any entry is refused |
+//! | `after` | array of strings | `[]` | steps after training: `["quantize"]` (the last checkpoint → `model.a3b`, calibrated on `data.demos` as `a3 quantize` does; `quantize.json`) or `["quantize", "eval"]` (then that blob's fixed-point step in closed loop, as `a3 eval --blob`; `eval.json`, `map.png`) |
+//! | `eval.episodes`, `eval.held_out_episodes`, `eval.seed` | integers | 3, 2, 1 000 000 | the `eval` step's episodes at trained and held-out places and its first plant reset seed (`a3 eval`'s flags) |
 //! | `data.demos` | string | one of the two | demonstrations from `a3 collect` (relative to the spec's folder); the default model's dimensions |
 //! | `data.synthetic` | table | one of the two | `{ episodes, ticks, seed }`: the trainer's synthetic set at 16 px and `tiny_config`'s dimensions (tests, cost checks) |
 //! | `judge.demos` | string | — | judge each job's attention (Table I's rule, `a3 judge`) on these demonstrations (relative to the spec's folder; not the training set) every `judge.every` epochs; `judge.training_data = true` judges on the training data instead (tests) |
@@ -49,7 +50,31 @@ struct SpecFile {
     #[serde(default)]
     recipe: Recipe,
     judge: Option<JudgeFile>,
+    eval: Option<EvalFile>,
 }
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvalFile {
+    episodes: Option<usize>,
+    held_out_episodes: Option<usize>,
+    seed: Option<u64>,
+}
+
+/// The closed loop of `after = ["quantize", "eval"]` (`[eval]`, `a3 eval`'s flags of the
+/// same names and defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalSpec {
+    /// Episodes at the trained places.
+    pub episodes: usize,
+    /// Episodes at held-out places.
+    pub held_out_episodes: usize,
+    /// First plant reset seed.
+    pub seed: u64,
+}
+
+/// Most closed-loop episodes of each kind per job.
+pub const MAX_EVAL_EPISODES: usize = 1000;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -163,7 +188,7 @@ pub struct Spec {
     pub batch: usize,
     /// Checkpoint every N epochs.
     pub ckpt_every: u64,
-    /// Steps after training (empty: none is built yet).
+    /// Steps after training, in order: `quantize`, then optionally `eval`.
     pub after: Vec<String>,
     /// The data.
     pub data: Data,
@@ -175,6 +200,9 @@ pub struct Spec {
     /// not change what a job trains, so it is not part of the job ids).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub judge: Option<JudgeSpec>,
+    /// The closed loop of the `eval` step (present exactly when `after` has it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval: Option<EvalSpec>,
 }
 
 /// `--flag-name` → `recipe.flag_name` in the trainer's messages, so a refusal
@@ -278,13 +306,14 @@ impl Spec {
             ckpt_every <= MAX_EPOCHS,
             "ckpt_every {ckpt_every}: must be in 0..={MAX_EPOCHS} (0 = at the end only)"
         );
-        if let Some(step) = f.after.first() {
-            bail!(
-                "after: `{step}` is not built yet (issue 22: quantize and closed-loop eval come \
-                 later); leave `after` out — every job already records the trainer's attention \
-                 metrics"
-            );
-        }
+        let steps: Vec<&str> = f.after.iter().map(String::as_str).collect();
+        ensure!(
+            matches!(steps[..], [] | ["quantize"] | ["quantize", "eval"]),
+            "after = {:?}: the steps are `quantize` (the last checkpoint → model.a3b, with its \
+             fidelity) and then `eval` (that blob in closed loop): write [], [\"quantize\"] or \
+             [\"quantize\", \"eval\"]",
+            f.after
+        );
         let data = match (f.data.demos, f.data.synthetic) {
             (Some(p), None) => demos_file("data.demos", p, base)?,
             (None, Some(s)) => {
@@ -325,7 +354,52 @@ impl Spec {
                 Some(JudgeSpec { demos, every })
             }
         };
+        let has_eval = steps.last() == Some(&"eval");
+        ensure!(
+            has_eval || f.eval.is_none(),
+            "[eval] is the `eval` step's: add `after = [\"quantize\", \"eval\"]` or leave it out"
+        );
+        let eval = match (has_eval, f.eval) {
+            (false, _) => None,
+            (true, e) => {
+                let e = e.unwrap_or(EvalFile {
+                    episodes: None,
+                    held_out_episodes: None,
+                    seed: None,
+                });
+                let ev = EvalSpec {
+                    episodes: e.episodes.unwrap_or(3),
+                    held_out_episodes: e.held_out_episodes.unwrap_or(2),
+                    seed: e.seed.unwrap_or(1_000_000),
+                };
+                for (k, n) in [
+                    ("eval.episodes", ev.episodes),
+                    ("eval.held_out_episodes", ev.held_out_episodes),
+                ] {
+                    ensure!(
+                        n <= MAX_EVAL_EPISODES,
+                        "{k} {n}: must be in 0..={MAX_EVAL_EPISODES}"
+                    );
+                }
+                ensure!(
+                    ev.episodes + ev.held_out_episodes > 0,
+                    "[eval]: episodes and held_out_episodes are both 0: nothing would run"
+                );
+                ensure!(
+                    ev.seed.checked_add(2 * MAX_EVAL_EPISODES as u64).is_some(),
+                    "eval.seed {}: episode seeds (seed + k) would wrap",
+                    ev.seed
+                );
+                Some(ev)
+            }
+        };
+        ensure!(
+            !has_eval || matches!(data, Data::Demos { .. }),
+            "after: `eval` runs the model in the simulator, which renders the default model's \
+             frames: it needs `data.demos`, not the synthetic set"
+        );
         let spec = Spec {
+            eval,
             judge,
             name,
             variants,
@@ -539,8 +613,23 @@ alpha = 0.2
             ("name = \"tiny\"", "name = \"a b\"", "name `a b`"),
             (
                 "name = \"tiny\"",
-                "after = [\"quantize\"]",
-                "after: `quantize`",
+                "after = [\"eval\"]",
+                "after = [\"eval\"]: the steps are",
+            ),
+            (
+                "name = \"tiny\"",
+                "after = [\"quantize\", \"quantize\"]",
+                "the steps are",
+            ),
+            (
+                "name = \"tiny\"",
+                "after = [\"quantize\", \"eval\"]",
+                "it needs `data.demos`",
+            ),
+            (
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }",
+                "synthetic = { episodes = 4, ticks = 6, seed = 1 }\n[eval]\nepisodes = 1",
+                "[eval] is the `eval` step's",
             ),
             ("epochs = 2", "epochs = \"2\"", "epochs"),
             (
@@ -577,6 +666,31 @@ alpha = 0.2
         }
         // The negative twin: the unedited spec passes.
         parse(TINY).unwrap();
+    }
+
+    #[test]
+    fn the_quantize_step_is_accepted_and_the_eval_defaults_filled_in() {
+        let s = parse(&TINY.replacen(
+            "name = \"tiny\"",
+            "name = \"tiny\"\nafter = [\"quantize\"]",
+            1,
+        ))
+        .unwrap();
+        assert_eq!(s.after, ["quantize"]);
+        assert_eq!(s.eval, None);
+        // The eval step's table, checked (its data must be demonstrations: the
+        // refusal above; here the bounds are checked before the data is read).
+        let t = TINY.replacen(
+            "name = \"tiny\"",
+            "name = \"tiny\"\nafter = [\"quantize\", \"eval\"]",
+            1,
+        );
+        let t = format!("{t}\n[eval]\nepisodes = 0\nheld_out_episodes = 0\n");
+        let err = format!("{:#}", parse(&t).unwrap_err());
+        assert!(err.contains("nothing would run"), "{err}");
+        let t = t.replace("held_out_episodes = 0", "held_out_episodes = 1001");
+        let err = format!("{:#}", parse(&t).unwrap_err());
+        assert!(err.contains("eval.held_out_episodes 1001"), "{err}");
     }
 
     #[test]

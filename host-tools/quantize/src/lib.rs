@@ -25,6 +25,7 @@
 //! the bulk of the RAM and MACs and tolerate int8.
 #![deny(unsafe_code, missing_docs)]
 pub mod inspect;
+pub mod pipeline;
 pub mod report;
 
 use a3rnn_data::blob_writer::{BlobSpec, HostTensor, TensorData};

@@ -1,14 +1,13 @@
 //! `a3 quantize`: checkpoint + calibration demonstrations → model blob, with a
 //! per-activation fidelity report on sequences held out of calibration.
-use a3rnn_data::blob_writer::{write_blob, AlignedBlob};
-use a3rnn_data::dataset::{Dataset, Episode};
+use a3rnn_data::dataset::Dataset;
 use a3rnn_data::fsutil::check_output;
-use a3rnn_quantize::report::{fidelity, Fidelity};
-use a3rnn_quantize::{build_spec, calibrate, choose_formats, why, Format};
+use a3rnn_quantize::pipeline::{default_calib, pass_ticks, quantize_checkpoint, Pass};
+use a3rnn_quantize::report::Fidelity;
+use a3rnn_quantize::{why, Format};
 use a3rnn_runtime::blob::Act;
-use a3rnn_runtime::step::{Plan, SCRATCH_BYTES, STATE_BYTES};
+use a3rnn_runtime::step::{SCRATCH_BYTES, STATE_BYTES};
 use a3rnn_train::checkpoint::Checkpoint;
-use a3rnn_train::model::A3Model;
 use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -64,17 +63,6 @@ pub struct QuantizeSummary {
     pub out: String,
 }
 
-/// Split episode indices: `n_calib` for calibration, the rest held out,
-/// the held-out ones spread evenly over the recording (every place).
-pub fn split(total: usize, n_calib: usize) -> (Vec<usize>, Vec<usize>) {
-    let n_held = total.saturating_sub(n_calib);
-    let held: Vec<usize> = (0..n_held)
-        .map(|i| ((2 * i + 1) * total) / (2 * n_held))
-        .collect();
-    let calib = (0..total).filter(|i| !held.contains(i)).collect();
-    (calib, held)
-}
-
 fn bar(n: u64, what: &str, quiet: bool) -> ProgressBar {
     if quiet {
         return ProgressBar::hidden();
@@ -117,42 +105,36 @@ pub fn run(args: &QuantizeArgs) -> Result<()> {
         &[("--checkpoint", &args.checkpoint), ("--calib", &args.calib)],
     )?;
     let ckpt = Checkpoint::load(&args.checkpoint)?;
-    let (model, params) = A3Model::from_checkpoint(&ckpt)?;
     let data = Dataset::load_mcap(&args.calib)?;
-    let total = data.episodes.len();
-    ensure!(total > 0, "{} holds no episodes", args.calib.display());
-    let n_calib = args.calib_episodes.unwrap_or(total - total / 5);
     ensure!(
-        (1..=total).contains(&n_calib),
-        "--calib-episodes must be between 1 and {total} (the recording's episodes), not {n_calib}"
+        !data.episodes.is_empty(),
+        "{} holds no episodes",
+        args.calib.display()
     );
-    let (ci, hi) = split(total, n_calib);
-    let pick = |ix: &[usize]| -> Vec<&Episode> { ix.iter().map(|&i| &data.episodes[i]).collect() };
-    let (calib_eps, held_eps) = (pick(&ci), pick(&hi));
-    // The checkpoint's bounds normalise, as in training and `a3 eval`.
-    let bounds = ckpt.bounds;
-    let ticks = |e: &[&Episode]| e.iter().map(|e| e.len() as u64).sum::<u64>();
-    let pb = bar(ticks(&calib_eps), "calibrating", args.json);
-    let cal = calibrate(&model, &params, &bounds, &calib_eps, || pb.inc(1));
-    pb.finish_and_clear();
-    let formats = choose_formats(&model, &cal)?;
-    let spec = build_spec(&model, &params, &bounds, &formats)?;
-    let bytes = write_blob(&spec).context("writing the blob")?;
-    let blob = AlignedBlob::from_bytes(&bytes);
-    let parsed = blob
-        .parse()
-        .map_err(|e| anyhow::anyhow!("the blob just written does not parse: {e}"))?;
-    let plan =
-        Plan::new(&parsed).map_err(|e| anyhow::anyhow!("the step cannot run the blob: {e}"))?;
-    let eval_eps = if held_eps.is_empty() {
-        &calib_eps
-    } else {
-        &held_eps
-    };
-    let pb = bar(ticks(eval_eps), "fidelity", args.json);
-    let fid = fidelity(&model, &params, &bounds, &parsed, eval_eps, || pb.inc(1))?;
-    pb.finish_and_clear();
-    a3rnn_data::fsutil::atomic_write_bytes(&args.out, &bytes)
+    let n_calib = args
+        .calib_episodes
+        .unwrap_or(default_calib(data.episodes.len()));
+    let (n_cal_ticks, n_fid_ticks) = pass_ticks(&data, n_calib.min(data.episodes.len()));
+    let cal_bar = bar(n_cal_ticks, "calibrating", args.json);
+    let mut fid_bar: Option<ProgressBar> = None;
+    let q = quantize_checkpoint(&ckpt, &data, Some(n_calib), |pass| match pass {
+        Pass::Calibrate => cal_bar.inc(1),
+        Pass::Fidelity => {
+            let b = fid_bar.get_or_insert_with(|| {
+                cal_bar.finish_and_clear();
+                bar(n_fid_ticks, "fidelity", args.json)
+            });
+            b.inc(1);
+        }
+    });
+    cal_bar.finish_and_clear();
+    if let Some(b) = &fid_bar {
+        b.finish_and_clear();
+    }
+    let q = q?;
+    let (bytes, formats, fid) = (&q.bytes, &q.formats, &q.fidelity);
+    let (ci, hi) = (&q.calib, &q.held_out);
+    a3rnn_data::fsutil::atomic_write_bytes(&args.out, bytes)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let summary = QuantizeSummary {
         flash_bytes: bytes.len(),
@@ -161,7 +143,7 @@ pub fn run(args: &QuantizeArgs) -> Result<()> {
         td_point_err_px: fid.td_point_err_px,
         bu_point_err_px: fid.bu_point_err_px,
         min_sqnr_db: fid.min_sqnr_db(),
-        macs_per_tick: plan.macs(),
+        macs_per_tick: q.macs,
         calib_episodes: ci.len(),
         heldout_episodes: hi.len(),
         out: args.out.display().to_string(),
@@ -170,7 +152,7 @@ pub fn run(args: &QuantizeArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&summary)?);
         return Ok(());
     }
-    print_table(&formats, &fid);
+    print_table(formats, fid);
     let held = if hi.is_empty() {
         "calibration episodes (none held out)".to_string()
     } else {
@@ -202,19 +184,4 @@ pub fn run(args: &QuantizeArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn held_out_episodes_are_spread_over_the_recording() {
-        let (c, h) = split(15, 12);
-        assert_eq!(h, vec![2, 7, 12]);
-        assert_eq!(c.len(), 12);
-        let (c, h) = split(4, 4);
-        assert!(h.is_empty());
-        assert_eq!(c, vec![0, 1, 2, 3]);
-    }
 }
