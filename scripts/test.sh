@@ -55,6 +55,7 @@ done
 rm -f "$pf_log"
 echo "== Cortex-M7 budget: per-tick instructions, RAM, flash of the default model under QEMU (budget/m7.toml)"
 bash scripts/budget.sh
+bash scripts/budget.sh --canary
 echo "== docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 echo "== all tests passed"

@@ -1,15 +1,21 @@
 //! `--bench N`: the budget's figures (`budget/m7.toml`, checked by
 //! `tests/tests/m7_budget.rs`), measured on the flashed model without a link.
-//! N synthetic observations (a fixed pseudo-random image per tick, the Panda's
-//! home pose) go through the same `Firmware::feed` the link uses, as encoded
-//! frames; each command's `tick_cost` is printed. Then the firmware is booted
-//! again with the layer probe and the same N frames run once more: the last
-//! tick's instructions per activation point. Lines on stdout, `key value…`:
+//! For each kind of frame of the corpus ([`KINDS`]: pseudo-random noise, and the
+//! frames a covered lens, a lamp or a flat wall gives — black, white, grey,
+//! saturated red/green/blue, checkers), the firmware boots afresh and N such
+//! observations (the Panda's home pose) go through the same `Firmware::feed` the
+//! link uses, as encoded frames: each tick's policy cost (`tick_cost`) and the
+//! whole feed's (receive, COBS, CRC, decode, step, safety, encode) are printed.
+//! Then the firmware is booted again with the layer probe and N noise frames run
+//! once more: the last tick's instructions per activation point. Lines on
+//! stdout, `key value…`:
 //!
 //! | line | what |
 //! |---|---|
 //! | `calibration E M` | a loop of E instructions measured as M by the meter |
-//! | `tick T INSNS` | the plain firmware's `tick_cost` of tick T |
+//! | `tick T INSNS` | the plain firmware's `tick_cost` of noise tick T |
+//! | `frame KIND T TICK FEED` | kind KIND's tick T: the policy's `tick_cost` and the whole `feed` |
+//! | `stack_peak BYTES` | deepest stack since reset (boot and every feed), by painting |
 //! | `probed_tick T INSNS` | the same tick with the probe (its few reads cost a little) |
 //! | `layer NAME INSNS` | the last probed tick, per activation point |
 //! | `stack_feed BYTES` | deepest stack below the caller during `feed` (decode, step, encode), by painting |
@@ -20,7 +26,7 @@
 //! | `status S` | the last command's status bits (a model ran: no `SAFE_MODE`) |
 use crate::meter::{self, InsnMeter, LayerProbe};
 use crate::Out;
-use a3rnn_firmware_sim::firmware::{Firmware, Policy};
+use a3rnn_firmware_sim::firmware::{CostMeter, Firmware, Policy};
 use a3rnn_firmware_sim::link::{
     self, decode_fw, BootStatus, Command, Dir, Event, FrameReader, FwMsg, HostMsg, FW_FRAME_MAX,
     IMAGE_BYTES, JOINTS,
@@ -33,16 +39,56 @@ use core::fmt::Write;
 /// The Panda's home pose (µrad) and an open gripper.
 const HOME: [i32; JOINTS] = [0, -785_398, 0, -2_356_194, 0, 1_570_796, 785_398, 0];
 
-/// Encode the observation of `tick` into `frame` (the image built in place
-/// in `image`); the frame's length.
-fn observation(tick: u32, image: &mut [u8], payload: &mut [u8], frame: &mut [u8]) -> usize {
+/// The corpus of frame kinds (names as printed).
+pub const KINDS: [&str; 8] = [
+    "noise", "black", "white", "grey", "red", "green", "blue", "checkers",
+];
+
+/// Fill `image` (64×64 RGB, row-major) with frame kind `kind` of [`KINDS`] for `tick`.
+fn fill(kind: usize, tick: u32, image: &mut [u8]) {
     let mut x = 0x9E37_79B9u32 ^ tick.wrapping_mul(0x85EB_CA6B);
-    for b in image.iter_mut() {
-        x ^= x << 13;
-        x ^= x >> 17;
-        x ^= x << 5;
-        *b = (x >> 24) as u8;
+    for (i, b) in image.iter_mut().enumerate() {
+        let (px, ch) = (i / 3, i % 3);
+        *b = match kind {
+            0 => {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                (x >> 24) as u8
+            }
+            1 => 0,
+            2 => 255,
+            3 => 128,
+            4..=6 => {
+                if ch == kind - 4 {
+                    255
+                } else {
+                    0
+                }
+            }
+            // 8×8-pixel checkers.
+            _ => {
+                let (row, col) = (px / 64, px % 64);
+                if (row / 8 + col / 8) % 2 == 0 {
+                    255
+                } else {
+                    0
+                }
+            }
+        };
     }
+}
+
+/// Encode the observation of `tick` (frame kind `kind`) into `frame`, the image
+/// built in place in `image`; the frame's length.
+fn observation(
+    kind: usize,
+    tick: u32,
+    image: &mut [u8],
+    payload: &mut [u8],
+    frame: &mut [u8],
+) -> usize {
+    fill(kind, tick, image);
     let msg = HostMsg::Observation {
         image,
         joints: HOME,
@@ -51,6 +97,17 @@ fn observation(tick: u32, image: &mut [u8], payload: &mut [u8], frame: &mut [u8]
         Ok(f) => f.len(),
         Err(_) => 0,
     }
+}
+
+/// A loop the compiler cannot remove (feature `budget-canary`).
+#[cfg(feature = "budget-canary")]
+#[inline(never)]
+fn canary_spin(n: u32) {
+    let mut x = 0u32;
+    for i in 0..n {
+        x = core::hint::black_box(x.wrapping_add(i));
+    }
+    core::hint::black_box(x);
 }
 
 /// Feed one frame; the command that came back, if any.
@@ -89,39 +146,57 @@ pub fn run(
     let _ = writeln!(out, "calibration {e} {m}");
     let mut ok = true;
     let mut status = 0u16;
-    {
+    let mut deepest = 0usize;
+    let mut peak = crate::stack_high_water();
+    for (kind, name) in KINDS.iter().enumerate() {
         let mut fw: Firmware<StepPolicy> = boot_model(image, state, scratch);
-        if let BootStatus::Ready { blob_len, .. } = fw.hello().boot {
-            let _ = writeln!(out, "blob {blob_len}");
+        if kind == 0 {
+            if let BootStatus::Ready { blob_len, .. } = fw.hello().boot {
+                let _ = writeln!(out, "blob {blob_len}");
+            }
+            // Boot's stack (the blob's checks) since reset, before any repaint.
+            peak = peak.max(crate::stack_high_water());
         }
         let mut meter = InsnMeter::new();
-        let mut deepest = 0usize;
+        let mut whole = InsnMeter::new();
         for t in 1..=n {
-            let len = observation(t, img, payload, frame);
+            let len = observation(kind, t, img, payload, frame);
             let top = crate::paint_below_sp();
+            let t0 = whole.now();
             let c = feed_one(&mut fw, frame.get(..len).unwrap_or(&[]), &mut meter);
-            deepest = deepest.max(crate::painted_depth(top));
+            #[cfg(feature = "budget-canary")]
+            if kind == 1 {
+                canary_spin(1_000_000);
+            }
+            let feed = whole.now() - t0;
+            let depth = crate::painted_depth(top);
+            deepest = deepest.max(depth);
+            peak = peak.max(crate::stack_below(top) + depth);
             match c {
                 Some(c) => {
-                    status = c.status.bits();
-                    let _ = writeln!(out, "tick {t} {}", c.tick_cost);
+                    status |= c.status.bits();
+                    if kind == 0 {
+                        let _ = writeln!(out, "tick {t} {}", c.tick_cost);
+                    }
+                    let _ = writeln!(out, "frame {name} {t} {} {feed}", c.tick_cost);
                 }
                 None => ok = false,
             }
         }
-        let _ = writeln!(out, "stack_feed {deepest}");
-        let _ = writeln!(
-            out,
-            "firmware_struct {}",
-            core::mem::size_of::<Firmware<StepPolicy>>()
-        );
     }
+    let _ = writeln!(out, "stack_feed {deepest}");
+    let _ = writeln!(out, "stack_peak {peak}");
+    let _ = writeln!(
+        out,
+        "firmware_struct {}",
+        core::mem::size_of::<Firmware<StepPolicy>>()
+    );
     {
         let mut fw = boot_model_probed(image, state, scratch, LayerProbe::new());
         let mut meter = InsnMeter::new();
         let mut before = [0u64; meter::ACTS];
         for t in 1..=n {
-            let len = observation(t, img, payload, frame);
+            let len = observation(0, t, img, payload, frame);
             if let Some(p) = fw.policy() {
                 before = p.probe().insns;
             }

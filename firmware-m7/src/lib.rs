@@ -149,6 +149,12 @@ pub fn paint_below_sp() -> usize {
     sp
 }
 
+/// Bytes of stack in use above `sp` (from the stack's top down to it): the
+/// frames of `sp`'s caller and everything that called it.
+pub fn stack_below(sp: usize) -> usize {
+    (core::ptr::addr_of!(_stack_start) as usize).saturating_sub(sp)
+}
+
 /// Bytes of stack used below `top` since [`paint_below_sp`] painted it.
 pub fn painted_depth(top: usize) -> usize {
     top.saturating_sub(lowest_used())

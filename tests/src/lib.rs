@@ -54,12 +54,23 @@ pub fn firmware_binary() -> PathBuf {
 /// finds it too. Its own cargo invocation: `firmware-m7` is its own
 /// workspace, so host features cannot leak into the thumb build.
 pub fn m7_elf() -> PathBuf {
+    m7_elf_with(&[])
+}
+
+/// [`m7_elf`] built with `features` of firmware-m7 (in a target folder of their
+/// own, so the plain ELF is not overwritten).
+pub fn m7_elf_with(features: &[&str]) -> PathBuf {
     let exe = std::env::current_exe().expect("the test knows its path");
     let target_dir = exe
         .ancestors()
         .nth(3)
         .expect("tests live in target/<profile>/deps")
         .to_path_buf();
+    let target_dir = if features.is_empty() {
+        target_dir
+    } else {
+        target_dir.join(format!("m7-{}", features.join("-")))
+    };
     let manifest = repo().join("firmware-m7").join("Cargo.toml");
     let status = std::process::Command::new(env!("CARGO"))
         .args([
@@ -71,6 +82,11 @@ pub fn m7_elf() -> PathBuf {
         ])
         .arg("--manifest-path")
         .arg(&manifest)
+        .args(if features.is_empty() {
+            vec![]
+        } else {
+            vec!["--features".to_string(), features.join(",")]
+        })
         .env("CARGO_TARGET_DIR", &target_dir)
         .status()
         .expect("cargo runs");

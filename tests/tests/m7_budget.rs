@@ -19,8 +19,20 @@ const GROWTH: f64 = 0.02;
 /// Figures in the file, in order, with what they are.
 const FIGURES: &[(&str, &str)] = &[
     (
+        "feed_worst_insns",
+        "guest instructions of the whole Firmware::feed (frame in -> reply out), the worst over the corpus of frame kinds and ticks",
+    ),
+    (
+        "feed_typical_insns",
+        "guest instructions of the whole Firmware::feed of a noise frame (the 2nd tick)",
+    ),
+    (
         "tick_insns",
-        "guest instructions of one tick (the 2nd) through Firmware::feed",
+        "guest instructions of the policy call alone (tick_cost) of a noise frame (the 2nd tick)",
+    ),
+    (
+        "ram_peak",
+        "RAM peak in bench mode: statics + the deepest stack since reset (boot and every feed; the Firmware value and link buffers included)",
     ),
     (
         "ram_statics",
@@ -124,7 +136,11 @@ fn m7_budget() {
     let dir = common::temp_dir("m7-budget");
     let path = dir.join("flash.bin");
     std::fs::write(&path, common::flash_image(blob)).unwrap();
-    let elf = common::m7_elf();
+    // `scripts/budget.sh --canary` builds the firmware with its features (the
+    // budget's own check: it must fail then).
+    let features = std::env::var("A3_BUDGET_FEATURES").unwrap_or_default();
+    let features: Vec<&str> = features.split(',').filter(|f| !f.is_empty()).collect();
+    let elf = common::m7_elf_with(&features);
     let t0 = std::time::Instant::now();
     let out = qemu_command(&elf, &path, &["--bench".into(), "2".into()])
         .output()
@@ -157,6 +173,29 @@ fn m7_budget() {
         .map(|w| w[2].parse().unwrap())
         .collect();
     let tick = *ticks.last().unwrap();
+    // `frame KIND T TICK FEED`: per kind, the worst whole feed over its ticks.
+    let mut kinds: Vec<(String, u64, u64)> = Vec::new();
+    for w in ls.iter().filter(|w| w[0] == "frame") {
+        let (kind, feed): (&str, u64) = (w[1], w[4].parse().unwrap());
+        match kinds.iter_mut().find(|k| k.0 == kind) {
+            Some(k) => {
+                k.1 = k.1.max(feed);
+                k.2 = k.2.min(feed);
+            }
+            None => kinds.push((kind.to_string(), feed, feed)),
+        }
+    }
+    assert!(
+        kinds.iter().any(|k| k.0 == "black") && kinds.iter().any(|k| k.0 == "noise"),
+        "the corpus holds the black and the noise frames: {kinds:?}"
+    );
+    let worst = kinds.iter().max_by_key(|k| k.1).unwrap().clone();
+    let typical = ls
+        .iter()
+        .filter(|w| w[0] == "frame" && w[1] == "noise")
+        .map(|w| w[4].parse::<u64>().unwrap())
+        .last()
+        .unwrap();
     let elf_bytes = std::fs::read(&elf).unwrap();
     let sec = elf_sections(&elf_bytes);
     let flash_code: u64 = [".vector_table", ".text", ".rodata", ".data"]
@@ -164,7 +203,13 @@ fn m7_budget() {
         .map(|s| sec.get(*s).copied().unwrap_or(0))
         .sum();
     let measured: BTreeMap<&str, u64> = [
+        ("feed_worst_insns", worst.1),
+        ("feed_typical_insns", typical),
         ("tick_insns", tick),
+        (
+            "ram_peak",
+            value(&ls, "statics", 1) + value(&ls, "stack_peak", 1),
+        ),
         ("ram_statics", value(&ls, "statics", 1)),
         ("ram_stack", value(&ls, "stack_feed", 1)),
         ("ram_firmware", value(&ls, "firmware_struct", 1)),
@@ -196,6 +241,25 @@ fn m7_budget() {
         tick as f64 / macs as f64
     )
     .unwrap();
+    writeln!(
+        r,
+        "whole feed (frame in -> reply out) per frame kind, worst over its ticks (goal of issue 25: <= 16 M worst):"
+    )
+    .unwrap();
+    for (k, hi, lo) in &kinds {
+        writeln!(r, "  {k:<10} {:>7.3} M  (min {:.3} M)", m(*hi), m(*lo)).unwrap();
+    }
+    let lo = kinds.iter().map(|k| k.2).min().unwrap();
+    writeln!(
+        r,
+        "  worst {:.3} M ({}), typical {:.3} M (noise), spread {:.3} M ({:+.1} % of the lowest)",
+        m(worst.1),
+        worst.0,
+        m(typical),
+        m(worst.1 - lo),
+        100.0 * (worst.1 - lo) as f64 / lo as f64
+    )
+    .unwrap();
     writeln!(r, "per layer (probed tick {} instructions; each point charged with the work since the previous one):", value(&ls, "probed_tick", 2)).unwrap();
     let layers: Vec<(&str, u64)> = ls
         .iter()
@@ -223,7 +287,15 @@ fn m7_budget() {
     writeln!(r, "  the four convs: {:.1} M (CMSIS-NN 40.2 M)", m(convs)).unwrap();
     writeln!(
         r,
-        "RAM: statics {} + stack {} + Firmware {} = {} bytes (of which State {}, Scratch {})",
+        "RAM peak (bench mode): statics {} + deepest stack since reset {} = {} bytes (goal of issue 25: <= 128 KiB = 131072, an STM32H7's DTCM)",
+        value(&ls, "statics", 1),
+        value(&ls, "stack_peak", 1),
+        measured["ram_peak"]
+    )
+    .unwrap();
+    writeln!(
+        r,
+        "RAM parts: statics {} + stack below the caller {} + Firmware {} = {} bytes (of which State {}, Scratch {})",
         measured["ram_statics"],
         measured["ram_stack"],
         measured["ram_firmware"],
@@ -250,6 +322,9 @@ fn m7_budget() {
         );
         for (k, what) in FIGURES {
             writeln!(t, "\n# {what}\n{k} = {}", measured[k]).unwrap();
+            if *k == "feed_worst_insns" {
+                writeln!(t, "# (worst frame kind when written: {})", worst.0).unwrap();
+            }
         }
         std::fs::write(&file, t).unwrap();
         eprintln!("wrote {}", file.display());
