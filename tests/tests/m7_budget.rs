@@ -194,7 +194,7 @@ fn m7_budget() {
         .iter()
         .filter(|w| w[0] == "frame" && w[1] == "noise")
         .map(|w| w[4].parse::<u64>().unwrap())
-        .last()
+        .next_back()
         .unwrap();
     let elf_bytes = std::fs::read(&elf).unwrap();
     let sec = elf_sections(&elf_bytes);
