@@ -10,6 +10,17 @@ use std::process::Command;
 use std::time::Duration;
 use thiserror::Error;
 
+/// numpy's runtime-dispatched AVX-512 kernels, switched off in the simulator's process
+/// (`NPY_DISABLE_CPU_FEATURES`). numpy 1.26 picks AVX-512 kernels (its SVML
+/// transcendentals among them) where the CPU has them, and their last bits differ from the
+/// AVX2 ones; one ulp in the controller's math changes a chaotic rigid-body simulation, so
+/// demonstrations recorded on an AVX-512 machine (2026-12-20) and on an AVX2 one
+/// (2026-12-22) differed byte for byte with the same code and the same pinned venv. With
+/// these off every AVX2 x86-64 machine takes the same kernels. Naming a feature the CPU
+/// lacks is allowed (numpy refuses only features outside its dispatch list).
+pub const NUMPY_NO_AVX512: &str =
+    "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL";
+
 /// What can go wrong talking to the plant.
 #[derive(Debug, Error)]
 pub enum PlantError {
@@ -119,7 +130,8 @@ impl Plant {
         Ok(plant)
     }
 
-    /// Start `plant.py` with the venv's Python and the given `MUJOCO_GL`.
+    /// Start `plant.py` with the venv's Python and the given `MUJOCO_GL`, numpy's
+    /// AVX-512 kernels switched off ([`NUMPY_NO_AVX512`]).
     pub fn spawn_python(
         python: &Path,
         script: &Path,
@@ -131,7 +143,8 @@ impl Plant {
         cmd.arg("-u")
             .arg(script)
             .env("MUJOCO_GL", mujoco_gl)
-            .env("PYOPENGL_PLATFORM", mujoco_gl);
+            .env("PYOPENGL_PLATFORM", mujoco_gl)
+            .env("NPY_DISABLE_CPU_FEATURES", NUMPY_NO_AVX512);
         Plant::spawn(cmd, start_timeout, timeout)
     }
 
