@@ -127,33 +127,50 @@ const CMSIS_NN: &[(&str, &str, u64, f64)] = &[
     ),
 ];
 
-#[test]
-#[ignore = "run by scripts/budget.sh (scripts/test.sh): boots QEMU on the default model"]
-fn m7_budget() {
-    let committed = AlignedBlob::read(&common::repo().join("models/default/model.a3b")).unwrap();
-    let blob = committed.bytes();
-    let macs = Plan::new(&Blob::parse(blob).unwrap()).unwrap().macs() as u64;
+/// Run `firmware-m7 --bench 2` under QEMU on a flash image of `blob`; its stdout.
+fn bench(elf: &std::path::Path, blob: &[u8], what: &str) -> String {
     let dir = common::temp_dir("m7-budget");
     let path = dir.join("flash.bin");
     std::fs::write(&path, common::flash_image(blob)).unwrap();
-    // `scripts/budget.sh --canary` builds the firmware with its features (the
-    // budget's own check: it must fail then).
-    let features = std::env::var("A3_BUDGET_FEATURES").unwrap_or_default();
-    let features: Vec<&str> = features.split(',').filter(|f| !f.is_empty()).collect();
-    let elf = common::m7_elf_with(&features);
-    let t0 = std::time::Instant::now();
-    let out = qemu_command(&elf, &path, &["--bench".into(), "2".into()])
+    let out = qemu_command(elf, &path, &["--bench".into(), "2".into()])
         .output()
         .expect("qemu-system-arm runs (scripts/setup.sh installs it)");
     let _ = std::fs::remove_dir_all(&dir);
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
-        "firmware-m7 --bench failed ({:?}):\n{text}{}",
+        "firmware-m7 --bench on {what} failed ({:?}):\n{text}{}",
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
+    assert_eq!(
+        value(&lines(&text), "status", 1) & 1,
+        0,
+        "{what} did not run (safe mode)"
+    );
+    text
+}
+
+#[test]
+#[ignore = "run by scripts/budget.sh (scripts/test.sh): boots QEMU on the default model"]
+fn m7_budget() {
+    let committed = AlignedBlob::read(&common::repo().join("models/default/model.a3b")).unwrap();
+    let blob = committed.bytes();
+    let macs = Plan::new(&Blob::parse(blob).unwrap()).unwrap().macs() as u64;
+    // `scripts/budget.sh --canary` builds the firmware with its features (the
+    // budget's own check: it must fail then).
+    let features = std::env::var("A3_BUDGET_FEATURES").unwrap_or_default();
+    let features: Vec<&str> = features.split(',').filter(|f| !f.is_empty()).collect();
+    let elf = common::m7_elf_with(&features);
+    let t0 = std::time::Instant::now();
+    let text = bench(&elf, blob, "the committed model");
+    // A model that stresses the data-dependent paths differently: an untrained blob of
+    // the same config (`budget/untrained-s0.a3b`: `a3 train --epochs 0 --seed 0`, then
+    // `a3 quantize` on runs/demos.mcap). The worst case is over both models.
+    let stress = AlignedBlob::read(&common::repo().join("budget/untrained-s0.a3b")).unwrap();
+    let stress_text = bench(&elf, stress.bytes(), "the untrained model");
     let ls = lines(&text);
+    let stress_ls = lines(&stress_text);
     let secs = t0.elapsed().as_secs_f64();
 
     // The meter: a loop of known length, measured (40-instruction resolution).
@@ -173,20 +190,23 @@ fn m7_budget() {
         .map(|w| w[2].parse().unwrap())
         .collect();
     let tick = *ticks.last().unwrap();
-    // `frame KIND T TICK FEED`: per kind, the worst whole feed over its ticks.
+    // `frame KIND T TICK FEED`: per (model, kind), the worst whole feed over its ticks.
     let mut kinds: Vec<(String, u64, u64)> = Vec::new();
-    for w in ls.iter().filter(|w| w[0] == "frame") {
-        let (kind, feed): (&str, u64) = (w[1], w[4].parse().unwrap());
-        match kinds.iter_mut().find(|k| k.0 == kind) {
-            Some(k) => {
-                k.1 = k.1.max(feed);
-                k.2 = k.2.min(feed);
+    for (model, ls) in [("committed", &ls), ("untrained", &stress_ls)] {
+        for w in ls.iter().filter(|w| w[0] == "frame") {
+            let (kind, feed): (String, u64) = (format!("{model} {}", w[1]), w[4].parse().unwrap());
+            match kinds.iter_mut().find(|k| k.0 == kind) {
+                Some(k) => {
+                    k.1 = k.1.max(feed);
+                    k.2 = k.2.min(feed);
+                }
+                None => kinds.push((kind, feed, feed)),
             }
-            None => kinds.push((kind.to_string(), feed, feed)),
         }
     }
     assert!(
-        kinds.iter().any(|k| k.0 == "black") && kinds.iter().any(|k| k.0 == "noise"),
+        kinds.iter().any(|k| k.0 == "committed black")
+            && kinds.iter().any(|k| k.0 == "untrained black"),
         "the corpus holds the black and the noise frames: {kinds:?}"
     );
     let worst = kinds.iter().max_by_key(|k| k.1).unwrap().clone();
@@ -247,12 +267,12 @@ fn m7_budget() {
     )
     .unwrap();
     for (k, hi, lo) in &kinds {
-        writeln!(r, "  {k:<10} {:>7.3} M  (min {:.3} M)", m(*hi), m(*lo)).unwrap();
+        writeln!(r, "  {k:<20} {:>7.3} M  (min {:.3} M)", m(*hi), m(*lo)).unwrap();
     }
     let lo = kinds.iter().map(|k| k.2).min().unwrap();
     writeln!(
         r,
-        "  worst {:.3} M ({}), typical {:.3} M (noise), spread {:.3} M ({:+.1} % of the lowest)",
+        "  worst {:.3} M ({}), typical {:.3} M (committed noise), spread {:.3} M ({:+.1} % of the lowest)",
         m(worst.1),
         worst.0,
         m(typical),
