@@ -16,6 +16,8 @@
 //! | `tick T INSNS` | the plain firmware's `tick_cost` of noise tick T |
 //! | `frame KIND T TICK FEED` | kind KIND's tick T: the policy's `tick_cost` and the whole `feed` |
 //! | `stack_peak BYTES` | deepest stack since reset (boot and every feed), by painting |
+//! | `search I INSNS` | the whole feed of candidate I of a seeded search (a flat colour with one rectangle, fresh boot, first tick): random candidates, then hill-climbing from the worst |
+//! | `search_worst INSNS R G B X Y W H R2 G2 B2` | the search's worst frame and its cost |
 //! | `probed_tick T INSNS` | the same tick with the probe (its few reads cost a little) |
 //! | `layer NAME INSNS` | the last probed tick, per activation point |
 //! | `stack_feed BYTES` | deepest stack below the caller during `feed` (decode, step, encode), by painting |
@@ -97,6 +99,99 @@ fn observation(
         Ok(f) => f.len(),
         Err(_) => 0,
     }
+}
+
+/// A searched frame: a flat `base` colour with one rectangle `rect` = (x, y, w, h)
+/// (pixels, clipped to the frame) of colour `fill`: flat regions are what defeat the
+/// skip paths, so the search looks among them.
+#[derive(Clone, Copy)]
+struct Cand {
+    base: [u8; 3],
+    rect: [u8; 4],
+    fill: [u8; 3],
+}
+
+/// xorshift32: the search's seeded generator (no float, no allocation).
+fn next(x: &mut u32) -> u32 {
+    *x ^= *x << 13;
+    *x ^= *x >> 17;
+    *x ^= *x << 5;
+    *x
+}
+
+impl Cand {
+    fn random(x: &mut u32) -> Cand {
+        let mut b = || (next(x) >> 24) as u8;
+        Cand {
+            base: [b(), b(), b()],
+            rect: [b() % 64, b() % 64, b() % 64, b() % 64],
+            fill: [b(), b(), b()],
+        }
+    }
+
+    /// One random change: a colour channel or a rectangle coordinate.
+    fn mutate(mut self, x: &mut u32) -> Cand {
+        let v = (next(x) >> 24) as u8;
+        match next(x) % 10 {
+            k @ 0..=2 => self.base[k as usize] = v,
+            k @ 3..=5 => self.fill[k as usize - 3] = v,
+            k => self.rect[k as usize - 6] = v % 64,
+        }
+        self
+    }
+
+    fn draw(&self, image: &mut [u8]) {
+        let [x0, y0, w, h] = self.rect.map(usize::from);
+        for (i, b) in image.iter_mut().enumerate() {
+            let (px, ch) = (i / 3, i % 3);
+            let (row, col) = (px / 64, px % 64);
+            let inside = (x0..x0 + w).contains(&col) && (y0..y0 + h).contains(&row);
+            *b = if inside { self.fill[ch] } else { self.base[ch] };
+        }
+    }
+}
+
+/// Candidates the search tries: random ones, then hill-climbing from the worst.
+const SEARCH_RANDOM: u32 = 12;
+/// Mutations of the worst so far.
+const SEARCH_CLIMB: u32 = 12;
+
+/// A seeded search for the frame whose first tick (fresh boot, the home pose) costs
+/// the most whole-feed instructions: prints `search I INSNS` per candidate; the worst.
+fn search(
+    image: &'static [u8],
+    state: &mut State,
+    scratch: &mut Scratch,
+    (img, payload, frame): (&mut [u8], &mut [u8], &mut [u8]),
+    out: &mut Out,
+) -> Option<(u64, Cand)> {
+    let mut x = 0xA3_5EA5u32;
+    let mut best: Option<(u64, Cand)> = None;
+    for i in 0..SEARCH_RANDOM + SEARCH_CLIMB {
+        let c = match best {
+            Some((_, b)) if i >= SEARCH_RANDOM => b.mutate(&mut x),
+            _ => Cand::random(&mut x),
+        };
+        c.draw(img);
+        let msg = HostMsg::Observation {
+            image: img,
+            joints: HOME,
+        };
+        let len = match link::encode(Dir::HostToFw, 1, &msg, payload, frame) {
+            Ok(f) => f.len(),
+            Err(_) => return None,
+        };
+        let mut fw: Firmware<StepPolicy> = boot_model(image, state, scratch);
+        let (mut meter, mut whole) = (InsnMeter::new(), InsnMeter::new());
+        let t0 = whole.now();
+        feed_one(&mut fw, frame.get(..len).unwrap_or(&[]), &mut meter)?;
+        let feed = whole.now() - t0;
+        let _ = writeln!(out, "search {i} {feed}");
+        if best.is_none_or(|(b, _)| feed > b) {
+            best = Some((feed, c));
+        }
+    }
+    best
 }
 
 /// A loop the compiler cannot remove (feature `budget-canary`).
@@ -183,6 +278,24 @@ pub fn run(
                 None => ok = false,
             }
         }
+    }
+    let worst = search(image, state, scratch, (img, payload, frame), &mut out);
+    ok &= worst.is_some();
+    if let Some((insns, c)) = worst {
+        let _ = writeln!(
+            out,
+            "search_worst {insns} {} {} {} {} {} {} {} {} {} {}",
+            c.base[0],
+            c.base[1],
+            c.base[2],
+            c.rect[0],
+            c.rect[1],
+            c.rect[2],
+            c.rect[3],
+            c.fill[0],
+            c.fill[1],
+            c.fill[2]
+        );
     }
     let _ = writeln!(out, "stack_feed {deepest}");
     let _ = writeln!(out, "stack_peak {peak}");

@@ -203,6 +203,9 @@ fn m7_budget() {
                 None => kinds.push((kind, feed, feed)),
             }
         }
+        // The seeded search's worst frame (fresh boot, first tick).
+        let w = value(ls, "search_worst", 1);
+        kinds.push((format!("{model} searched"), w, w));
     }
     assert!(
         kinds.iter().any(|k| k.0 == "committed black")
