@@ -35,6 +35,10 @@ const FIGURES: &[(&str, &str)] = &[
         "RAM peak in bench mode: statics + the deepest stack since reset (boot and every feed; the Firmware value and link buffers included)",
     ),
     (
+        "ram_peak_link",
+        "RAM peak in link mode: statics + the stack high water since reset after serving frames over the link",
+    ),
+    (
         "ram_statics",
         "RAM statics: .data + .bss + .uninit (State, Scratch, link buffers)",
     ),
@@ -127,6 +131,49 @@ const CMSIS_NN: &[(&str, &str, u64, f64)] = &[
     ),
 ];
 
+/// Serve a few frames (noise, then black) over the link under QEMU, as `a3 verify
+/// --target qemu-m7` does; the firmware's stack high water since reset in link mode
+/// (it prints it on stderr at end of input).
+fn link_stack(elf: &std::path::Path, blob: &[u8]) -> u64 {
+    use a3rnn_loop::link::{FirmwareLink, LinkOptions, Target};
+    let dir = common::temp_dir("m7-budget-link");
+    let path = dir.join("flash.bin");
+    std::fs::write(&path, common::flash_image(blob)).unwrap();
+    let opts = LinkOptions {
+        program: Some(elf.to_path_buf()),
+        target: Target::QemuM7,
+        ..LinkOptions::default()
+    };
+    let mut link = FirmwareLink::spawn(&path, &opts).unwrap();
+    link.hello().unwrap();
+    let joints = [0, -785_398, 0, -2_356_194, 0, 1_570_796, 785_398, 0];
+    let mut x = 0x1234_5678u32;
+    let noise: Vec<u8> = (0..a3rnn_firmware_sim::link::IMAGE_BYTES)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            (x >> 24) as u8
+        })
+        .collect();
+    let black = vec![0u8; noise.len()];
+    for (t, img) in [&noise, &noise, &black, &black].iter().enumerate() {
+        link.observe(t as u32 + 1, img, &joints).unwrap();
+    }
+    let (st, stderr) = link.close_with_stderr().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        st.success(),
+        "the link-mode firmware exited {st:?}: {stderr}"
+    );
+    let words: Vec<&str> = stderr.split_whitespace().collect();
+    let at = words
+        .windows(3)
+        .position(|w| w[0] == "high" && w[1] == "water")
+        .unwrap_or_else(|| panic!("no stack high water on stderr: {stderr}"));
+    words[at + 2].parse().unwrap()
+}
+
 /// Run `firmware-m7 --bench 2` under QEMU on a flash image of `blob`; its stdout.
 fn bench(elf: &std::path::Path, blob: &[u8], what: &str) -> String {
     let dir = common::temp_dir("m7-budget");
@@ -169,6 +216,7 @@ fn m7_budget() {
     // `a3 quantize` on runs/demos.mcap). The worst case is over both models.
     let stress = AlignedBlob::read(&common::repo().join("budget/untrained-s0.a3b")).unwrap();
     let stress_text = bench(&elf, stress.bytes(), "the untrained model");
+    let stack_link = link_stack(&elf, blob);
     let ls = lines(&text);
     let stress_ls = lines(&stress_text);
     let secs = t0.elapsed().as_secs_f64();
@@ -233,6 +281,7 @@ fn m7_budget() {
             "ram_peak",
             value(&ls, "statics", 1) + value(&ls, "stack_peak", 1),
         ),
+        ("ram_peak_link", value(&ls, "statics", 1) + stack_link),
         ("ram_statics", value(&ls, "statics", 1)),
         ("ram_stack", value(&ls, "stack_feed", 1)),
         ("ram_firmware", value(&ls, "firmware_struct", 1)),
@@ -314,6 +363,13 @@ fn m7_budget() {
         value(&ls, "statics", 1),
         value(&ls, "stack_peak", 1),
         measured["ram_peak"]
+    )
+    .unwrap();
+    writeln!(
+        r,
+        "RAM peak (link mode): statics {} + stack high water since reset {stack_link} = {} bytes",
+        value(&ls, "statics", 1),
+        measured["ram_peak_link"]
     )
     .unwrap();
     writeln!(

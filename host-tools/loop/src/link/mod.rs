@@ -417,12 +417,30 @@ impl FirmwareLink {
     }
 
     /// Close stdin and wait for the firmware to exit; its exit status.
-    pub fn close(mut self) -> Result<std::process::ExitStatus, LinkError> {
-        self.proc.close().map_err(|e| LinkError::Died {
+    pub fn close(self) -> Result<std::process::ExitStatus, LinkError> {
+        self.close_with_stderr().map(|(st, _)| st)
+    }
+
+    /// [`FirmwareLink::close`], with the tail of what the firmware wrote on stderr (the
+    /// M7 build reports its stack high water there at end of input).
+    pub fn close_with_stderr(mut self) -> Result<(std::process::ExitStatus, String), LinkError> {
+        let st = self.proc.close().map_err(|e| LinkError::Died {
             what: "closing".into(),
             status: e.to_string(),
             stderr: self.proc.stderr_tail(),
-        })
+        })?;
+        // The stderr reader thread may still be draining the pipe after the exit:
+        // wait until the tail stops changing (at most ~1 s).
+        let mut tail = self.proc.stderr_tail();
+        for _ in 0..20 {
+            std::thread::sleep(Duration::from_millis(50));
+            let now = self.proc.stderr_tail();
+            if now == tail {
+                break;
+            }
+            tail = now;
+        }
+        Ok((st, tail))
     }
 
     fn send(&mut self, tick: u32, msg: &HostMsg<'_>, what: &str) -> Result<(), LinkError> {
