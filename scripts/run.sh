@@ -18,5 +18,5 @@ $A3 flash models/default/model.a3b --image runs/flash.bin
 $A3 verify --image runs/flash.bin --checkpoint models/default/ckpt.safetensors \
     --episodes "${EPISODES:-3}" --held-out-episodes "${HELD_OUT:-2}" --record runs/session.mcap --frames runs/verify-frames
 $A3 replay runs/session.mcap --image runs/flash.bin
-echo "run.sh: open runs/session.mcap in Foxglove (Image panel: /camera/agentview with the /attention annotations;" \
-    "Plot: /joint_targets vs /joint_targets_f32). Whole pipeline: bash scripts/run.sh --pipeline"
+echo "run.sh: open runs/session.mcap in Foxglove with the layout docs/foxglove-layout.json (Layouts → Import):" \
+    "the camera with /attention, joint targets fixed vs f32, the gripper, the per-tick cost. Whole pipeline: bash scripts/run.sh --pipeline"
