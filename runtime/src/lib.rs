@@ -11,6 +11,8 @@
 //! - [`kernels`]: one fixed-point kernel per op, a folder with its backends
 //!   (portable, Armv7E-M DSP, x86-64) where it has fast paths.
 //! - [`units`]: raw joint units (micro-radians, Q15 gripper), Q14 normalised joints.
+//! - [`params`]: names and shapes of the control-path tensors; [`layers`]: which
+//!   of them (and which activation points) make up each layer, declared once.
 //! - [`blob`]: model blob format v3: checked view over flash bytes.
 #![no_std]
 #![deny(missing_docs)]
@@ -30,6 +32,7 @@ pub mod coords;
 pub mod fixed;
 pub mod gripper;
 pub mod kernels;
+pub mod layers;
 pub mod params;
 pub mod step;
 pub mod units;
