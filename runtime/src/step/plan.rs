@@ -12,6 +12,7 @@ use crate::kernels::layernorm_s16::LayerNormS16Params;
 use crate::kernels::lstm_s16::LstmS16Weights;
 use crate::kernels::mha_s16::MhaParams;
 use crate::kernels::spatial_softmax_s16::MapShape;
+use crate::layers::{self, Linear, TfLayer};
 use crate::params::Param;
 use core::fmt;
 
@@ -309,12 +310,12 @@ impl<'a> R<'_, 'a> {
     /// fused kernels, rows of any length.
     fn dense(
         &self,
-        (w, b): (Param, Param),
+        l: Linear,
         in_len: usize,
         kernel: DenseKernel,
         name: &'static str,
     ) -> Result<Dense<'a>, PlanError> {
-        let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
+        let (wv, bv, rq) = (self.i8(l.w)?, self.i32(l.b)?, self.rows(l.w)?);
         let out_len = bv.len();
         let p = DenseS16Params { in_len, out_len };
         let lens = (in_len, wv.len(), bv.len(), rq.len(), out_len);
@@ -332,19 +333,30 @@ impl<'a> R<'_, 'a> {
             rq,
         })
     }
-    #[allow(clippy::too_many_arguments)]
+    /// An MLP of `in_len` → `out_len`: layer 1 fused with its LeakyReLU
+    /// (`dense_leaky_s16`), layer 2 plain, hidden width at most `MAX_FFN`.
+    fn mlp(
+        &self,
+        m: &layers::Mlp,
+        in_len: usize,
+        out_len: usize,
+    ) -> Result<(Dense<'a>, Dense<'a>), PlanError> {
+        let w1 = self.dense(m.l1.wb, in_len, DenseKernel::Fused, m.l1.name)?;
+        let w2 = self.dense(m.l2.wb, w1.p.out_len, DenseKernel::Plain, m.l2.name)?;
+        if w2.p.out_len != out_len || w1.p.out_len > cap::MAX_FFN {
+            return Err(PlanError::Shape(m.name));
+        }
+        Ok((w1, w2))
+    }
+    /// A conv of `l` from side `hw.0` to side `hw.1`, with the zero points
+    /// `zps` of its input and output.
     fn conv(
         &self,
-        w: Param,
-        b: Param,
+        l: &layers::Conv,
         hw: (usize, usize),
-        stride: usize,
         zps: (i32, i32),
-        leaky: bool,
-        name: &'static str,
     ) -> Result<Conv<'a>, PlanError> {
-        // `hw` = (input side, output side).
-        let (wv, bv, rq) = (self.i8(w)?, self.i32(b)?, self.rows(w)?);
+        let (wv, bv, rq) = (self.i8(l.wb.w)?, self.i32(l.wb.b)?, self.rows(l.wb.w)?);
         let out_c = bv.len();
         let in_c = wv.len() / (9 * out_c.max(1));
         let p = Conv2dS8Params {
@@ -352,16 +364,16 @@ impl<'a> R<'_, 'a> {
             in_w: hw.0,
             in_c,
             out_c,
-            stride,
+            stride: l.stride as usize,
             input_zp: zps.0,
             output_zp: zps.1,
-            leaky: leaky.then_some(LEAKY_SLOPE),
+            leaky: l.leaky.then_some(LEAKY_SLOPE),
         };
         // The kernel's own check on the lengths the step passes (its buffers
         // are sized by the shape), and the output side the plan expects.
         let ok = p.shapes_ok(p.input_len(), wv.len(), bv.len(), rq.len(), p.output_len());
         if !ok || p.out_h() != hw.1 {
-            return Err(PlanError::Shape(name));
+            return Err(PlanError::Shape(l.name));
         }
         Ok(Conv {
             p,
@@ -370,12 +382,12 @@ impl<'a> R<'_, 'a> {
             rq,
         })
     }
-    fn ln(&self, w: Param, b: Param, d: usize, name: &'static str) -> Result<Ln<'a>, PlanError> {
+    fn ln(&self, l: Linear, d: usize, name: &'static str) -> Result<Ln<'a>, PlanError> {
         let ln = LayerNormS16Params {
-            gain: self.i16(w)?,
-            bias: self.i32(b)?,
+            gain: self.i16(l.w)?,
+            bias: self.i32(l.b)?,
             eps_q: 0,
-            rq_out: self.tensor_rq(w)?,
+            rq_out: self.tensor_rq(l.w)?,
         };
         if !ln.shapes_ok(d, d) {
             return Err(PlanError::Shape(name));
@@ -390,143 +402,137 @@ impl<'a> R<'_, 'a> {
         }
         Ok(k as u32)
     }
-    #[allow(clippy::too_many_arguments)]
     fn cell(
         &self,
-        wih: Param,
-        whh: Param,
-        b: Param,
-        cell: Act,
+        l: &layers::Cell,
         input_len: usize,
         hidden: usize,
-        name: &'static str,
     ) -> Result<LstmS16Weights<'a>, PlanError> {
         let w = LstmS16Weights {
             input_len,
             hidden,
-            w_ih: self.i8(wih)?,
-            w_hh: self.i8(whh)?,
-            bias: self.i32(b)?,
-            rq_ih: self.rows(wih)?,
-            rq_hh: self.rows(whh)?,
-            cell_frac_bits: self.cell_bits(cell)?,
+            w_ih: self.i8(l.wih)?,
+            w_hh: self.i8(l.whh)?,
+            bias: self.i32(l.b)?,
+            rq_ih: self.rows(l.wih)?,
+            rq_hh: self.rows(l.whh)?,
+            cell_frac_bits: self.cell_bits(l.c)?,
         };
         if !w.shapes_ok(input_len, hidden, hidden) {
-            return Err(PlanError::Shape(name));
+            return Err(PlanError::Shape(l.name));
         }
         Ok(w)
     }
-    #[allow(clippy::too_many_arguments)]
+    /// An attention sublayer of `n_q` query and `n_k` key/value tokens of `d`.
     fn attn(
         &self,
-        ps: [Param; 6],
-        acts: [Act; 3],
-        n_q: usize,
-        n_k: usize,
+        l: &layers::Attn,
+        (n_q, n_k): (usize, usize),
         d: usize,
         heads: usize,
-        name: &'static str,
     ) -> Result<AttnBlock<'a>, PlanError> {
-        let [ln_w, ln_b, in_w, in_b, out_w, out_b] = ps;
-        let [probs, ctx, res] = acts;
+        let name = l.name;
         let mha = MhaParams {
             n_q,
             n_k,
             d,
             heads,
-            score_rq: self.act_rq(probs, DType::I16)?,
-            out_rq: self.act_rq(ctx, DType::I16)?,
+            score_rq: self.act_rq(l.probs, DType::I16)?,
+            out_rq: self.act_rq(l.ctx, DType::I16)?,
         };
         // The lengths the step passes: n_q query and n_k key/value tokens
         // of d, n_k scores (its score buffer holds `cap::MAX_N_BU`).
         if !mha.shapes_ok(n_q * d, n_k * d, n_k * d, n_k, n_q * d) || n_k > cap::MAX_N_BU {
             return Err(PlanError::Shape(name));
         }
-        let qkv = self.dense((in_w, in_b), d, DenseKernel::Plain, name)?;
-        let out = self.dense((out_w, out_b), d, DenseKernel::Fused, name)?;
+        let qkv = self.dense(l.in_proj, d, DenseKernel::Plain, name)?;
+        let out = self.dense(l.out_proj, d, DenseKernel::Fused, name)?;
         if qkv.p.out_len != 3 * d || out.p.out_len != d {
             return Err(PlanError::Shape(name));
         }
         Ok(AttnBlock {
-            ln: self.ln(ln_w, ln_b, d, name)?,
+            ln: self.ln(l.ln.wb, d, name)?,
             qkv,
             mha,
             out,
-            res_rq: self.act_rq(res, DType::I16)?,
+            res_rq: self.act_rq(l.res, DType::I16)?,
         })
     }
-    fn ffn(
-        &self,
-        ps: [Param; 6],
-        res: Act,
-        d: usize,
-        name: &'static str,
-    ) -> Result<FfnBlock<'a>, PlanError> {
-        let [ln_w, ln_b, w1, b1, w2, b2] = ps;
-        let w1 = self.dense((w1, b1), d, DenseKernel::Plain, name)?;
-        let w2 = self.dense((w2, b2), w1.p.out_len, DenseKernel::Fused, name)?;
+    fn ffn(&self, l: &layers::Ffn, d: usize) -> Result<FfnBlock<'a>, PlanError> {
+        let w1 = self.dense(l.l1, d, DenseKernel::Plain, l.name)?;
+        let w2 = self.dense(l.l2, w1.p.out_len, DenseKernel::Fused, l.name)?;
         if w2.p.out_len != d || w1.p.out_len > cap::MAX_FFN {
-            return Err(PlanError::Shape(name));
+            return Err(PlanError::Shape(l.name));
         }
         Ok(FfnBlock {
-            ln: self.ln(ln_w, ln_b, d, name)?,
+            ln: self.ln(l.ln.wb, d, l.name)?,
             w1,
             w2,
-            res_rq: self.act_rq(res, DType::I16)?,
+            res_rq: self.act_rq(l.res, DType::I16)?,
+        })
+    }
+    /// The Transformer fusion: `enc` over `n_bu` tokens, `dec` over `n_td`.
+    fn transformer(
+        &self,
+        (enc, dec): (&TfLayer, &TfLayer),
+        cfg: &ModelConfig,
+    ) -> Result<Transformer<'a>, PlanError> {
+        let u = |v: u16| v as usize;
+        let (nbu, d, ntd, heads) = (u(cfg.n_bu), u(cfg.d_td), u(cfg.n_td), u(cfg.heads));
+        let bu_embed = self.i16(enc.embed)?;
+        let td_embed = self.i16(dec.embed)?;
+        if bu_embed.len() != nbu * d || td_embed.len() != ntd * d {
+            return Err(PlanError::Shape("fusion embeddings"));
+        }
+        let norm = |l: &TfLayer| self.ln(l.norm.wb, d, l.norm.name);
+        Ok(Transformer {
+            bu_embed,
+            enc_in_rq: self.act_rq(enc.input, DType::I16)?,
+            enc_sa: self.attn(&enc.sa, (nbu, nbu), d, heads)?,
+            enc_ffn: self.ffn(&enc.ffn, d)?,
+            enc_norm: norm(enc)?,
+            td_embed,
+            dec_in_rq: self.act_rq(dec.input, DType::I16)?,
+            dec_sa: self.attn(&dec.sa, (ntd, ntd), d, heads)?,
+            // A decoder without cross-attention is not this model's (the
+            // declaration has one): refused as a shape, never a panic.
+            dec_ca: match &dec.ca {
+                Some(ca) => self.attn(ca, (ntd, nbu), d, heads)?,
+                None => return Err(PlanError::Shape("fusion.dec")),
+            },
+            dec_ffn: self.ffn(&dec.ffn, d)?,
+            dec_norm: norm(dec)?,
         })
     }
 }
 
 impl<'a> Plan<'a> {
-    /// Resolve and check everything the step needs (module docs).
+    /// Resolve and check everything the step needs (module docs), walking
+    /// the layer declaration ([`crate::layers`]).
     pub fn new(blob: &Blob<'a>) -> Result<Plan<'a>, PlanError> {
-        use Param::*;
+        use layers::*;
         let r = R(blob);
         let cfg = *blob.config();
         let u = |v: u16| v as usize;
         let (img, feat) = (u(cfg.img), cfg.feat());
-        let (nbu, d, ntd, heads) = (u(cfg.n_bu), u(cfg.d_td), u(cfg.n_td), u(cfg.heads));
+        let (nbu, d, ntd) = (u(cfg.n_bu), u(cfg.d_td), u(cfg.n_td));
         let (h, hs, nj) = (u(cfg.lstm_hidden), u(cfg.shared_hidden), u(cfg.joints));
         if nj != cap::JOINTS {
             return Err(PlanError::Shape("joints"));
         }
         let zp = |a: Act| r.act(a, DType::I8).map(|q| q.zero_point);
         let (z_img, z_t1, z_t2, z_td) = (
-            zp(Act::Image)?,
-            zp(Act::Trunk1)?,
-            zp(Act::Trunk2)?,
-            zp(Act::TdFeat)?,
+            zp(TRUNK1.input)?,
+            zp(TRUNK2.input)?,
+            zp(TD_HEAD.input)?,
+            zp(TD_HEAD.output)?,
         );
         if z_img != -128 {
             return Err(PlanError::Shape("in.image (zero point must be -128)"));
         }
-        let trunk1 = r.conv(
-            Trunk1W,
-            Trunk1B,
-            (img, feat),
-            2,
-            (z_img, z_t1),
-            true,
-            "cnn.trunk1",
-        )?;
-        let trunk2 = r.conv(
-            Trunk2W,
-            Trunk2B,
-            (feat, feat),
-            1,
-            (z_t1, z_t2),
-            true,
-            "cnn.trunk2",
-        )?;
-        let td_head = r.conv(
-            TdHeadW,
-            TdHeadB,
-            (feat, feat),
-            1,
-            (z_t2, z_td),
-            true,
-            "cnn.td_head",
-        )?;
+        let trunk1 = r.conv(&TRUNK1, (img, feat), (z_img, z_t1))?;
+        let trunk2 = r.conv(&TRUNK2, (feat, feat), (z_t1, z_t2))?;
+        let td_head = r.conv(&TD_HEAD, (feat, feat), (z_t2, z_td))?;
         if trunk1.p.in_c != cap::IMG_C
             || trunk2.p.in_c != trunk1.p.out_c
             || td_head.p.in_c != trunk2.p.out_c
@@ -537,117 +543,40 @@ impl<'a> Plan<'a> {
         }
         let bu = if cfg.variant.has_bu() {
             // int16 logits (blob v3): the softmax at τ_BU needs steps ≪ τ.
-            let z_bu = r.act(Act::BuFeat, DType::I16)?.zero_point;
-            let head = r.conv(
-                BuHeadW,
-                BuHeadB,
-                (feat, feat),
-                1,
-                (z_t2, z_bu),
-                false,
-                "cnn.bu_head",
-            )?;
+            let z_bu = r.act(BU_HEAD.output, DType::I16)?.zero_point;
+            let head = r.conv(&BU_HEAD, (feat, feat), (z_t2, z_bu))?;
             if head.p.out_c != nbu || head.p.in_c != trunk2.p.out_c {
-                return Err(PlanError::Shape("cnn.bu_head"));
+                return Err(PlanError::Shape(BU_HEAD.name));
             }
             r.act(Act::BuMap, DType::I16)?;
             Some(BuPlan {
                 head,
                 map_rq: r.act_rq(Act::BuMap, DType::I16)?,
                 pool_rq: r.act_rq(Act::BuQueries, DType::I16)?,
-                cell: r.cell(
-                    LstmBuWih,
-                    LstmBuWhh,
-                    LstmBuB,
-                    Act::LstmBuCell,
-                    2 * nbu + hs,
-                    h,
-                    "hlstm.bu",
-                )?,
+                cell: r.cell(&LSTM_BU, 2 * nbu + hs, h)?,
             })
         } else {
             None
         };
-        let query1 = r.dense((QueryW1, QueryB1), hs, DenseKernel::Fused, "query_mlp.0")?;
-        let q2 = (QueryW2, QueryB2);
-        let query2 = r.dense(q2, query1.p.out_len, DenseKernel::Plain, "query_mlp.2")?;
-        if query2.p.out_len != ntd * d || query1.p.out_len > cap::MAX_FFN {
-            return Err(PlanError::Shape("query_mlp"));
-        }
+        let (query1, query2) = r.mlp(&QUERY_MLP, hs, ntd * d)?;
         let fusion = match cfg.variant.fusion() {
             Fusion::None => FusionPlan::None,
             Fusion::Mlp => {
-                let (p1, p2) = ((FuseMlpW1, FuseMlpB1), (FuseMlpW2, FuseMlpB2));
-                let w1 = r.dense(p1, (ntd + nbu) * d, DenseKernel::Fused, "fusion.mlp.0")?;
-                let w2 = r.dense(p2, w1.p.out_len, DenseKernel::Plain, "fusion.mlp.2")?;
-                if w2.p.out_len != ntd * d || w1.p.out_len > cap::MAX_FFN {
-                    return Err(PlanError::Shape("fusion.mlp"));
-                }
+                let (w1, w2) = r.mlp(&FUSION_MLP, (ntd + nbu) * d, ntd * d)?;
                 FusionPlan::Mlp(FuseMlp {
                     w1,
-                    bu_rq: r.tensor_rq(FuseMlpW1)?,
+                    bu_rq: r.tensor_rq(FUSION_MLP.l1.wb.w)?,
                     w2,
                 })
             }
             Fusion::Transformer => {
-                let bu_embed = r.i16(BuEmbed)?;
-                let td_embed = r.i16(TdEmbed)?;
-                if bu_embed.len() != nbu * d || td_embed.len() != ntd * d {
-                    return Err(PlanError::Shape("fusion embeddings"));
-                }
-                FusionPlan::Transformer(Transformer {
-                    bu_embed,
-                    enc_in_rq: r.act_rq(Act::EncIn, DType::I16)?,
-                    enc_sa: r.attn(
-                        [EncLn1W, EncLn1B, EncSaInW, EncSaInB, EncSaOutW, EncSaOutB],
-                        [Act::EncProbs, Act::EncCtx, Act::EncRes1],
-                        nbu,
-                        nbu,
-                        d,
-                        heads,
-                        "fusion.enc.self_attn",
-                    )?,
-                    enc_ffn: r.ffn(
-                        [EncLn2W, EncLn2B, EncFfnW1, EncFfnB1, EncFfnW2, EncFfnB2],
-                        Act::EncRes2,
-                        d,
-                        "fusion.enc.ffn",
-                    )?,
-                    enc_norm: r.ln(EncNormW, EncNormB, d, "fusion.enc.norm")?,
-                    td_embed,
-                    dec_in_rq: r.act_rq(Act::DecIn, DType::I16)?,
-                    dec_sa: r.attn(
-                        [DecLn1W, DecLn1B, DecSaInW, DecSaInB, DecSaOutW, DecSaOutB],
-                        [Act::DecProbs, Act::DecCtx, Act::DecRes1],
-                        ntd,
-                        ntd,
-                        d,
-                        heads,
-                        "fusion.dec.self_attn",
-                    )?,
-                    dec_ca: r.attn(
-                        [DecLn2W, DecLn2B, DecCaInW, DecCaInB, DecCaOutW, DecCaOutB],
-                        [Act::DecCaProbs, Act::DecCaCtx, Act::DecRes2],
-                        ntd,
-                        nbu,
-                        d,
-                        heads,
-                        "fusion.dec.cross_attn",
-                    )?,
-                    dec_ffn: r.ffn(
-                        [DecLn3W, DecLn3B, DecFfnW1, DecFfnB1, DecFfnW2, DecFfnB2],
-                        Act::DecRes3,
-                        d,
-                        "fusion.dec.ffn",
-                    )?,
-                    dec_norm: r.ln(DecNormW, DecNormB, d, "fusion.dec.norm")?,
-                })
+                FusionPlan::Transformer(r.transformer((&ENCODER, &DECODER), &cfg)?)
             }
         };
         let n_mod = if cfg.variant.has_bu() { 3 } else { 2 };
-        let head_j = r.dense((HeadJW, HeadJB), h, DenseKernel::Plain, "head.j")?;
+        let head_j = r.dense(HEAD_J.wb, h, DenseKernel::Plain, HEAD_J.name)?;
         if head_j.p.out_len != nj {
-            return Err(PlanError::Shape("head.j"));
+            return Err(PlanError::Shape(HEAD_J.name));
         }
         Ok(Plan {
             cfg,
@@ -662,35 +591,11 @@ impl<'a> Plan<'a> {
             query2,
             fusion,
             td_rq: r.act_rq(Act::TdMap, DType::I16)?,
-            lstm_td: r.cell(
-                LstmTdWih,
-                LstmTdWhh,
-                LstmTdB,
-                Act::LstmTdCell,
-                2 * ntd + hs,
-                h,
-                "hlstm.td",
-            )?,
-            lstm_j: r.cell(
-                LstmJWih,
-                LstmJWhh,
-                LstmJB,
-                Act::LstmJCell,
-                nj + hs,
-                h,
-                "hlstm.j",
-            )?,
-            lstm_s: r.cell(
-                LstmSWih,
-                LstmSWhh,
-                LstmSB,
-                Act::LstmSCell,
-                n_mod * h,
-                hs,
-                "hlstm.shared",
-            )?,
+            lstm_td: r.cell(&LSTM_TD, 2 * ntd + hs, h)?,
+            lstm_j: r.cell(&LSTM_J, nj + hs, h)?,
+            lstm_s: r.cell(&LSTM_SHARED, n_mod * h, hs)?,
             head_j,
-            feedback_rq: r.act_rq(Act::PredJoints, DType::I16)?,
+            feedback_rq: r.act_rq(HEAD_J.output, DType::I16)?,
             joint_io: *blob.joint_io(),
             blind_ticks: blob.recipe().blind_ticks,
             blind_frames: blob.recipe().blind_frames,
