@@ -31,11 +31,12 @@ use a3rnn_data::blob_writer::{BlobSpec, HostTensor, TensorData};
 use a3rnn_data::dataset::Episode;
 use a3rnn_runtime::blob::Act;
 use a3rnn_runtime::blob::{ActRepr, DType, JointIo, Kind, Quant};
-use a3rnn_runtime::config::{cap, Fusion, JointBounds};
+use a3rnn_runtime::config::{Fusion, JointBounds};
 use a3rnn_runtime::fixed::Requant;
 use a3rnn_runtime::kernels::attention_pool_s16::{bu_pool_requant, td_requant};
 use a3rnn_runtime::kernels::mha_s16::MhaParams;
 use a3rnn_runtime::kernels::spatial_softmax_s16::spatial_requant_i16;
+use a3rnn_runtime::layers::{self, Linear};
 use a3rnn_runtime::params::Param;
 use a3rnn_train::api::ParamStore;
 use a3rnn_train::model::{A3Model, StepState, LOG_TAU_TD};
@@ -295,6 +296,8 @@ struct Builder<'a> {
     params: &'a ParamStore,
     fmt: &'a BTreeMap<Act, Format>,
     tensors: Vec<HostTensor>,
+    /// The single multipliers of activation entries.
+    act_rq: BTreeMap<Act, Requant>,
 }
 
 impl Builder<'_> {
@@ -325,11 +328,9 @@ impl Builder<'_> {
     }
     /// A weight quantized per row, its bias at `s_in(row)·s_w[row]`, and the
     /// per-row multipliers `s_in(row)·s_w[row]·gain(row)`.
-    #[allow(clippy::too_many_arguments)]
     fn layer(
         &mut self,
-        w: Param,
-        b: Param,
+        Linear { w, b }: Linear,
         values: Vec<f32>,
         rows: usize,
         s_in: &dyn Fn(usize) -> f64,
@@ -387,7 +388,7 @@ impl Builder<'_> {
     /// A layer the step does not run (the next-point prediction heads, which
     /// only the training losses read): int8 rows and an int32 bias, no
     /// multipliers (saves flash; the blob format requires the tensors).
-    fn unused(&mut self, w: Param, b: Param, s_in: f64) -> Result<()> {
+    fn unused(&mut self, Linear { w, b }: Linear, s_in: f64) -> Result<()> {
         let rows = self.w(b)?.len();
         let (q, sw) = quant_rows(self.w(w)?, rows);
         let qb: Vec<i32> = self
@@ -407,28 +408,27 @@ impl Builder<'_> {
         );
         Ok(())
     }
-    fn dense(&mut self, w: Param, b: Param, s_in: f64, s_out: f64) -> Result<()> {
-        let v = self.w(w)?.to_vec();
-        let rows = self.w(b)?.len();
-        self.layer(
-            w,
-            b,
-            v,
-            rows,
-            &|_| s_in,
-            &|_| 1.0 / s_out,
-            Requant::default(),
-        )
+    fn dense(&mut self, l: Linear, s_in: f64, s_out: f64) -> Result<()> {
+        let v = self.w(l.w)?.to_vec();
+        let rows = self.w(l.b)?.len();
+        self.layer(l, v, rows, &|_| s_in, &|_| 1.0 / s_out, Requant::default())
     }
-    fn conv(&mut self, w: Param, b: Param, a_in: Act, a_out: Act) -> Result<()> {
-        let (s_in, s_out) = (self.s(a_in)?, self.s(a_out)?);
-        let o = self.w(b)?.len();
-        let wv = self.w(w)?;
+    /// An MLP reading `s_in`; its hidden and output points' scales.
+    fn mlp(&mut self, m: &layers::Mlp, s_in: f64) -> Result<()> {
+        let s_h = self.s(m.l1.output)?;
+        self.dense(m.l1.wb, s_in, s_h)?;
+        self.dense(m.l2.wb, s_h, self.s(m.l2.output)?)
+    }
+    fn conv(&mut self, l: &layers::Conv) -> Result<()> {
+        let (s_in, s_out) = (self.s(l.input)?, self.s(l.output)?);
+        let o = self.w(l.wb.b)?.len();
+        let wv = self.w(l.wb.w)?;
         let i = wv.len() / (9 * o);
         let v = ohwi(wv, o, i);
-        self.layer(w, b, v, o, &|_| s_in, &|_| 1.0 / s_out, Requant::default())
+        self.layer(l.wb, v, o, &|_| s_in, &|_| 1.0 / s_out, Requant::default())
     }
-    fn ln(&mut self, w: Param, b: Param, out: Act) -> Result<()> {
+    fn ln(&mut self, l: &layers::Norm) -> Result<()> {
+        let (w, b, out) = (l.wb.w, l.wb.b, l.output);
         let g = self.w(w)?.to_vec();
         let beta = self.w(b)?.to_vec();
         let m = g.iter().fold(0.0f64, |m, &v| m.max((v as f64).abs()));
@@ -459,21 +459,13 @@ impl Builder<'_> {
         self.push(p, Kind::Values, s, Requant::default(), TensorData::I16(q));
         Ok(())
     }
-    #[allow(clippy::too_many_arguments)]
-    fn cell(&mut self, ps: [Param; 3], s_x: f64, hidden: usize) -> Result<()> {
-        let [wih, whh, b] = ps;
+    /// An LSTM cell whose input is at `s_x`.
+    fn cell(&mut self, l: &layers::Cell, s_x: f64, hidden: usize) -> Result<()> {
+        let (wih, whh, b) = (l.wih, l.whh, l.b);
         let rows = 4 * hidden;
         let v = self.w(wih)?.to_vec();
-        let (_, sih) = quant_rows(&v, rows);
-        self.layer(
-            wih,
-            b,
-            v,
-            rows,
-            &|_| s_x,
-            &|_| 1.0 / Q12,
-            Requant::default(),
-        )?;
+        let ih = Linear { w: wih, b };
+        self.layer(ih, v, rows, &|_| s_x, &|_| 1.0 / Q12, Requant::default())?;
         // The recurrent product has no bias of its own: quantize it alone.
         let v = self.w(whh)?.to_vec();
         let (q, sw) = quant_rows(&v, rows);
@@ -483,7 +475,6 @@ impl Builder<'_> {
             mults.push(m.mult);
             shifts.push(m.shift);
         }
-        let _ = sih;
         let smax = sw.iter().cloned().fold(0.0, f64::max);
         self.push(
             whh,
@@ -508,6 +499,54 @@ impl Builder<'_> {
         );
         Ok(())
     }
+    /// A pre-LN attention sublayer of heads of width `hd` (module docs of
+    /// `runtime::step`: Q rows read the LN's output, K/V rows `kv`'s).
+    fn attn(&mut self, a: &layers::Attn, d: usize, hd: usize) -> Result<()> {
+        self.ln(&a.ln)?;
+        let (s_q_in, s_kv_in) = (self.s(a.ln.output)?, self.s(a.kv.unwrap_or(a.ln.output))?);
+        let (s_qkv, s_ctx, s_res) = (self.s(a.qkv)?, self.s(a.ctx)?, self.s(a.res)?);
+        let v = self.w(a.in_proj.w)?.to_vec();
+        let s_in = |r: usize| if r < d { s_q_in } else { s_kv_in };
+        self.layer(
+            a.in_proj,
+            v,
+            3 * d,
+            &s_in,
+            &|_| 1.0 / s_qkv,
+            Requant::default(),
+        )?;
+        let (score, out) = MhaParams::requants(s_qkv, s_qkv, s_qkv, s_ctx, hd)
+            .ok_or_else(|| anyhow!("attention multipliers of {} out of range", a.qkv.name()))?;
+        self.act_rq.insert(a.probs, score);
+        self.act_rq.insert(a.ctx, out);
+        self.dense(a.out_proj, s_ctx, s_res)?;
+        let res = rq(self.s(a.residual)? / s_res, a.res.name())?;
+        self.act_rq.insert(a.res, res);
+        Ok(())
+    }
+    /// A pre-LN feed-forward sublayer.
+    fn ffn(&mut self, f: &layers::Ffn) -> Result<()> {
+        self.ln(&f.ln)?;
+        let (s_ln, s_h, s_res) = (self.s(f.ln.output)?, self.s(f.hidden)?, self.s(f.res)?);
+        self.dense(f.l1, s_ln, s_h)?;
+        self.dense(f.l2, s_h, s_res)?;
+        let res = rq(self.s(f.residual)? / s_res, f.res.name())?;
+        self.act_rq.insert(f.res, res);
+        Ok(())
+    }
+    /// One Transformer layer: its tokens' multiplier, slot embedding,
+    /// sublayers and final norm, in the blob's tensor order.
+    fn tf_layer(&mut self, l: &layers::TfLayer, d: usize, hd: usize) -> Result<()> {
+        let input = rq(self.s(l.tokens)? / self.s(l.input)?, l.input.name())?;
+        self.act_rq.insert(l.input, input);
+        self.embed(l.embed, l.input)?;
+        self.attn(&l.sa, d, hd)?;
+        if let Some(ca) = &l.ca {
+            self.attn(ca, d, hd)?;
+        }
+        self.ffn(&l.ffn)?;
+        self.ln(&l.norm)
+    }
 }
 
 /// The τ_TD the step folds in: the learned one, or the model's (the
@@ -519,14 +558,15 @@ pub fn tau_td(model: &A3Model, params: &ParamStore) -> f64 {
     }
 }
 
-/// Quantize every tensor and derive every multiplier (module docs).
+/// Quantize every tensor and derive every multiplier (module docs), walking
+/// the layer declaration (`runtime::layers`) in the blob's tensor order.
 pub fn build_spec(
     model: &A3Model,
     params: &ParamStore,
     bounds: &JointBounds,
     fmt: &BTreeMap<Act, Format>,
 ) -> Result<BlobSpec> {
-    use Param::*;
+    use layers::*;
     let cfg = model.cfg;
     let (d, heads) = (cfg.d_td as usize, cfg.heads as usize);
     let (h, hs) = (cfg.lstm_hidden as usize, cfg.shared_hidden as usize);
@@ -534,184 +574,64 @@ pub fn build_spec(
         params,
         fmt,
         tensors: Vec::new(),
+        act_rq: BTreeMap::new(),
     };
-    let s = |a: Act| -> Result<f64> {
-        fmt.get(&a)
-            .map(|f| f.scale)
-            .ok_or_else(|| anyhow!("no calibration for {}", a.name()))
-    };
-    let mut act_rq: BTreeMap<Act, Requant> = BTreeMap::new();
-
-    bl.conv(Trunk1W, Trunk1B, Act::Image, Act::Trunk1)?;
-    bl.conv(Trunk2W, Trunk2B, Act::Trunk1, Act::Trunk2)?;
-    bl.conv(TdHeadW, TdHeadB, Act::Trunk2, Act::TdFeat)?;
-    if cfg.variant.has_bu() {
-        bl.conv(BuHeadW, BuHeadB, Act::Trunk2, Act::BuFeat)?;
-        act_rq.insert(
-            Act::BuMap,
-            spatial_requant_i16(s(Act::BuFeat)?, cfg.tau_bu as f64)
-                .ok_or_else(|| anyhow!("BU softmax multiplier out of range"))?,
-        );
-        act_rq.insert(
-            Act::BuQueries,
-            bu_pool_requant(s(Act::TdFeat)?, s(Act::BuQueries)?)
-                .ok_or_else(|| anyhow!("BU pooling multiplier out of range"))?,
-        );
+    for l in [&TRUNK1, &TRUNK2, &TD_HEAD] {
+        bl.conv(l)?;
     }
-    bl.dense(QueryW1, QueryB1, Q15, s(Act::QueryHidden)?)?;
-    bl.dense(QueryW2, QueryB2, s(Act::QueryHidden)?, s(Act::TdQueries)?)?;
+    if cfg.variant.has_bu() {
+        bl.conv(&BU_HEAD)?;
+        let map = spatial_requant_i16(bl.s(BU_HEAD.output)?, cfg.tau_bu as f64)
+            .ok_or_else(|| anyhow!("BU softmax multiplier out of range"))?;
+        bl.act_rq.insert(Act::BuMap, map);
+        let pool = bu_pool_requant(bl.s(TD_HEAD.output)?, bl.s(Act::BuQueries)?)
+            .ok_or_else(|| anyhow!("BU pooling multiplier out of range"))?;
+        bl.act_rq.insert(Act::BuQueries, pool);
+    }
+    bl.mlp(&QUERY_MLP, Q15)?;
     let s_qa = match cfg.variant.fusion() {
-        Fusion::None => s(Act::TdQueries)?,
+        Fusion::None => bl.s(QUERY_MLP.l2.output)?,
         Fusion::Mlp => {
-            let s_tdq = s(Act::TdQueries)?;
-            let bu_rq = rq(s(Act::BuQueries)? / s_tdq, "fusion.mlp input")?;
-            let v = bl.w(FuseMlpW1)?.to_vec();
-            let rows = bl.w(FuseMlpB1)?.len();
-            let s_fh = s(Act::FuseHidden)?;
-            bl.layer(
-                FuseMlpW1,
-                FuseMlpB1,
-                v,
-                rows,
-                &|_| s_tdq,
-                &|_| 1.0 / s_fh,
-                bu_rq,
-            )?;
-            bl.dense(FuseMlpW2, FuseMlpB2, s_fh, s(Act::FuseOut)?)?;
-            s(Act::FuseOut)?
+            // q_BU joins q_TD's scale on the way in: the first layer's
+            // tensor multiplier (`choose_formats` made q_TD's cover both).
+            let m = &FUSION_MLP;
+            let s_tdq = bl.s(QUERY_MLP.l2.output)?;
+            let bu_rq = rq(bl.s(Act::BuQueries)? / s_tdq, "fusion.mlp input")?;
+            let v = bl.w(m.l1.wb.w)?.to_vec();
+            let rows = bl.w(m.l1.wb.b)?.len();
+            let s_fh = bl.s(m.l1.output)?;
+            bl.layer(m.l1.wb, v, rows, &|_| s_tdq, &|_| 1.0 / s_fh, bu_rq)?;
+            bl.dense(m.l2.wb, s_fh, bl.s(m.l2.output)?)?;
+            bl.s(m.l2.output)?
         }
         Fusion::Transformer => {
-            let hd = d / heads;
-            // Encoder.
-            act_rq.insert(
-                Act::EncIn,
-                rq(s(Act::BuQueries)? / s(Act::EncIn)?, "fusion.enc.in")?,
-            );
-            bl.embed(BuEmbed, Act::EncIn)?;
-            // (params, [ln, qkv, probs, ctx, res, residual input], Q source, K/V source)
-            type Block = ([Param; 6], [Act; 6], Act, Option<Act>);
-            let blocks: [Block; 3] = [
-                (
-                    [EncLn1W, EncLn1B, EncSaInW, EncSaInB, EncSaOutW, EncSaOutB],
-                    [
-                        Act::EncLn1,
-                        Act::EncQkv,
-                        Act::EncProbs,
-                        Act::EncCtx,
-                        Act::EncRes1,
-                        Act::EncIn,
-                    ],
-                    Act::EncLn1,
-                    None,
-                ),
-                (
-                    [DecLn1W, DecLn1B, DecSaInW, DecSaInB, DecSaOutW, DecSaOutB],
-                    [
-                        Act::DecLn1,
-                        Act::DecQkv,
-                        Act::DecProbs,
-                        Act::DecCtx,
-                        Act::DecRes1,
-                        Act::DecIn,
-                    ],
-                    Act::DecLn1,
-                    None,
-                ),
-                (
-                    [DecLn2W, DecLn2B, DecCaInW, DecCaInB, DecCaOutW, DecCaOutB],
-                    [
-                        Act::DecLn2,
-                        Act::DecCaQkv,
-                        Act::DecCaProbs,
-                        Act::DecCaCtx,
-                        Act::DecRes2,
-                        Act::DecRes1,
-                    ],
-                    Act::DecLn2,
-                    Some(Act::EncOut),
-                ),
-            ];
-            for (ps, acts, q_src, kv_src) in blocks {
-                let [lw, lb, iw, ib, ow, ob] = ps;
-                let [a_ln, a_qkv, a_probs, a_ctx, a_res, a_prev] = acts;
-                bl.ln(lw, lb, a_ln)?;
-                let (s_q_in, s_kv_in) = (s(q_src)?, s(kv_src.unwrap_or(q_src))?);
-                let s_qkv = s(a_qkv)?;
-                let v = bl.w(iw)?.to_vec();
-                bl.layer(
-                    iw,
-                    ib,
-                    v,
-                    3 * d,
-                    &|r| if r < d { s_q_in } else { s_kv_in },
-                    &|_| 1.0 / s_qkv,
-                    Requant::default(),
-                )?;
-                let (score, out) = MhaParams::requants(s_qkv, s_qkv, s_qkv, s(a_ctx)?, hd)
-                    .ok_or_else(|| {
-                        anyhow!("attention multipliers of {} out of range", a_qkv.name())
-                    })?;
-                act_rq.insert(a_probs, score);
-                act_rq.insert(a_ctx, out);
-                bl.dense(ow, ob, s(a_ctx)?, s(a_res)?)?;
-                act_rq.insert(a_res, rq(s(a_prev)? / s(a_res)?, a_res.name())?);
-                if a_ln == Act::EncLn1 {
-                    // The encoder's FFN and final norm follow its attention.
-                    bl.ln(EncLn2W, EncLn2B, Act::EncLn2)?;
-                    bl.dense(EncFfnW1, EncFfnB1, s(Act::EncLn2)?, s(Act::EncFfnHidden)?)?;
-                    bl.dense(EncFfnW2, EncFfnB2, s(Act::EncFfnHidden)?, s(Act::EncRes2)?)?;
-                    act_rq.insert(
-                        Act::EncRes2,
-                        rq(s(Act::EncRes1)? / s(Act::EncRes2)?, "enc.res2")?,
-                    );
-                    bl.ln(EncNormW, EncNormB, Act::EncOut)?;
-                    act_rq.insert(
-                        Act::DecIn,
-                        rq(s(Act::TdQueries)? / s(Act::DecIn)?, "fusion.dec.in")?,
-                    );
-                    bl.embed(TdEmbed, Act::DecIn)?;
-                }
+            for l in [&ENCODER, &DECODER] {
+                bl.tf_layer(l, d, d / heads)?;
             }
-            bl.ln(DecLn3W, DecLn3B, Act::DecLn3)?;
-            bl.dense(DecFfnW1, DecFfnB1, s(Act::DecLn3)?, s(Act::DecFfnHidden)?)?;
-            bl.dense(DecFfnW2, DecFfnB2, s(Act::DecFfnHidden)?, s(Act::DecRes3)?)?;
-            act_rq.insert(
-                Act::DecRes3,
-                rq(s(Act::DecRes2)? / s(Act::DecRes3)?, "dec.res3")?,
-            );
-            bl.ln(DecNormW, DecNormB, Act::DecOut)?;
-            s(Act::DecOut)?
+            bl.s(DECODER.norm.output)?
         }
     };
     let tau = tau_td(model, params);
-    act_rq.insert(
-        Act::TdMap,
-        td_requant(s_qa, s(Act::TdFeat)?, d, tau)
-            .ok_or_else(|| anyhow!("TD attention multiplier out of range (τ_TD {tau})"))?,
-    );
-    bl.cell([LstmTdWih, LstmTdWhh, LstmTdB], Q15, h)?;
+    let td = td_requant(s_qa, bl.s(TD_HEAD.output)?, d, tau)
+        .ok_or_else(|| anyhow!("TD attention multiplier out of range (τ_TD {tau})"))?;
+    bl.act_rq.insert(Act::TdMap, td);
+    bl.cell(&LSTM_TD, Q15, h)?;
     if cfg.variant.has_bu() {
-        bl.cell([LstmBuWih, LstmBuWhh, LstmBuB], Q15, h)?;
-        bl.unused(HeadBuW, HeadBuB, Q15)?;
+        bl.cell(&LSTM_BU, Q15, h)?;
+        bl.unused(HEAD_BU.wb, Q15)?;
     }
-    bl.cell([LstmJWih, LstmJWhh, LstmJB], Q14, h)?;
-    bl.cell([LstmSWih, LstmSWhh, LstmSB], Q15, hs)?;
-    bl.unused(HeadTdW, HeadTdB, Q15)?;
-    let s_pj = s(Act::PredJoints)?;
-    bl.dense(HeadJW, HeadJB, Q15, s_pj)?;
-    act_rq.insert(Act::PredJoints, rq(s_pj / Q14, "head.j feedback")?);
-    for a in [
-        Act::LstmTdCell,
-        Act::LstmBuCell,
-        Act::LstmJCell,
-        Act::LstmSCell,
-    ] {
-        if let Some(f) = fmt.get(&a) {
+    bl.cell(&LSTM_J, Q14, h)?;
+    bl.cell(&LSTM_SHARED, Q15, hs)?;
+    bl.unused(HEAD_TD.wb, Q15)?;
+    let s_pj = bl.s(HEAD_J.output)?;
+    bl.dense(HEAD_J.wb, Q15, s_pj)?;
+    let feedback = rq(s_pj / Q14, "head.j feedback")?;
+    bl.act_rq.insert(HEAD_J.output, feedback);
+    for c in CELLS {
+        if let Some(f) = fmt.get(&c.c) {
             let k = (1.0 / f.scale).log2().round() as i32;
-            act_rq.insert(
-                a,
-                Requant::new_checked(1 << 30, (1 - k) as i8).context("cell format")?,
-            );
+            let cell = Requant::new_checked(1 << 30, (1 - k) as i8).context("cell format")?;
+            bl.act_rq.insert(c.c, cell);
         }
     }
     let joint_io = JointIo::table_from_bounds(bounds, s_pj)
@@ -724,11 +644,10 @@ pub fn build_spec(
             quant: Quant {
                 scale: f.scale as f32,
                 zero_point: f.zero_point,
-                requant: act_rq.get(&act).copied().unwrap_or_default(),
+                requant: bl.act_rq.get(&act).copied().unwrap_or_default(),
             },
         })
         .collect();
-    let _ = cap::JOINTS;
     Ok(BlobSpec {
         config: cfg,
         bounds: *bounds,
