@@ -440,7 +440,7 @@ impl A3Model {
         } else {
             data
         };
-        let w = W::resolve(&self.cfg, names, w.iter().map(|v| &v[..]));
+        let w = W::view(&self.cfg, names, w);
         let mut g = grads.map(|g| G::resolve(&self.cfg, names, g.iter_mut().map(|v| &mut v[..])));
         let mut prof = Prof::new();
         let mut ws = Ws::default();

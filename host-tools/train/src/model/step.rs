@@ -19,7 +19,8 @@
 //! `[q; k; v]` with `n_td` then `n_bu` rows — points `[x, y]`).
 use super::heads::head_j_row;
 use super::metrics::query_bu_cos_into;
-use super::{A3Model, LOG_TAU_TD};
+use super::weights::{Cell, Ffn, Lin, Mha, W};
+use super::A3Model;
 use crate::api::{ParamStore, TickView};
 use crate::ops::activations::{leaky_relu, relu};
 use crate::ops::conv2d::{self, ConvGeom, ConvWs};
@@ -28,7 +29,7 @@ use crate::ops::spatial_softmax::{self, Scores};
 use crate::ops::{attention_pool, layernorm, linear, lstm, Scalar};
 use a3rnn_runtime::blob::Act;
 use a3rnn_runtime::config::Fusion;
-use a3rnn_runtime::params::Param;
+use a3rnn_runtime::layers;
 use faer::Par;
 
 /// One LSTM cell's state, f32.
@@ -152,57 +153,40 @@ fn add_into(a: &[f32], b: &[f32], r: &mut Vec<f32>) {
     r.extend(a.iter().zip(b).map(|(&x, &y)| x + y));
 }
 
-fn p(ps: &ParamStore, q: Param) -> &[f32] {
-    let i = ps
-        .index(q.name())
-        .unwrap_or_else(|| panic!("parameter {} missing", q.name()));
-    &ps.values[i]
+fn lin(l: &Lin<&[f32]>, x: &[f32], rows: usize, y: &mut Vec<f32>) {
+    linear::forward(x, rows, l.w, l.b, zeroed(y, rows * l.b.len()), Par::Seq);
 }
 
-fn lin(ps: &ParamStore, wb: [Param; 2], x: &[f32], rows: usize, y: &mut Vec<f32>) {
-    let (w, b) = (p(ps, wb[0]), p(ps, wb[1]));
-    linear::forward(x, rows, w, b, zeroed(y, rows * b.len()), Par::Seq);
-}
-
-fn ln(ps: &ParamStore, wb: [Param; 2], x: &[f32], rows: usize, y: &mut Vec<f32>, t: &mut Sublayer) {
+fn ln(l: &Lin<&[f32]>, x: &[f32], rows: usize, y: &mut Vec<f32>, t: &mut Sublayer) {
     let n = x.len();
     let (ys, xh, rs) = (zeroed(y, n), zeroed(&mut t.xh, n), zeroed(&mut t.rs, rows));
-    layernorm::forward(x, p(ps, wb[0]), p(ps, wb[1]), ys, xh, rs);
+    layernorm::forward(x, l.w, l.b, ys, xh, rs);
 }
 
-fn conv(
-    ps: &ParamStore,
-    g: ConvGeom,
-    wb: [Param; 2],
-    x: &[f32],
-    y: &mut Vec<f32>,
-    ws: &mut ConvWs<f32>,
-) {
-    let (w, b) = (p(ps, wb[0]), p(ps, wb[1]));
-    conv2d::forward(&g, x, 1, w, b, zeroed(y, g.out_len()), ws, Par::Seq);
+fn conv(g: ConvGeom, l: &Lin<&[f32]>, x: &[f32], y: &mut Vec<f32>, ws: &mut ConvWs<f32>) {
+    conv2d::forward(&g, x, 1, l.w, l.b, zeroed(y, g.out_len()), ws, Par::Seq);
 }
 
-/// Pre-LN attention sublayer `r = x + out(attn(LN(x), kv))`; `kv` are the
-/// cross-attention's keys/values source (`None`: self-attention).
+/// Pre-LN attention sublayer `r = x + out(attn(LN(x), kv))` of the layer
+/// `decl` (its points go to `probe`); `kv` are the cross-attention's
+/// keys/values source (`None`: self-attention).
 #[allow(clippy::too_many_arguments)]
 fn attn_block(
-    ps: &ParamStore,
-    w: [Param; 6],
+    (lw, w): (&Lin<&[f32]>, &Mha<&[f32]>),
+    decl: &layers::Attn,
     x: &[f32],
     kv: Option<&[f32]>,
     (n_q, n_k, heads): (usize, usize, usize),
-    acts: [Act; 4],
     probe: &mut dyn FnMut(Act, &[f32]),
     t: &mut Sublayer,
     r: &mut Vec<f32>,
 ) {
-    let [lw, lb, iw, ib, ow, ob] = w;
     let d = x.len() / n_q;
     let mut y = std::mem::take(&mut t.y);
-    ln(ps, [lw, lb], x, n_q, &mut y, t);
+    ln(lw, x, n_q, &mut y, t);
     t.y = y;
-    probe(acts[0], &t.y);
-    let (wi, bi) = (p(ps, iw), p(ps, ib));
+    probe(decl.ln.output, &t.y);
+    let (wi, bi) = (w.inp.w, w.inp.b);
     let qkv = zeroed(&mut t.qkv, (n_q + 2 * n_k) * d);
     let (q, kvb) = qkv.split_at_mut(n_q * d);
     let (k, v) = kvb.split_at_mut(n_k * d);
@@ -210,7 +194,7 @@ fn attn_block(
     linear::forward(&t.y, n_q, &wi[..d * d], &bi[..d], q, Par::Seq);
     linear::forward(src, n_k, &wi[d * d..2 * d * d], &bi[d..2 * d], k, Par::Seq);
     linear::forward(src, n_k, &wi[2 * d * d..], &bi[2 * d..], v, Par::Seq);
-    probe(acts[1], &t.qkv);
+    probe(decl.qkv, &t.qkv);
     let m = MhaDims {
         nb: 1,
         lq: n_q,
@@ -222,56 +206,54 @@ fn attn_block(
     let (k, v) = kvb.split_at(n_k * d);
     let (att, o) = (zeroed(&mut t.att, m.att_len()), zeroed(&mut t.o, n_q * d));
     mha::forward(&m, q, k, v, att, o);
-    probe(acts[2], &t.o);
-    lin(ps, [ow, ob], &t.o, n_q, &mut t.out);
+    probe(decl.ctx, &t.o);
+    lin(&w.out, &t.o, n_q, &mut t.out);
     add_into(x, &t.out, r);
-    probe(acts[3], r);
+    probe(decl.res, r);
 }
 
-/// Pre-LN feed-forward sublayer `r = x + W2 relu(W1 LN(x))`.
-#[allow(clippy::too_many_arguments)]
+/// Pre-LN feed-forward sublayer `r = x + W2 relu(W1 LN(x))` of the layer `decl`.
 fn ffn_block(
-    ps: &ParamStore,
-    w: [Param; 6],
+    (lw, w): (&Lin<&[f32]>, &Ffn<&[f32]>),
+    decl: &layers::Ffn,
     x: &[f32],
     n: usize,
-    acts: [Act; 3],
     probe: &mut dyn FnMut(Act, &[f32]),
     t: &mut Sublayer,
     r: &mut Vec<f32>,
 ) {
-    let [lw, lb, w1, b1, w2, b2] = w;
     let mut y = std::mem::take(&mut t.y);
-    ln(ps, [lw, lb], x, n, &mut y, t);
+    ln(lw, x, n, &mut y, t);
     t.y = y;
-    probe(acts[0], &t.y);
-    lin(ps, [w1, b1], &t.y, n, &mut t.hid);
+    probe(decl.ln.output, &t.y);
+    lin(&w.l1, &t.y, n, &mut t.hid);
     relu(&mut t.hid);
-    probe(acts[1], &t.hid);
-    lin(ps, [w2, b2], &t.hid, n, &mut t.out);
+    probe(decl.hidden, &t.hid);
+    lin(&w.l2, &t.hid, n, &mut t.out);
     add_into(x, &t.out, r);
-    probe(acts[2], r);
+    probe(decl.res, r);
 }
 
-/// One LSTM step of `cell` on input `x` (the graph's `CellTape::step` at `B = 1`).
-#[allow(clippy::too_many_arguments)]
+/// One LSTM step of `cell` on input `x` (the graph's `CellTape::step` at
+/// `B = 1`); its cell and hidden states go to `probe` as `decl`'s points.
 fn cell_step(
-    ps: &ParamStore,
-    w: [Param; 3],
+    (w, decl): (&Cell<&[f32]>, &layers::Cell),
     x: &[f32],
     cell: &mut CellState,
     gates: &mut Vec<f32>,
     hn: &mut Vec<f32>,
     cn: &mut Vec<f32>,
+    probe: &mut dyn FnMut(Act, &[f32]),
 ) {
     let hd = cell.h.len();
     let (g, c, h) = (zeroed(gates, 4 * hd), zeroed(cn, hd), zeroed(hn, hd));
-    let (wih, whh, b) = (p(ps, w[0]), p(ps, w[1]), p(ps, w[2]));
-    lstm::forward(x, &cell.h, &cell.c, wih, whh, b, 1, g, c, h);
+    lstm::forward(x, &cell.h, &cell.c, w.wih, w.whh, w.b, 1, g, c, h);
     // Copied, not swapped: swapping would move capacities between cells of
     // different widths and make later ticks allocate.
     cell.h.copy_from_slice(hn);
     cell.c.copy_from_slice(cn);
+    probe(decl.c, &cell.c);
+    probe(decl.h, &cell.h);
 }
 
 impl A3Model {
@@ -328,42 +310,45 @@ impl A3Model {
         s.x.clear();
         s.x.extend(shown.iter().map(|&v| v as f32 / 255.0));
         probe(Act::Image, &s.x);
-        self.vision(params, s, probe);
-        self.queries(params, s, &state.shared.h, probe);
-        self.attend(params, s, probe);
-        self.hlstm(params, state, joints, probe);
+        // The typed views, borrowed in place (no allocation; one name lookup
+        // per tensor per tick, as the graph resolves them once per run).
+        let w = W::view(&self.cfg, &params.names, &params.values);
+        self.vision(&w, s, probe);
+        self.queries(&w, s, &state.shared.h, probe);
+        self.attend(&w, s, probe);
+        self.hlstm(&w, state, joints, probe);
         &state.scratch.view
     }
 
     /// CNN trunk, TD head and the BU branch (maps, points, pseudo-queries).
-    fn vision(&self, ps: &ParamStore, s: &mut StepScratch, probe: &mut dyn FnMut(Act, &[f32])) {
-        use Param::*;
+    fn vision(&self, w: &W<f32>, s: &mut StepScratch, probe: &mut dyn FnMut(Act, &[f32])) {
+        use layers::{BU_HEAD, TD_HEAD, TRUNK1, TRUNK2};
         let c = &self.cfg;
         let u = |v: u16| v as usize;
         let (img, feat) = (u(c.img), u(c.img) / 2);
         let (t1, t2, nbu, d) = (u(c.trunk1), u(c.trunk2), u(c.n_bu), u(c.d_td));
         let hw = feat * feat;
-        let g1 = ConvGeom::new(img, img, 3, t1, 3, 2, 1);
-        conv(ps, g1, [Trunk1W, Trunk1B], &s.x, &mut s.a1, &mut s.conv);
+        let g1 = ConvGeom::new(img, img, 3, t1, 3, TRUNK1.stride as usize, 1);
+        conv(g1, &w.trunk1, &s.x, &mut s.a1, &mut s.conv);
         leaky_relu(&mut s.a1);
-        probe(Act::Trunk1, &s.a1);
-        let g2 = ConvGeom::new(feat, feat, t1, t2, 3, 1, 1);
-        conv(ps, g2, [Trunk2W, Trunk2B], &s.a1, &mut s.a2, &mut s.conv);
+        probe(TRUNK1.output, &s.a1);
+        let g2 = ConvGeom::new(feat, feat, t1, t2, 3, TRUNK2.stride as usize, 1);
+        conv(g2, &w.trunk2, &s.a1, &mut s.a2, &mut s.conv);
         leaky_relu(&mut s.a2);
-        probe(Act::Trunk2, &s.a2);
-        let gt = ConvGeom::new(feat, feat, t2, d, 3, 1, 1);
-        conv(ps, gt, [TdHeadW, TdHeadB], &s.a2, &mut s.ftd, &mut s.conv);
+        probe(TRUNK2.output, &s.a2);
+        let gt = ConvGeom::new(feat, feat, t2, d, 3, TD_HEAD.stride as usize, 1);
+        conv(gt, &w.td_head, &s.a2, &mut s.ftd, &mut s.conv);
         leaky_relu(&mut s.ftd);
-        probe(Act::TdFeat, &s.ftd);
+        probe(TD_HEAD.output, &s.ftd);
         if !c.variant.has_bu() {
             for v in [&mut s.fbu, &mut s.mbu, &mut s.ptbu, &mut s.qbu] {
                 v.clear();
             }
             return;
         }
-        let gb = ConvGeom::new(feat, feat, t2, nbu, 3, 1, 1);
-        conv(ps, gb, [BuHeadW, BuHeadB], &s.a2, &mut s.fbu, &mut s.conv);
-        probe(Act::BuFeat, &s.fbu);
+        let gb = ConvGeom::new(feat, feat, t2, nbu, 3, BU_HEAD.stride as usize, 1);
+        conv(gb, &w.bu_head, &s.a2, &mut s.fbu, &mut s.conv);
+        probe(BU_HEAD.output, &s.fbu);
         let view = Scores {
             rows: nbu,
             h: feat,
@@ -386,17 +371,17 @@ impl A3Model {
     /// pseudo-queries into `q_A`.
     fn queries(
         &self,
-        ps: &ParamStore,
+        w: &W<f32>,
         s: &mut StepScratch,
         hsh: &[f32],
         probe: &mut dyn FnMut(Act, &[f32]),
     ) {
-        use Param::*;
-        lin(ps, [QueryW1, QueryB1], hsh, 1, &mut s.q1);
+        use layers::{FUSION_MLP, QUERY_MLP};
+        lin(&w.query1, hsh, 1, &mut s.q1);
         leaky_relu(&mut s.q1);
-        probe(Act::QueryHidden, &s.q1);
-        lin(ps, [QueryW2, QueryB2], &s.q1, 1, &mut s.qtd);
-        probe(Act::TdQueries, &s.qtd);
+        probe(QUERY_MLP.l1.output, &s.q1);
+        lin(&w.query2, &s.q1, 1, &mut s.qtd);
+        probe(QUERY_MLP.l2.output, &s.qtd);
         match self.cfg.variant.fusion() {
             Fusion::None => {
                 s.qa.clear();
@@ -406,74 +391,89 @@ impl A3Model {
                 s.fcat.clear();
                 s.fcat.extend_from_slice(&s.qtd);
                 s.fcat.extend_from_slice(&s.qbu);
-                lin(ps, [FuseMlpW1, FuseMlpB1], &s.fcat, 1, &mut s.fh);
+                lin(&w.mlp1, &s.fcat, 1, &mut s.fh);
                 leaky_relu(&mut s.fh);
-                probe(Act::FuseHidden, &s.fh);
-                lin(ps, [FuseMlpW2, FuseMlpB2], &s.fh, 1, &mut s.qa);
-                probe(Act::FuseOut, &s.qa);
+                probe(FUSION_MLP.l1.output, &s.fh);
+                lin(&w.mlp2, &s.fh, 1, &mut s.qa);
+                probe(FUSION_MLP.l2.output, &s.qa);
             }
-            Fusion::Transformer => self.transformer(ps, s, probe),
+            Fusion::Transformer => self.transformer(w, s, probe),
         }
     }
 
     /// The Transformer fusion of one tick → `q_A` (the encoder over this
     /// frame's BU tokens, then the decoder layer over the TD tokens).
-    fn transformer(
-        &self,
-        ps: &ParamStore,
-        s: &mut StepScratch,
-        probe: &mut dyn FnMut(Act, &[f32]),
-    ) {
-        use Param::*;
+    fn transformer(&self, w: &W<f32>, s: &mut StepScratch, probe: &mut dyn FnMut(Act, &[f32])) {
+        use layers::{DECODER as DEC, ENCODER as ENC};
         let c = &self.cfg;
         let (nbu, ntd, heads) = (c.n_bu as usize, c.n_td as usize, c.heads as usize);
-        let t = &mut s.tx;
-        add_into(&s.qbu, p(ps, BuEmbed), &mut s.r0);
-        probe(Act::EncIn, &s.r0);
-        let enc_sa = [EncLn1W, EncLn1B, EncSaInW, EncSaInB, EncSaOutW, EncSaOutB];
-        let acts = [Act::EncLn1, Act::EncQkv, Act::EncCtx, Act::EncRes1];
+        let (t, we, wd) = (&mut s.tx, &w.enc, &w.dec);
+        add_into(&s.qbu, w.bu_embed, &mut s.r0);
+        probe(ENC.input, &s.r0);
         let dims = (nbu, nbu, heads);
-        attn_block(ps, enc_sa, &s.r0, None, dims, acts, probe, t, &mut s.r1);
-        let enc_ffn = [EncLn2W, EncLn2B, EncFfnW1, EncFfnB1, EncFfnW2, EncFfnB2];
-        let acts = [Act::EncLn2, Act::EncFfnHidden, Act::EncRes2];
-        ffn_block(ps, enc_ffn, &s.r1, nbu, acts, probe, t, &mut s.r0);
-        ln(ps, [EncNormW, EncNormB], &s.r0, nbu, &mut s.eo, t);
-        probe(Act::EncOut, &s.eo);
-        add_into(&s.qtd, p(ps, TdEmbed), &mut s.r0);
-        probe(Act::DecIn, &s.r0);
-        let dec_sa = [DecLn1W, DecLn1B, DecSaInW, DecSaInB, DecSaOutW, DecSaOutB];
-        let acts = [Act::DecLn1, Act::DecQkv, Act::DecCtx, Act::DecRes1];
-        let dims = (ntd, ntd, heads);
-        attn_block(ps, dec_sa, &s.r0, None, dims, acts, probe, t, &mut s.r1);
-        let dec_ca = [DecLn2W, DecLn2B, DecCaInW, DecCaInB, DecCaOutW, DecCaOutB];
-        let acts = [Act::DecLn2, Act::DecCaQkv, Act::DecCaCtx, Act::DecRes2];
-        let dims = (ntd, nbu, heads);
         attn_block(
-            ps,
-            dec_ca,
-            &s.r1,
-            Some(&s.eo),
+            (&we.ln1, &we.sa),
+            &ENC.sa,
+            &s.r0,
+            None,
             dims,
-            acts,
+            probe,
+            t,
+            &mut s.r1,
+        );
+        ffn_block(
+            (&we.ln2, &we.ffn),
+            &ENC.ffn,
+            &s.r1,
+            nbu,
             probe,
             t,
             &mut s.r0,
         );
-        let dec_ffn = [DecLn3W, DecLn3B, DecFfnW1, DecFfnB1, DecFfnW2, DecFfnB2];
-        let acts = [Act::DecLn3, Act::DecFfnHidden, Act::DecRes3];
-        ffn_block(ps, dec_ffn, &s.r0, ntd, acts, probe, t, &mut s.r1);
-        ln(ps, [DecNormW, DecNormB], &s.r1, ntd, &mut s.qa, t);
-        probe(Act::DecOut, &s.qa);
+        ln(&we.norm, &s.r0, nbu, &mut s.eo, t);
+        probe(ENC.norm.output, &s.eo);
+        add_into(&s.qtd, w.td_embed, &mut s.r0);
+        probe(DEC.input, &s.r0);
+        let dims = (ntd, ntd, heads);
+        attn_block(
+            (&wd.ln1, &wd.sa),
+            &DEC.sa,
+            &s.r0,
+            None,
+            dims,
+            probe,
+            t,
+            &mut s.r1,
+        );
+        match &DEC.ca {
+            Some(ca) => {
+                let (x, kv, dims) = (&s.r1, Some(&s.eo[..]), (ntd, nbu, heads));
+                attn_block((&wd.ln2, &wd.ca), ca, x, kv, dims, probe, t, &mut s.r0);
+            }
+            // (The declared decoder has one; without it the stream passes on.)
+            None => s.r0.clone_from(&s.r1),
+        }
+        ffn_block(
+            (&wd.ln3, &wd.ffn),
+            &DEC.ffn,
+            &s.r0,
+            ntd,
+            probe,
+            t,
+            &mut s.r1,
+        );
+        ln(&wd.norm, &s.r1, ntd, &mut s.qa, t);
+        probe(DEC.norm.output, &s.qa);
     }
 
     /// The A² step: TD maps and points of `q_A` on this frame's `f_TD`.
-    fn attend(&self, ps: &ParamStore, s: &mut StepScratch, probe: &mut dyn FnMut(Act, &[f32])) {
+    fn attend(&self, w: &W<f32>, s: &mut StepScratch, probe: &mut dyn FnMut(Act, &[f32])) {
         let c = &self.cfg;
         let (feat, d, ntd) = (c.img as usize / 2, c.d_td as usize, c.n_td as usize);
         let hw = feat * feat;
         // As the graph: the learned τ_TD whenever the store carries it.
-        let tau = match ps.index(LOG_TAU_TD) {
-            Some(i) => ps.values[i][0].exp(),
+        let tau = match w.log_tau {
+            Some(v) => v[0].exp(),
             None => c.tau_td,
         };
         let scale = 1.0 / ((d as f32).sqrt() * tau);
@@ -496,12 +496,12 @@ impl A3Model {
     /// `Hlstm::forward_tick` at `B = 1`), the joint head, and the view.
     fn hlstm(
         &self,
-        ps: &ParamStore,
+        w: &W<f32>,
         st: &mut StepState,
         joints: &[f32],
         probe: &mut dyn FnMut(Act, &[f32]),
     ) {
-        use Param::*;
+        use layers::{HEAD_J, LSTM_BU, LSTM_J, LSTM_SHARED, LSTM_TD};
         let (nj, h) = (self.cfg.joints as usize, self.cfg.lstm_hidden as usize);
         let bu = self.cfg.variant.has_bu();
         let StepState {
@@ -521,14 +521,10 @@ impl A3Model {
             xin.extend_from_slice(b);
         };
         cat(xin, &s.pttd, &shared.h);
-        cell_step(ps, [LstmTdWih, LstmTdWhh, LstmTdB], xin, td, g, hn, cn);
-        probe(Act::LstmTdCell, &td.c);
-        probe(Act::LstmTdHidden, &td.h);
+        cell_step((&w.lstm_td, &LSTM_TD), xin, td, g, hn, cn, probe);
         if bu {
             cat(xin, &s.ptbu, &shared.h);
-            cell_step(ps, [LstmBuWih, LstmBuWhh, LstmBuB], xin, cbu, g, hn, cn);
-            probe(Act::LstmBuCell, &cbu.c);
-            probe(Act::LstmBuHidden, &cbu.h);
+            cell_step((&w.lstm_bu, &LSTM_BU), xin, cbu, g, hn, cn, probe);
         }
         xin.clear();
         if *tick > 0 && *tick < self.blind_ticks {
@@ -547,25 +543,21 @@ impl A3Model {
         }
         probe(Act::Joints, xin);
         xin.extend_from_slice(&shared.h);
-        cell_step(ps, [LstmJWih, LstmJWhh, LstmJB], xin, j, g, hn, cn);
-        probe(Act::LstmJCell, &j.c);
-        probe(Act::LstmJHidden, &j.h);
+        cell_step((&w.lstm_j, &LSTM_J), xin, j, g, hn, cn, probe);
         xin.clear();
         xin.extend_from_slice(&td.h);
         if bu {
             xin.extend_from_slice(&cbu.h[..h]);
         }
         xin.extend_from_slice(&j.h);
-        cell_step(ps, [LstmSWih, LstmSWhh, LstmSB], xin, shared, g, hn, cn);
-        probe(Act::LstmSCell, &shared.c);
-        probe(Act::LstmSHidden, &shared.h);
+        cell_step((&w.lstm_s, &LSTM_SHARED), xin, shared, g, hn, cn, probe);
         // The graph reports `ĵ` from its batched head (`linear`) and feeds back
         // `head_j_row`'s; both are kept so either matches it to the bit.
         let v = &mut s.view;
-        lin(ps, [HeadJW, HeadJB], &j.h, 1, &mut v.joints_next);
-        probe(Act::PredJoints, &v.joints_next);
+        lin(&w.head_j, &j.h, 1, &mut v.joints_next);
+        probe(HEAD_J.output, &v.joints_next);
         let jfb = zeroed(&mut s.jfb, nj);
-        head_j_row(p(ps, HeadJW), p(ps, HeadJB), &j.h, jfb);
+        head_j_row(w.head_j.w, w.head_j.b, &j.h, jfb);
         jhat.clear();
         jhat.extend_from_slice(jfb);
         *tick += 1;
@@ -587,7 +579,7 @@ impl A3Model {
 #[cfg(test)]
 mod tests {
     use super::super::tiny_config as tiny;
-    use super::super::{BatchData, RunOpts, N_TERMS};
+    use super::super::{BatchData, RunOpts, LOG_TAU_TD, N_TERMS};
     use super::*;
     use crate::api::Trainable;
     use a3rnn_runtime::config::Variant;

@@ -7,6 +7,7 @@
 //! an empty slice.
 use super::{rec, LOG_TAU_TD};
 use a3rnn_runtime::config::ModelConfig;
+use a3rnn_runtime::layers;
 use a3rnn_runtime::params::Param;
 
 /// A weight and its bias (linear, conv, LayerNorm gain and bias).
@@ -91,17 +92,15 @@ pub(super) type W<'a, S> = Weights<&'a [S]>;
 /// The gradients of a run (added into).
 pub(super) type G<'a, S> = Weights<&'a mut [S]>;
 
-/// Hands out each named tensor once.
-struct Slots<'n, T> {
-    names: &'n [String],
-    slots: Vec<Option<T>>,
-    cfg: &'n ModelConfig,
+/// Hands out each named tensor (once: `get` may take it).
+struct Slots<'c, F> {
+    get: F,
+    cfg: &'c ModelConfig,
 }
 
-impl<T: Default> Slots<'_, T> {
+impl<T: Default, F: FnMut(&str) -> Option<T>> Slots<'_, F> {
     fn name(&mut self, n: &str) -> Option<T> {
-        let i = self.names.iter().position(|x| x == n)?;
-        self.slots[i].take()
+        (self.get)(n)
     }
     fn p(&mut self, q: Param) -> T {
         match self.name(q.name()) {
@@ -116,29 +115,52 @@ impl<T: Default> Slots<'_, T> {
             }
         }
     }
-    fn lin(&mut self, w: Param, b: Param) -> Lin<T> {
+    fn lin(&mut self, l: layers::Linear) -> Lin<T> {
         Lin {
-            w: self.p(w),
-            b: self.p(b),
+            w: self.p(l.w),
+            b: self.p(l.b),
         }
     }
-    fn cell(&mut self, wih: Param, whh: Param, b: Param) -> Cell<T> {
+    fn cell(&mut self, l: &layers::Cell) -> Cell<T> {
         Cell {
-            wih: self.p(wih),
-            whh: self.p(whh),
-            b: self.p(b),
+            wih: self.p(l.wih),
+            whh: self.p(l.whh),
+            b: self.p(l.b),
         }
     }
-    fn mha(&mut self, [iw, ib, ow, ob]: [Param; 4]) -> Mha<T> {
+    fn mha(&mut self, a: &layers::Attn) -> Mha<T> {
         Mha {
-            inp: self.lin(iw, ib),
-            out: self.lin(ow, ob),
+            inp: self.lin(a.in_proj),
+            out: self.lin(a.out_proj),
         }
     }
-    fn ffn(&mut self, [w1, b1, w2, b2]: [Param; 4]) -> Ffn<T> {
-        Ffn {
-            l1: self.lin(w1, b1),
-            l2: self.lin(w2, b2),
+    /// A Transformer layer. The trainer numbers a layer's pre-LNs in order,
+    /// as the checkpoint names do: the self-attention's `ln1`, then the
+    /// cross-attention's (decoder only) and the FFN's; the encoder's `ca` and
+    /// `ln3` are empty.
+    fn layer(&mut self, l: &layers::TfLayer) -> Layer<T> {
+        let (ln1, sa) = (self.lin(l.sa.ln.wb), self.mha(&l.sa));
+        let (ln_ca, ca) = match &l.ca {
+            Some(ca) => (self.lin(ca.ln.wb), self.mha(ca)),
+            None => Default::default(),
+        };
+        let ln_ffn = self.lin(l.ffn.ln.wb);
+        let (ln2, ln3) = match l.ca {
+            Some(_) => (ln_ca, ln_ffn),
+            None => (ln_ffn, Lin::default()),
+        };
+        let ffn = Ffn {
+            l1: self.lin(l.ffn.l1),
+            l2: self.lin(l.ffn.l2),
+        };
+        Layer {
+            ln1,
+            sa,
+            ln2,
+            ca,
+            ln3,
+            ffn,
+            norm: self.lin(l.norm.wb),
         }
     }
     fn rec(&mut self, [w0, b0, w2, b2]: [&str; 4]) -> Rec<T> {
@@ -158,51 +180,52 @@ impl<T: Default> Weights<T> {
         names: &[String],
         values: impl IntoIterator<Item = T>,
     ) -> Self {
-        use Param::*;
-        let mut s = Slots {
-            names,
-            slots: values.into_iter().map(Some).collect(),
-            cfg,
-        };
+        let mut slots: Vec<Option<T>> = values.into_iter().map(Some).collect();
+        Self::walk(cfg, |n| {
+            let i = names.iter().position(|x| x == n)?;
+            slots[i].take()
+        })
+    }
+
+    /// Every tensor by part, from `get` (by name), walking the runtime's
+    /// layer declaration (`a3rnn_runtime::layers`).
+    fn walk(cfg: &ModelConfig, get: impl FnMut(&str) -> Option<T>) -> Self {
+        use layers::*;
+        let mut s = Slots { get, cfg };
         Weights {
-            trunk1: s.lin(Trunk1W, Trunk1B),
-            trunk2: s.lin(Trunk2W, Trunk2B),
-            bu_head: s.lin(BuHeadW, BuHeadB),
-            td_head: s.lin(TdHeadW, TdHeadB),
-            query1: s.lin(QueryW1, QueryB1),
-            query2: s.lin(QueryW2, QueryB2),
-            bu_embed: s.p(BuEmbed),
-            td_embed: s.p(TdEmbed),
-            enc: Layer {
-                ln1: s.lin(EncLn1W, EncLn1B),
-                sa: s.mha([EncSaInW, EncSaInB, EncSaOutW, EncSaOutB]),
-                ln2: s.lin(EncLn2W, EncLn2B),
-                ca: Mha::default(),
-                ln3: Lin::default(),
-                ffn: s.ffn([EncFfnW1, EncFfnB1, EncFfnW2, EncFfnB2]),
-                norm: s.lin(EncNormW, EncNormB),
-            },
-            dec: Layer {
-                ln1: s.lin(DecLn1W, DecLn1B),
-                sa: s.mha([DecSaInW, DecSaInB, DecSaOutW, DecSaOutB]),
-                ln2: s.lin(DecLn2W, DecLn2B),
-                ca: s.mha([DecCaInW, DecCaInB, DecCaOutW, DecCaOutB]),
-                ln3: s.lin(DecLn3W, DecLn3B),
-                ffn: s.ffn([DecFfnW1, DecFfnB1, DecFfnW2, DecFfnB2]),
-                norm: s.lin(DecNormW, DecNormB),
-            },
-            mlp1: s.lin(FuseMlpW1, FuseMlpB1),
-            mlp2: s.lin(FuseMlpW2, FuseMlpB2),
-            lstm_td: s.cell(LstmTdWih, LstmTdWhh, LstmTdB),
-            lstm_bu: s.cell(LstmBuWih, LstmBuWhh, LstmBuB),
-            lstm_j: s.cell(LstmJWih, LstmJWhh, LstmJB),
-            lstm_s: s.cell(LstmSWih, LstmSWhh, LstmSB),
-            head_td: s.lin(HeadTdW, HeadTdB),
-            head_bu: s.lin(HeadBuW, HeadBuB),
-            head_j: s.lin(HeadJW, HeadJB),
+            trunk1: s.lin(TRUNK1.wb),
+            trunk2: s.lin(TRUNK2.wb),
+            bu_head: s.lin(BU_HEAD.wb),
+            td_head: s.lin(TD_HEAD.wb),
+            query1: s.lin(QUERY_MLP.l1.wb),
+            query2: s.lin(QUERY_MLP.l2.wb),
+            bu_embed: s.p(ENCODER.embed),
+            td_embed: s.p(DECODER.embed),
+            enc: s.layer(&ENCODER),
+            dec: s.layer(&DECODER),
+            mlp1: s.lin(FUSION_MLP.l1.wb),
+            mlp2: s.lin(FUSION_MLP.l2.wb),
+            lstm_td: s.cell(&LSTM_TD),
+            lstm_bu: s.cell(&LSTM_BU),
+            lstm_j: s.cell(&LSTM_J),
+            lstm_s: s.cell(&LSTM_SHARED),
+            head_td: s.lin(HEAD_TD.wb),
+            head_bu: s.lin(HEAD_BU.wb),
+            head_j: s.lin(HEAD_J.wb),
             per: s.rec([rec::PER0_W, rec::PER0_B, rec::PER2_W, rec::PER2_B]),
             fov: s.rec([rec::FOV0_W, rec::FOV0_B, rec::FOV2_W, rec::FOV2_B]),
             log_tau: s.name(LOG_TAU_TD),
         }
+    }
+}
+
+impl<'a, S> Weights<&'a [S]> {
+    /// The weights of a store's `names` and `values`, borrowed in place: no
+    /// allocation (the closed-loop step resolves them every tick).
+    pub(super) fn view(cfg: &ModelConfig, names: &[String], values: &'a [Vec<S>]) -> Self {
+        Self::walk(cfg, |n| {
+            let i = names.iter().position(|x| x == n)?;
+            values.get(i).map(|v| &v[..])
+        })
     }
 }
