@@ -2,6 +2,8 @@
 //!
 //! - [`fsutil`]: the one rule for outputs (atomic replace, never half a file).
 //! - [`dataset`]: episodes, normalisation bounds, `demos.mcap` read/write.
+//! - [`mcap_out`]: the one setup of an MCAP recording (channels from a table, messages by
+//!   topic, the metadata record last), shared by `demos.mcap` and the loop's `session.mcap`.
 //! - [`blob_writer`]: builds model blobs (format v3) on the runtime's own types, and loads
 //!   a blob file aligned for the runtime's in-place reads. It lives here rather than with the
 //!   quantizer because the firmware link, the tests and `a3 flash` load and write blobs
@@ -13,3 +15,4 @@
 pub mod blob_writer;
 pub mod dataset;
 pub mod fsutil;
+pub mod mcap_out;

@@ -25,7 +25,7 @@
 //! put in log-time order; any image row stride) and validates every value, naming
 //! the episode and tick of the first bad one.
 use super::{compute_bounds, validate_tick, Dataset, Episode, FRAME_BYTES};
-use crate::fsutil::AtomicFile;
+use crate::mcap_out::{Channel, McapOut, Schema};
 use a3rnn_runtime::config::cap;
 use anyhow::{anyhow, bail, ensure, Context};
 use foxglove::schemas::{
@@ -35,7 +35,6 @@ use foxglove::schemas::{
 use foxglove::{Decode, Encode};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::BufWriter;
 use std::path::Path;
 
 /// Format version of `demos.mcap`, in the `/episode` messages and the file metadata.
@@ -132,25 +131,46 @@ pub fn encode<T: Encode>(m: &T) -> anyhow::Result<Vec<u8>> {
     Ok(buf)
 }
 
-struct Channels {
-    camera: u16,
-    joints: u16,
-    targets: u16,
-    pose: u16,
-    pixel: u16,
-    episode: u16,
-}
+/// The recording's channels, in file order (the reader's [`TOPICS`] names
+/// the same topics with their schema names).
+const CHANNELS: [Channel; 6] = [
+    Channel {
+        topic: TOPIC_CAMERA,
+        schema: Schema::Foxglove(RawImage::get_schema),
+    },
+    Channel {
+        topic: TOPIC_JOINTS,
+        schema: Schema::Foxglove(JointStates::get_schema),
+    },
+    Channel {
+        topic: TOPIC_TARGETS,
+        schema: Schema::Foxglove(JointStates::get_schema),
+    },
+    Channel {
+        topic: TOPIC_CUBE_POSE,
+        schema: Schema::Foxglove(PoseInFrame::get_schema),
+    },
+    Channel {
+        topic: TOPIC_CUBE_PIXEL,
+        schema: Schema::Foxglove(ImageAnnotations::get_schema),
+    },
+    Channel {
+        topic: TOPIC_EPISODE,
+        schema: Schema::Json {
+            name: "a3rnn.Episode",
+            schema: EPISODE_SCHEMA,
+        },
+    },
+];
 
 /// Writes episodes into a `demos.mcap` one at a time, into a temp file beside the
 /// target; [`DemosWriter::finish`] writes the metadata record and renames it over
 /// the target. Dropped unfinished (an error, a panic), it leaves the target as it was.
 pub struct DemosWriter {
-    w: mcap::Writer<BufWriter<AtomicFile>>,
-    ch: Channels,
+    out: McapOut,
     info: DemosInfo,
     tick_ns: u64,
     next: u32,
-    seq: u32,
 }
 
 impl DemosWriter {
@@ -166,52 +186,12 @@ impl DemosWriter {
         if let Some(k) = RESERVED_KEYS.iter().find(|k| info.facts.contains_key(**k)) {
             bail!("metadata key `{k}` is set by the writer itself");
         }
-        let f = AtomicFile::create(path)?;
-        // Uncompressed chunks, as before the zstd/lz4 readers were enabled: what
-        // every Foxglove version reads, and the fastest to write and read.
-        let mut w = mcap::WriteOptions::new()
-            .compression(None)
-            .create(BufWriter::new(f))?;
-        let mut schema = |s: Option<foxglove::Schema>| -> anyhow::Result<u16> {
-            let s = s.ok_or_else(|| anyhow!("foxglove type without a schema"))?;
-            Ok(w.add_schema(&s.name, &s.encoding, &s.data)?)
-        };
-        let raw = schema(RawImage::get_schema())?;
-        let js = schema(JointStates::get_schema())?;
-        let pose = schema(PoseInFrame::get_schema())?;
-        let ann = schema(ImageAnnotations::get_schema())?;
-        let ep = w.add_schema("a3rnn.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes())?;
-        let none = BTreeMap::new();
-        let ch = Channels {
-            camera: w.add_channel(raw, TOPIC_CAMERA, "protobuf", &none)?,
-            joints: w.add_channel(js, TOPIC_JOINTS, "protobuf", &none)?,
-            targets: w.add_channel(js, TOPIC_TARGETS, "protobuf", &none)?,
-            pose: w.add_channel(pose, TOPIC_CUBE_POSE, "protobuf", &none)?,
-            pixel: w.add_channel(ann, TOPIC_CUBE_PIXEL, "protobuf", &none)?,
-            episode: w.add_channel(ep, TOPIC_EPISODE, "json", &none)?,
-        };
         Ok(DemosWriter {
-            w,
-            ch,
+            out: McapOut::create(path, &CHANNELS)?,
             info: info.clone(),
             tick_ns: (info.tick_seconds * 1e9).round() as u64,
             next: 0,
-            seq: 0,
         })
-    }
-
-    fn put(&mut self, channel: u16, t: u64, data: &[u8]) -> anyhow::Result<()> {
-        self.seq += 1;
-        self.w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence: self.seq,
-                log_time: t,
-                publish_time: t,
-            },
-            data,
-        )?;
-        Ok(())
     }
 
     /// Episodes written so far.
@@ -256,7 +236,7 @@ impl DemosWriter {
         };
         let begin = serde_json::to_vec(&mark("begin"))?;
         let end = serde_json::to_vec(&mark("end"))?;
-        self.put(self.ch.episode, base, &begin)?;
+        self.out.put(TOPIC_EPISODE, base, &begin)?;
         for t in 0..n {
             let ns = base + t as u64 * self.tick_ns;
             let ts = Some(stamp(ns));
@@ -269,7 +249,7 @@ impl DemosWriter {
                 step: (cap::IMG * cap::IMG_C) as u32,
                 data: e.frame(t).to_vec().into(),
             };
-            self.put(self.ch.camera, ns, &encode(&img)?)?;
+            self.out.put(TOPIC_CAMERA, ns, &encode(&img)?)?;
             let joint = |name: &str, v: f32| JointState {
                 name: name.into(),
                 position: Some(v as f64),
@@ -285,7 +265,7 @@ impl DemosWriter {
                 timestamp: ts,
                 joints: js,
             };
-            self.put(self.ch.joints, ns, &encode(&states)?)?;
+            self.out.put(TOPIC_JOINTS, ns, &encode(&states)?)?;
             let mut tg: Vec<JointState> = (0..7)
                 .map(|i| joint(ARM_JOINT_NAMES[i], e.targets[t][i]))
                 .collect();
@@ -294,7 +274,7 @@ impl DemosWriter {
                 timestamp: ts,
                 joints: tg,
             };
-            self.put(self.ch.targets, ns, &encode(&targets)?)?;
+            self.out.put(TOPIC_TARGETS, ns, &encode(&targets)?)?;
             let p = e.cube_pose[t];
             let pose = PoseInFrame {
                 timestamp: ts,
@@ -313,7 +293,7 @@ impl DemosWriter {
                     }),
                 }),
             };
-            self.put(self.ch.pose, ns, &encode(&pose)?)?;
+            self.out.put(TOPIC_CUBE_POSE, ns, &encode(&pose)?)?;
             let px = e.cube_px[t];
             let ann = ImageAnnotations {
                 timestamp: ts,
@@ -335,31 +315,22 @@ impl DemosWriter {
                 }],
                 ..Default::default()
             };
-            self.put(self.ch.pixel, ns, &encode(&ann)?)?;
+            self.out.put(TOPIC_CUBE_PIXEL, ns, &encode(&ann)?)?;
         }
-        self.put(self.ch.episode, base + (n as u64 - 1) * self.tick_ns, &end)?;
+        self.out
+            .put(TOPIC_EPISODE, base + (n as u64 - 1) * self.tick_ns, &end)?;
         self.next += 1;
         Ok(())
     }
 
     /// Write the metadata record (with the episode count, the completeness
     /// marker) and the summary, then replace the target with the finished file.
-    pub fn finish(mut self) -> anyhow::Result<()> {
+    pub fn finish(self) -> anyhow::Result<()> {
         let mut meta = self.info.facts.clone();
         meta.insert("format_version".into(), FORMAT_VERSION.to_string());
         meta.insert("tick_seconds".into(), self.info.tick_seconds.to_string());
         meta.insert("episodes".into(), self.next.to_string());
-        self.w.write_metadata(&mcap::records::Metadata {
-            name: METADATA_NAME.into(),
-            metadata: meta,
-        })?;
-        self.w.finish()?;
-        let file = self
-            .w
-            .into_inner()
-            .into_inner()
-            .map_err(|e| anyhow!("flushing the recording: {}", e.error()))?;
-        file.commit()
+        self.out.finish(METADATA_NAME, meta)
     }
 }
 
