@@ -29,7 +29,7 @@ use a3rnn_data::dataset::mcap_io::{
     by_log_time, encode, read_channels, read_metadata, stamp, Msg, ARM_JOINT_NAMES,
     EPISODE_SPAN_NS, TOPIC_CAMERA,
 };
-use a3rnn_data::fsutil::AtomicFile;
+use a3rnn_data::mcap_out::{Channel, McapOut, Schema};
 use a3rnn_firmware_sim::link::{Command, IMAGE_BYTES, JOINTS};
 use a3rnn_runtime::config::cap;
 use anyhow::{anyhow, bail, ensure, Context, Result};
@@ -40,7 +40,6 @@ use foxglove::schemas::{
 use foxglove::{Decode, Encode};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::BufWriter;
 use std::path::Path;
 
 /// Format version of `session.mcap`.
@@ -192,27 +191,61 @@ fn joint_states(ts: u64, names: &[&str], values: &[f32]) -> JointStates {
     }
 }
 
-struct Channels {
-    camera: u16,
-    observation: u16,
-    command: u16,
-    command_f32: u16,
-    attention: u16,
-    joints: u16,
-    targets: u16,
-    targets_f32: u16,
-    episode: u16,
+/// A JSON channel's schema: any object (the records' Rust types are the spec).
+const fn json(name: &'static str) -> Schema {
+    Schema::Json {
+        name,
+        schema: r#"{"type":"object"}"#,
+    }
 }
+
+/// The session's channels, in file order.
+const CHANNELS: [Channel; 9] = [
+    Channel {
+        topic: TOPIC_CAMERA,
+        schema: Schema::Foxglove(RawImage::get_schema),
+    },
+    Channel {
+        topic: TOPIC_OBSERVATION,
+        schema: json("a3rnn.Observation"),
+    },
+    Channel {
+        topic: TOPIC_COMMAND,
+        schema: json("a3rnn.Command"),
+    },
+    Channel {
+        topic: TOPIC_COMMAND_F32,
+        schema: json("a3rnn.CommandF32"),
+    },
+    Channel {
+        topic: TOPIC_ATTENTION,
+        schema: Schema::Foxglove(ImageAnnotations::get_schema),
+    },
+    Channel {
+        topic: TOPIC_JOINTS,
+        schema: Schema::Foxglove(JointStates::get_schema),
+    },
+    Channel {
+        topic: TOPIC_TARGETS,
+        schema: Schema::Foxglove(JointStates::get_schema),
+    },
+    Channel {
+        topic: TOPIC_TARGETS_F32,
+        schema: Schema::Foxglove(JointStates::get_schema),
+    },
+    Channel {
+        topic: TOPIC_EPISODE,
+        schema: json("a3rnn.SessionEpisode"),
+    },
+];
 
 /// Writes a session into a temp file beside the target; [`SessionWriter::finish`]
 /// writes the metadata record and renames it over the target, so an
 /// interrupted run never leaves a session that looks finished.
 pub struct SessionWriter {
-    w: mcap::Writer<BufWriter<AtomicFile>>,
-    ch: Channels,
+    out: McapOut,
     info: SessionInfo,
     tick_ns: u64,
-    seq: u32,
     episode: u32,
     ticks: u64,
 }
@@ -225,61 +258,13 @@ impl SessionWriter {
             "tick_seconds must be a positive number of seconds, got {}",
             info.tick_seconds
         );
-        let f = AtomicFile::create(path)?;
-        // Uncompressed chunks, like demos.mcap: every Foxglove reads them and
-        // the reader checks their records tile the chunk.
-        let mut w = mcap::WriteOptions::new()
-            .compression(None)
-            .create(BufWriter::new(f))?;
-        let mut schema = |s: Option<foxglove::Schema>| -> Result<u16> {
-            let s = s.ok_or_else(|| anyhow!("foxglove type without a schema"))?;
-            Ok(w.add_schema(&s.name, &s.encoding, &s.data)?)
-        };
-        let raw = schema(RawImage::get_schema())?;
-        let ann = schema(ImageAnnotations::get_schema())?;
-        let js = schema(JointStates::get_schema())?;
-        let json = |w: &mut mcap::Writer<_>, name: &str| -> Result<u16> {
-            Ok(w.add_schema(name, "jsonschema", br#"{"type":"object"}"#)?)
-        };
-        let s_obs = json(&mut w, "a3rnn.Observation")?;
-        let s_cmd = json(&mut w, "a3rnn.Command")?;
-        let s_f32 = json(&mut w, "a3rnn.CommandF32")?;
-        let s_ep = json(&mut w, "a3rnn.SessionEpisode")?;
-        let none = BTreeMap::new();
-        let ch = Channels {
-            camera: w.add_channel(raw, TOPIC_CAMERA, "protobuf", &none)?,
-            observation: w.add_channel(s_obs, TOPIC_OBSERVATION, "json", &none)?,
-            command: w.add_channel(s_cmd, TOPIC_COMMAND, "json", &none)?,
-            command_f32: w.add_channel(s_f32, TOPIC_COMMAND_F32, "json", &none)?,
-            attention: w.add_channel(ann, TOPIC_ATTENTION, "protobuf", &none)?,
-            joints: w.add_channel(js, TOPIC_JOINTS, "protobuf", &none)?,
-            targets: w.add_channel(js, TOPIC_TARGETS, "protobuf", &none)?,
-            targets_f32: w.add_channel(js, TOPIC_TARGETS_F32, "protobuf", &none)?,
-            episode: w.add_channel(s_ep, TOPIC_EPISODE, "json", &none)?,
-        };
         Ok(SessionWriter {
-            w,
-            ch,
+            out: McapOut::create(path, &CHANNELS)?,
             info: info.clone(),
             tick_ns: (info.tick_seconds * 1e9).round() as u64,
-            seq: 0,
             episode: 0,
             ticks: 0,
         })
-    }
-
-    fn put(&mut self, channel: u16, t: u64, data: &[u8]) -> Result<()> {
-        self.seq += 1;
-        self.w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence: self.seq,
-                log_time: t,
-                publish_time: t,
-            },
-            data,
-        )?;
-        Ok(())
     }
 
     fn log_time(&self, tick: u32) -> u64 {
@@ -305,18 +290,20 @@ impl SessionWriter {
             step: (cap::IMG * cap::IMG_C) as u32,
             data: r.image.to_vec().into(),
         };
-        self.put(self.ch.camera, ns, &encode(&img)?)?;
+        self.out.put(TOPIC_CAMERA, ns, &encode(&img)?)?;
         let obs = ObservationRec {
             episode: self.episode,
             tick: c.tick,
             joints: *r.joints,
         };
-        self.put(self.ch.observation, ns, &serde_json::to_vec(&obs)?)?;
+        self.out
+            .put(TOPIC_OBSERVATION, ns, &serde_json::to_vec(&obs)?)?;
         let cmd = CommandRec {
             episode: self.episode,
             command: *c,
         };
-        self.put(self.ch.command, ns, &serde_json::to_vec(&cmd)?)?;
+        self.out
+            .put(TOPIC_COMMAND, ns, &serde_json::to_vec(&cmd)?)?;
         let fixed = crate::control::firmware::action_of(c);
         let mut anns = vec![
             points_ann(&fixed.td_points, [1.0, 0.15, 0.1], 4.0),
@@ -326,13 +313,10 @@ impl SessionWriter {
         names.push("gripper");
         let mut tg = fixed.targets.to_vec();
         tg.push(fixed.gripper);
-        self.put(
-            self.ch.targets,
-            ns,
-            &encode(&joint_states(ns, &names, &tg))?,
-        )?;
+        self.out
+            .put(TOPIC_TARGETS, ns, &encode(&joint_states(ns, &names, &tg))?)?;
         let js = joint_states(ns, &ARM_JOINT_NAMES, r.measured);
-        self.put(self.ch.joints, ns, &encode(&js)?)?;
+        self.out.put(TOPIC_JOINTS, ns, &encode(&js)?)?;
         if let Some(f) = r.f32 {
             anns.push(points_ann(&f.td_points, [1.0, 0.9, 0.1], 2.0));
             // The writer numbers the episodes, here as in the other records.
@@ -341,11 +325,12 @@ impl SessionWriter {
                 tick: c.tick,
                 ..f.clone()
             };
-            self.put(self.ch.command_f32, ns, &serde_json::to_vec(&f)?)?;
+            self.out
+                .put(TOPIC_COMMAND_F32, ns, &serde_json::to_vec(&f)?)?;
             let mut tg = f.targets.to_vec();
             tg.push(f.gripper);
             let js = joint_states(ns, &names, &tg);
-            self.put(self.ch.targets_f32, ns, &encode(&js)?)?;
+            self.out.put(TOPIC_TARGETS_F32, ns, &encode(&js)?)?;
         }
         let ann = ImageAnnotations {
             points: anns
@@ -357,7 +342,7 @@ impl SessionWriter {
                 .collect(),
             ..Default::default()
         };
-        self.put(self.ch.attention, ns, &encode(&ann)?)?;
+        self.out.put(TOPIC_ATTENTION, ns, &encode(&ann)?)?;
         self.ticks += 1;
         Ok(())
     }
@@ -367,29 +352,19 @@ impl SessionWriter {
         e.format_version = FORMAT_VERSION;
         e.episode = self.episode;
         let ns = self.log_time(e.ticks.max(1));
-        self.put(self.ch.episode, ns, &serde_json::to_vec(&e)?)?;
+        self.out.put(TOPIC_EPISODE, ns, &serde_json::to_vec(&e)?)?;
         self.episode += 1;
         Ok(())
     }
 
     /// Write the metadata record (with the counts) and replace the target.
-    pub fn finish(mut self) -> Result<()> {
+    pub fn finish(self) -> Result<()> {
         let mut meta = BTreeMap::new();
         meta.insert("format_version".to_string(), FORMAT_VERSION.to_string());
         meta.insert("episodes".to_string(), self.episode.to_string());
         meta.insert("ticks".to_string(), self.ticks.to_string());
         meta.insert("info".to_string(), serde_json::to_string(&self.info)?);
-        self.w.write_metadata(&mcap::records::Metadata {
-            name: METADATA_NAME.into(),
-            metadata: meta,
-        })?;
-        self.w.finish()?;
-        let file = self
-            .w
-            .into_inner()
-            .into_inner()
-            .map_err(|e| anyhow!("flushing the session: {}", e.error()))?;
-        file.commit()
+        self.out.finish(METADATA_NAME, meta)
     }
 }
 
