@@ -488,45 +488,9 @@ impl<'a> Blob<'a> {
     /// Validate `bytes` as a format v3 blob (trailing bytes past `total_len`
     /// are ignored) and return the checked view. Never panics.
     pub fn parse(bytes: &'a [u8]) -> Result<Blob<'a>, BlobError> {
-        let len = bytes.len();
+        let (bytes, crc_at) = Self::check_envelope(bytes)?;
         let r = Rd(bytes);
-        // Identity first, so a wrong file says so rather than "truncated".
-        let magic: [u8; 4] = r.arr(hdr::MAGIC)?;
-        if magic != layout::MAGIC {
-            return Err(BlobError::BadMagic { found: magic });
-        }
-        let version = r.u16(hdr::VERSION)?;
-        if version != layout::VERSION {
-            return Err(BlobError::UnsupportedVersion {
-                found: version,
-                supported: layout::VERSION,
-            });
-        }
-        if len < layout::HEADER_LEN {
-            return Err(BlobError::Truncated {
-                needed: layout::HEADER_LEN,
-                len,
-            });
-        }
         let flags = r.u16(hdr::FLAGS)?;
-        if flags & !layout::KNOWN_FLAGS != 0 {
-            return Err(BlobError::UnknownFlags { found: flags });
-        }
-        let total_len = r.u32(hdr::TOTAL_LEN)?;
-        let total = total_len as usize;
-        if total < layout::MIN_LEN || !total.is_multiple_of(4) {
-            return Err(BlobError::BadTotalLen { found: total_len });
-        }
-        let bytes = bytes
-            .get(..total)
-            .ok_or(BlobError::Truncated { needed: total, len })?;
-        let r = Rd(bytes);
-        let crc_at = total - layout::CRC_LEN;
-        let stored = r.u32(crc_at)?;
-        let computed = CRC.checksum(bytes.get(..crc_at).unwrap_or_default());
-        if stored != computed {
-            return Err(BlobError::CrcMismatch { stored, computed });
-        }
         // Content is intact from here on; what follows refuses blobs that are
         // well-formed bytes but not runnable (or were written wrongly).
         let addr_mod = bytes.as_ptr() as usize % layout::ALIGN;
@@ -575,6 +539,80 @@ impl<'a> Blob<'a> {
         }
         r.padding(tables_end, payload)?;
 
+        let index = Self::parse_tensor_table(r, tensor_count, &config, payload, crc_at)?;
+        let act_index = Self::parse_act_table(r, tensor_count, act_count)?;
+        let blob = Blob {
+            bytes,
+            config,
+            bounds,
+            joint_io,
+            recipe,
+            tensor_count,
+            act_count,
+            index,
+            act_index,
+        };
+        blob.check_complete()?;
+        Ok(blob)
+    }
+
+    /// The blob's envelope: identity (magic, version), header length, known flags,
+    /// `total_len` and the CRC over everything before it. The bytes cut to
+    /// `total_len`, and where the CRC sits.
+    fn check_envelope(bytes: &'a [u8]) -> Result<(&'a [u8], usize), BlobError> {
+        let len = bytes.len();
+        let r = Rd(bytes);
+        // Identity first, so a wrong file says so rather than "truncated".
+        let magic: [u8; 4] = r.arr(hdr::MAGIC)?;
+        if magic != layout::MAGIC {
+            return Err(BlobError::BadMagic { found: magic });
+        }
+        let version = r.u16(hdr::VERSION)?;
+        if version != layout::VERSION {
+            return Err(BlobError::UnsupportedVersion {
+                found: version,
+                supported: layout::VERSION,
+            });
+        }
+        if len < layout::HEADER_LEN {
+            return Err(BlobError::Truncated {
+                needed: layout::HEADER_LEN,
+                len,
+            });
+        }
+        let flags = r.u16(hdr::FLAGS)?;
+        if flags & !layout::KNOWN_FLAGS != 0 {
+            return Err(BlobError::UnknownFlags { found: flags });
+        }
+        let total_len = r.u32(hdr::TOTAL_LEN)?;
+        let total = total_len as usize;
+        if total < layout::MIN_LEN || !total.is_multiple_of(4) {
+            return Err(BlobError::BadTotalLen { found: total_len });
+        }
+        let bytes = bytes
+            .get(..total)
+            .ok_or(BlobError::Truncated { needed: total, len })?;
+        let r = Rd(bytes);
+        let crc_at = total - layout::CRC_LEN;
+        let stored = r.u32(crc_at)?;
+        let computed = CRC.checksum(bytes.get(..crc_at).unwrap_or_default());
+        if stored != computed {
+            return Err(BlobError::CrcMismatch { stored, computed });
+        }
+        Ok((bytes, crc_at))
+    }
+
+    /// The tensor table: every entry a known, expected, unique parameter of the right
+    /// dtype, shape and length, aligned, inside the payload, in order without overlap,
+    /// with zero padding between; its requantization fields checked. The index
+    /// (param, kind) → entry.
+    fn parse_tensor_table(
+        r: Rd<'_>,
+        tensor_count: u16,
+        config: &ModelConfig,
+        payload: usize,
+        crc_at: usize,
+    ) -> Result<[[u8; N_KINDS]; N_PARAMS], BlobError> {
         let mut index = [[NONE; N_KINDS]; N_PARAMS];
         let mut prev_end = payload;
         for i in 0..tensor_count as usize {
@@ -587,7 +625,7 @@ impl<'a> Blob<'a> {
                 param,
                 found: e.kind,
             })?;
-            if !param.used_by(&config) {
+            if !param.used_by(config) {
                 return Err(BlobError::UnexpectedTensor { param, kind });
             }
             let slot = index
@@ -619,7 +657,7 @@ impl<'a> Blob<'a> {
                 rank: e.rank,
                 dims: e.dims,
             };
-            let expected = kind.expected_shape(param, &config);
+            let expected = kind.expected_shape(param, config);
             if found != expected {
                 return Err(BlobError::ShapeMismatch {
                     param,
@@ -679,6 +717,16 @@ impl<'a> Blob<'a> {
         }
         r.padding(prev_end, crc_at)?;
 
+        Ok(index)
+    }
+
+    /// The activation table: every entry a known, unique activation point with its
+    /// dtype and requantization fields checked, reserved bytes zero. The index act → entry.
+    fn parse_act_table(
+        r: Rd<'_>,
+        tensor_count: u16,
+        act_count: u16,
+    ) -> Result<[u8; N_ACTS], BlobError> {
         let mut act_index = [NONE; N_ACTS];
         let acts_at = layout::HEADER_LEN + tensor_count as usize * layout::ENTRY_LEN;
         for i in 0..act_count as usize {
@@ -712,19 +760,7 @@ impl<'a> Blob<'a> {
             *slot = i as u8;
         }
 
-        let blob = Blob {
-            bytes,
-            config,
-            bounds,
-            joint_io,
-            recipe,
-            tensor_count,
-            act_count,
-            index,
-            act_index,
-        };
-        blob.check_complete()?;
-        Ok(blob)
+        Ok(act_index)
     }
 
     fn parse_config(r: Rd<'_>) -> Result<ModelConfig, BlobError> {
