@@ -121,7 +121,7 @@ fn random_shape(rng: &mut Rng, case: u32, zp_out: (i32, i32)) -> Conv2dS8Params 
         stride: 1 + (case % 2) as usize,
         input_zp: rng.range(-128, 127),
         output_zp: rng.range(zp_out.0, zp_out.1),
-        leaky: (rng.next() % 2 == 0).then_some(LEAKY_SLOPE),
+        leaky: rng.next().is_multiple_of(2).then_some(LEAKY_SLOPE),
     }
 }
 
@@ -218,37 +218,12 @@ fn calibrate() -> u32 {
     (2 * N + t / 2) / t.max(1)
 }
 
-#[entry]
-fn main() -> ! {
-    let mut cp = cortex_m::Peripherals::take().unwrap();
-    cp.SYST.set_clock_source(SystClkSource::Core);
-    cp.SYST.set_reload(0x00ff_ffff);
-    cp.SYST.clear_current();
-    cp.SYST.disable_interrupt();
-    cp.SYST.enable_counter();
-    let per_tick = calibrate();
-    hprintln!(
-        "kernel-check-m7: SysTick = {} instructions per tick (under -icount shift=0)",
-        per_tick
-    );
-
-    // Stack, not statics: no `static mut`, and mps2-an500's 4 MiB RAM holds it.
-    let mut k = Bufs {
-        x: [0; MAX_X],
-        w: [0; MAX_W],
-        b: [0; 32],
-        rq: [Requant::default(); 32],
-        want: [0; MAX_ACT],
-        got: [0; MAX_ACT],
-        want16: [0; MAX_ACT16],
-        got16: [0; MAX_ACT16],
-        maps: [0; 16 * 1024],
-    };
-    let mut rng = Rng(0x0a3f_00d5_eed5_1234);
+/// Random conv shapes, int8 then int16 outputs: the DSP kernel equals the portable one.
+fn check_random_convs(rng: &mut Rng, k: &mut Bufs) {
     for case in 0..RANDOM_CASES {
-        let p = random_shape(&mut rng, case, (-128, 127));
-        fill(&mut rng, &p, &mut k);
-        check("random", &p, &mut k);
+        let p = random_shape(rng, case, (-128, 127));
+        fill(rng, &p, k);
+        check("random", &p, k);
     }
     hprintln!("{} random shapes: DSP == portable", RANDOM_CASES);
 
@@ -267,16 +242,18 @@ fn main() -> ! {
                 leaky: None,
             }
         } else {
-            random_shape(&mut rng, case, (-32768, 32767))
+            random_shape(rng, case, (-32768, 32767))
         };
-        fill(&mut rng, &p, &mut k);
-        check16(&p, &mut k);
+        fill(rng, &p, k);
+        check16(&p, k);
     }
     hprintln!("{} int16-output shapes: DSP == portable", RANDOM_CASES16);
+}
 
+/// `dot_s8_s16` on random lengths and offsets; leaves random activations in `xs`.
+fn check_dot(rng: &mut Rng, k: &mut Bufs, xs: &mut [i16; 301]) {
     // dot_s8_s16: random lengths (tails of 0..3), activations at odd halfword
     // offsets (unaligned word loads), a quarter of the values at the extremes.
-    let mut xs = [0i16; 301];
     for case in 0..2000u32 {
         let n = rng.range(0, 300) as usize;
         let off = (rng.next() % 2) as usize;
@@ -305,7 +282,10 @@ fn main() -> ! {
         }
     }
     hprintln!("2000 random dot_s8_s16: DSP == portable");
+}
 
+/// The model's conv shapes: checked, and their instructions per MAC printed as a table.
+fn bench_convs(rng: &mut Rng, k: &mut Bufs, per_tick: u32) {
     let shape = |in_h, in_c, out_c, stride, leaky: bool| Conv2dS8Params {
         in_h,
         in_w: in_h,
@@ -332,14 +312,14 @@ fn main() -> ! {
     for (i, (name, p)) in real.iter().enumerate() {
         let mut p = *p;
         p.input_zp = rng.range(-128, 127);
-        fill(&mut rng, &p, &mut k);
+        fill(rng, &p, k);
         // Realistic multipliers, so the outputs are not all saturated.
         for o in 0..p.out_c {
             k.b[o] = rng.range(-20_000, 20_000);
             k.rq[o] =
                 Requant::new_checked((1 << 30) + (rng.next() >> 2) as i32, -12).unwrap_or_default();
         }
-        let (tp, td) = check(name, &p, &mut k);
+        let (tp, td) = check(name, &p, k);
         let (ip, id) = (tp as u64 * per_tick as u64, td as u64 * per_tick as u64);
         // The total is what the step runs: the BU head as four groups of four.
         let times = [1, 1, 0, 4, 1][i];
@@ -363,6 +343,10 @@ fn main() -> ! {
         all_dsp / 1_000_000,
         (all_dsp / 100_000) % 10
     );
+}
+
+/// `dot_s8_s16` at the LSTM's row length: instructions per MAC.
+fn bench_dot(k: &Bufs, xs: &[i16; 301], per_tick: u32) {
     // dense_s16-sized work: 96 rows of 96 (the LSTM input rows of the model are 96 long).
     let (x, w) = (&xs[..96], &k.w[..96 * 96]);
     let mut sink = 0i32;
@@ -387,6 +371,10 @@ fn main() -> ! {
         (id * 100 / macs) % 100,
         sink
     );
+}
+
+/// `bu_pool_s16` on several kinds of maps: checked, and its instructions per MAC.
+fn check_pool(rng: &mut Rng, k: &mut Bufs, per_tick: u32) {
     // bu_pool_s16 (16 maps × 1024 positions × 32 channels): softmax-like maps,
     // maps with negative entries, one-spike maps, sharp maps (mostly zeros, as
     // the BU maps at τ_BU = 0.01: the DSP path skips zero map words); random
@@ -405,7 +393,7 @@ fn main() -> ! {
                     0 => (rng.next() % 64) as i16,
                     1 => rng.range(-2000, 2100) as i16,
                     3 => {
-                        if rng.next() % 16 == 0 {
+                        if rng.next().is_multiple_of(16) {
                             rng.range(-3, 32767) as i16
                         } else {
                             0
@@ -458,6 +446,41 @@ fn main() -> ! {
             (id * 100 / macs) % 100
         );
     }
+}
+
+#[entry]
+fn main() -> ! {
+    let mut cp = cortex_m::Peripherals::take().unwrap();
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00ff_ffff);
+    cp.SYST.clear_current();
+    cp.SYST.disable_interrupt();
+    cp.SYST.enable_counter();
+    let per_tick = calibrate();
+    hprintln!(
+        "kernel-check-m7: SysTick = {} instructions per tick (under -icount shift=0)",
+        per_tick
+    );
+
+    // Stack, not statics: no `static mut`, and mps2-an500's 4 MiB RAM holds it.
+    let mut k = Bufs {
+        x: [0; MAX_X],
+        w: [0; MAX_W],
+        b: [0; 32],
+        rq: [Requant::default(); 32],
+        want: [0; MAX_ACT],
+        got: [0; MAX_ACT],
+        want16: [0; MAX_ACT16],
+        got16: [0; MAX_ACT16],
+        maps: [0; 16 * 1024],
+    };
+    let mut rng = Rng(0x0a3f_00d5_eed5_1234);
+    check_random_convs(&mut rng, &mut k);
+    let mut xs = [0i16; 301];
+    check_dot(&mut rng, &mut k, &mut xs);
+    bench_convs(&mut rng, &mut k, per_tick);
+    bench_dot(&k, &xs, per_tick);
+    check_pool(&mut rng, &mut k, per_tick);
     hprintln!("kernel-check-m7: all DSP kernels bit-identical to the portable kernels");
     debug::exit(debug::EXIT_SUCCESS);
     // Not reached: QEMU ends at the semihosting exit.
