@@ -1,6 +1,7 @@
 //! One job: train one grid point in its folder, resuming from its checkpoint, and
 //! write `result.json` last. This is what `a3 experiment job DIR --index K` runs,
 //! as a child of the local executor or as a Slurm array task.
+use crate::judge::JudgeRecord;
 use crate::spec::{Data, SYNTHETIC_IMG};
 use crate::sweep::{JobRef, Sweep};
 use a3rnn_data::dataset::{compute_bounds, Dataset};
@@ -75,8 +76,13 @@ pub struct JobJudge {
     pub share_within: f64,
     /// Its mean nearest-TD-point distance to the cube, px.
     pub mean_nearest_px: f64,
-    /// The first judged epoch at which the attention settled (`None`: never).
+    /// The first judged trained epoch (≥ 1) at which the attention settled (`None`:
+    /// never). The untrained model is judged too (epoch 0) but does not count here.
     pub first_settled_epoch: Option<u64>,
+    /// The judged epoch from which every later verdict settled, through the last
+    /// (`None` when the last did not): "epochs to settle" as the paper's Fig. 4 shows it.
+    #[serde(default)]
+    pub settled_since_epoch: Option<u64>,
 }
 
 /// The loss terms of an epoch, by `losses.csv` name.
@@ -219,6 +225,17 @@ pub fn read_error(job_dir: &Path) -> Option<JobError> {
 /// taken when the sweep started) or the synthetic set.
 pub fn load_data(sweep: &Sweep) -> Result<Dataset> {
     load(&sweep.spec.data)
+}
+
+/// The demonstrations the sweep's jobs are judged on (`[judge]`; `None` without one).
+pub fn load_judge_data(sweep: &Sweep) -> Result<Option<Dataset>> {
+    Ok(match &sweep.spec.judge {
+        Some(j) => Some(match &j.demos {
+            Some(d) => load(d)?,
+            None => load_data(sweep)?,
+        }),
+        None => None,
+    })
 }
 
 /// The demonstrations `data` names (refusing a file changed since the sweep started).
@@ -404,10 +421,11 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
     Ok(r)
 }
 
-/// Train in segments of `every` epochs, judging the checkpoint after each (the trainer
-/// resumes bit-identically, so the bits are those of one uninterrupted run) and keeping
-/// every verdict in `judge_epochs.csv` (rows after `resume_epoch` from a killed attempt
-/// dropped) and the last in `judge.json`.
+/// Train in segments of `every` epochs, judging the untrained model (epoch 0) and the
+/// checkpoint after each segment (the trainer resumes bit-identically, so the bits are
+/// those of one uninterrupted run), keeping every verdict in `judge_epochs.csv` and
+/// `judge_epochs.jsonl` (the whole record: Fig. 3's similarities, Fig. 4's points; rows
+/// after `resume_epoch` from a killed attempt dropped) and the last in `judge.json`.
 #[allow(clippy::too_many_arguments)]
 fn train_judged(
     model: &A3Model,
@@ -419,35 +437,30 @@ fn train_judged(
     jd: &Path,
     resume_epoch: u64,
 ) -> Result<(a3rnn_train::trainer::TrainOutcome, Option<JobJudge>)> {
-    use crate::judge::{judge_checkpoint, JUDGE_EPOCHS_FILE};
+    use crate::judge::{judge_checkpoint, JUDGE_HISTORY_FILE};
     let total = opts.epochs;
-    let csv = jd.join(JUDGE_EPOCHS_FILE);
-    let mut rows: Vec<(u64, bool, f64, f64)> = read_judge_rows(&csv)
+    let mut rows: Vec<JudgeRecord> = read_judge_history(&jd.join(JUDGE_HISTORY_FILE))
         .into_iter()
-        .filter(|r| r.0 <= resume_epoch)
+        .filter(|r| r.epoch <= resume_epoch)
         .collect();
     let ckpt = jd.join(CKPT_NAME);
     let mut done = resume_epoch;
+    let mut untrained = done == 0 && !rows.iter().any(|r| r.epoch == 0);
     let mut last = None;
-    while done < total || last.is_none() {
-        let next = ((done / every + 1) * every).min(total);
+    while untrained || done < total || last.is_none() {
+        let next = match untrained {
+            true => 0,
+            false => ((done / every + 1) * every).min(total),
+        };
+        untrained = false;
         opts.epochs = next;
         opts.resume = ckpt.exists().then(|| ckpt.clone());
         opts.force = !ckpt.exists();
         let out = train(model, data, cfg, &opts)?;
         let rec = judge_checkpoint(&ckpt, demos, label)?;
-        rows.retain(|r| r.0 < rec.epoch);
-        rows.push((
-            rec.epoch,
-            rec.settled,
-            rec.share_within,
-            rec.mean_nearest_px,
-        ));
-        let mut text = String::from("epoch,settled,share_within,mean_nearest_px\n");
-        for (e, st, sh, px) in &rows {
-            text.push_str(&format!("{e},{},{sh},{px}\n", u8::from(*st)));
-        }
-        atomic_write_bytes(&csv, text.as_bytes())?;
+        rows.retain(|r| r.epoch < rec.epoch);
+        rows.push(rec.clone());
+        write_judge_history(jd, &rows)?;
         atomic_write_bytes(
             jd.join(crate::judge::JUDGE_FILE),
             serde_json::to_string_pretty(&rec)?.as_bytes(),
@@ -456,13 +469,59 @@ fn train_judged(
         last = Some((out, rec));
     }
     let (out, rec) = last.expect("the loop ran at least once");
+    let verdicts: Vec<(u64, bool)> = rows.iter().map(|r| (r.epoch, r.settled)).collect();
+    let (first_settled_epoch, settled_since_epoch) = epochs_to_settle(&verdicts);
     let judge = JobJudge {
         settled: rec.settled,
         share_within: rec.share_within,
         mean_nearest_px: rec.mean_nearest_px,
-        first_settled_epoch: rows.iter().find(|r| r.1).map(|r| r.0),
+        first_settled_epoch,
+        settled_since_epoch,
     };
     Ok((out, Some(judge)))
+}
+
+/// From `(epoch, settled)` verdicts in epoch order: the first trained epoch (≥ 1) that
+/// settled, and the epoch from which every verdict through the last settled.
+pub fn epochs_to_settle(verdicts: &[(u64, bool)]) -> (Option<u64>, Option<u64>) {
+    let first = verdicts.iter().find(|v| v.0 >= 1 && v.1).map(|v| v.0);
+    let since = verdicts.iter().rposition(|v| !v.1).map_or(0, |k| k + 1);
+    (first, verdicts.get(since).map(|v| v.0))
+}
+
+/// Write a job's judged history: `judge_epochs.jsonl` (every record) and its summary
+/// table `judge_epochs.csv`, both atomically.
+fn write_judge_history(jd: &Path, rows: &[JudgeRecord]) -> Result<()> {
+    use crate::judge::{JUDGE_EPOCHS_FILE, JUDGE_HISTORY_FILE};
+    let mut csv = String::from("epoch,settled,share_within,mean_nearest_px,query_bu_cos\n");
+    let mut jsonl = String::new();
+    for r in rows {
+        let cos: Vec<String> = r.query_bu_cos.iter().map(|c| format!("{c:.4}")).collect();
+        csv.push_str(&format!(
+            "{},{},{},{},{}\n",
+            r.epoch,
+            u8::from(r.settled),
+            r.share_within,
+            r.mean_nearest_px,
+            cos.join(";")
+        ));
+        jsonl.push_str(&serde_json::to_string(r)?);
+        jsonl.push('\n');
+    }
+    atomic_write_bytes(jd.join(JUDGE_EPOCHS_FILE), csv.as_bytes())?;
+    atomic_write_bytes(jd.join(JUDGE_HISTORY_FILE), jsonl.as_bytes())?;
+    Ok(())
+}
+
+/// The records of `judge_epochs.jsonl` in epoch order (none when it is missing; an
+/// unreadable line, e.g. from an older format, is skipped).
+pub fn read_judge_history(path: &Path) -> Vec<JudgeRecord> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
 }
 
 /// The rows of `judge_epochs.csv` (none when it is missing or unreadable).

@@ -4,8 +4,11 @@
 use crate::status::status;
 use crate::sweep::Sweep;
 use a3rnn_data::dataset::Dataset;
+use a3rnn_train::api::TickView;
 use a3rnn_train::checkpoint::Checkpoint;
-use a3rnn_train::judge::{judge, teacher_forced_trace, JudgeRule, Verdict};
+use a3rnn_train::judge::{
+    judge, reach_end, teacher_forced_views, trace_of_views, JudgeRule, Verdict,
+};
 use a3rnn_train::model::A3Model;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
@@ -15,6 +18,8 @@ use std::path::Path;
 pub const JUDGE_FILE: &str = "judge.json";
 /// File name of a job's verdicts while it trained (`[judge]` in the spec).
 pub const JUDGE_EPOCHS_FILE: &str = "judge_epochs.csv";
+/// File name of a job's whole judged records while it trained, one JSON line per epoch.
+pub const JUDGE_HISTORY_FILE: &str = "judge_epochs.jsonl";
 
 /// Judge the checkpoint at `ckpt_path` on `demos` (named `data` in the record) by the
 /// default rule.
@@ -30,12 +35,91 @@ fn judge_checkpoint_by(
 ) -> Result<JudgeRecord> {
     let ckpt = Checkpoint::load(ckpt_path)?;
     let (model, params) = A3Model::from_checkpoint(&ckpt)?;
-    let traces: Vec<_> = demos
+    let views: Vec<Vec<TickView>> = demos
         .episodes
         .iter()
-        .map(|e| teacher_forced_trace(&model, &params, &ckpt.bounds, e))
+        .map(|e| teacher_forced_views(&model, &params, &ckpt.bounds, e))
         .collect();
-    Ok(JudgeRecord::of(&judge(&traces, rule), data, ckpt.epoch))
+    let traces: Vec<_> = views
+        .iter()
+        .zip(&demos.episodes)
+        .map(|(v, e)| trace_of_views(v, e))
+        .collect();
+    let mut rec = JudgeRecord::of(&judge(&traces, rule), data, ckpt.epoch);
+    rec.query_bu_cos = reach_query_bu_cos(&views, demos);
+    rec.snapshot = demos
+        .episodes
+        .first()
+        .zip(views.first())
+        .map(|(e, v)| Snapshot::of(v, e));
+    Ok(rec)
+}
+
+/// Fig. 3's measure: per head, the amalgamated query's mean cosine similarity to the BU
+/// pseudo-queries over the reach-phase ticks of every episode (empty for a model without
+/// BU pseudo-queries).
+fn reach_query_bu_cos(views: &[Vec<TickView>], demos: &Dataset) -> Vec<f64> {
+    let mut sum: Vec<f64> = Vec::new();
+    let mut n = 0usize;
+    for (v, e) in views.iter().zip(&demos.episodes) {
+        for t in v.iter().take(reach_end(e)) {
+            if sum.is_empty() {
+                sum = vec![0.0; t.query_bu_cos.len()];
+            }
+            if t.query_bu_cos.len() == sum.len() && !sum.is_empty() {
+                sum.iter_mut()
+                    .zip(&t.query_bu_cos)
+                    .for_each(|(s, &c)| *s += f64::from(c));
+                n += 1;
+            }
+        }
+    }
+    sum.iter().map(|s| s / n.max(1) as f64).collect()
+}
+
+/// Fig. 4's picture at one judged epoch: where the attention points sit at a few ticks of
+/// the first judged episode, beside the cube's ground-truth pixel.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Snapshot {
+    /// Index of the episode in the judged demonstrations.
+    pub episode: usize,
+    /// The ticks shown: the start, mid-reach, the grasp, mid-lift.
+    pub ticks: Vec<SnapshotTick>,
+}
+
+/// One tick of a [`Snapshot`].
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct SnapshotTick {
+    /// The tick.
+    pub tick: usize,
+    /// The cube's ground-truth pixel.
+    pub cube_px: [f32; 2],
+    /// TD points, `[0, 1]²` map coordinates (as the model reports them).
+    pub td_points: Vec<[f32; 2]>,
+    /// BU points, the same coordinates (none for A²RNN).
+    pub bu_points: Vec<[f32; 2]>,
+}
+
+impl Snapshot {
+    fn of(views: &[TickView], e: &a3rnn_data::dataset::Episode) -> Snapshot {
+        let len = views.len().min(e.cube_px.len());
+        let r = reach_end(e).min(len);
+        let mut ticks = vec![0, r / 2, r.saturating_sub(1), r + (len - r) / 2];
+        ticks.retain(|&t| t < len);
+        ticks.dedup();
+        Snapshot {
+            episode: 0,
+            ticks: ticks
+                .into_iter()
+                .map(|t| SnapshotTick {
+                    tick: t,
+                    cube_px: e.cube_px[t],
+                    td_points: views[t].td_points.clone(),
+                    bu_points: views[t].bu_points.clone(),
+                })
+                .collect(),
+        }
+    }
 }
 
 /// What `judge.json` holds.
@@ -57,6 +141,13 @@ pub struct JudgeRecord {
     pub share: f64,
     /// `(R px, share within R)`.
     pub curve: Vec<(f64, f64)>,
+    /// Per attention head, the mean cosine similarity of the amalgamated query to the BU
+    /// pseudo-queries over the reach phase (Fig. 3; empty without BU pseudo-queries).
+    #[serde(default)]
+    pub query_bu_cos: Vec<f64>,
+    /// Where the points sat at a few ticks of the first episode (Fig. 4).
+    #[serde(default)]
+    pub snapshot: Option<Snapshot>,
 }
 
 impl JudgeRecord {
@@ -70,6 +161,8 @@ impl JudgeRecord {
             radius_px: v.rule.radius_px,
             share: v.rule.share,
             curve: v.curve.clone(),
+            query_bu_cos: Vec::new(),
+            snapshot: None,
         }
     }
 }

@@ -22,8 +22,10 @@
 //! - [`local`], [`slurm`]: the executors; [`proc`]: external commands with a deadline.
 //! - [`report`]: `report.md`, cost.
 //! - [`judge`]: Table I over the sweep (each finished job's attention judged).
+//! - [`figures`]: Fig. 3 and Fig. 4 analogues from the judged histories.
 #![deny(unsafe_code, missing_docs)]
 pub mod after;
+pub mod figures;
 pub mod job;
 pub mod judge;
 pub mod local;

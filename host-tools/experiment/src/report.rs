@@ -147,6 +147,13 @@ pub fn write_report(sweep: &Sweep) -> Result<String> {
     }
     table_i(&mut md, sweep, &st);
     after_steps(&mut md, &st);
+    let pics = sweep.dir.join("report");
+    std::fs::create_dir_all(&pics)?;
+    if sweep.spec.judge.is_some() {
+        // Fig. 4's frames: a judge set missing on this machine costs only that picture.
+        let demos = crate::job::load_judge_data(sweep).ok().flatten();
+        crate::figures::write_figures(&mut md, sweep, &st, &pics, demos.as_ref())?;
+    }
     let _ = writeln!(md, "\n## Per variant (mean ± sd over finished seeds)\n");
     let _ = writeln!(
         md,
@@ -179,8 +186,6 @@ pub fn write_report(sweep: &Sweep) -> Result<String> {
         );
     }
     let _ = writeln!(md, "\n## Loss curves\n");
-    let pics = sweep.dir.join("report");
-    std::fs::create_dir_all(&pics)?;
     for v in &spec.variants {
         let mut panels = Vec::new();
         for j in st.jobs.iter().filter(|j| j.variant == v.name()) {
@@ -269,6 +274,57 @@ fn after_steps(md: &mut String, st: &crate::status::SweepStatus) {
     }
 }
 
+/// Table I at every judged epoch: per variant, how many finished seeds' TD attention was
+/// settled at that epoch (the paper judges at the end of a longer training; this shows
+/// what an earlier or later cut would say).
+fn over_training(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
+    use crate::judge::JUDGE_HISTORY_FILE;
+    let hist: Vec<(String, Vec<crate::judge::JudgeRecord>)> = st
+        .jobs
+        .iter()
+        .filter(|j| j.result.is_some())
+        .map(|j| {
+            let dir = sweep.job_dir(&sweep.jobs[j.index]);
+            let h = crate::job::read_judge_history(&dir.join(JUDGE_HISTORY_FILE));
+            (j.variant.clone(), h)
+        })
+        .filter(|(_, h)| !h.is_empty())
+        .collect();
+    let mut epochs: Vec<u64> = hist
+        .iter()
+        .flat_map(|(_, h)| h.iter().map(|r| r.epoch))
+        .collect();
+    epochs.sort_unstable();
+    epochs.dedup();
+    if epochs.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "\nSeeds settled at each judged epoch (settled / judged; epoch 0 is the untrained model):\n"
+    );
+    let head: Vec<String> = epochs.iter().map(|e| e.to_string()).collect();
+    let _ = writeln!(md, "| variant | {} |", head.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(epochs.len()));
+    for v in &sweep.spec.variants {
+        let hs: Vec<_> = hist.iter().filter(|(n, _)| n == v.name()).collect();
+        if hs.is_empty() {
+            continue;
+        }
+        let cells: Vec<String> = epochs
+            .iter()
+            .map(|&e| {
+                let at: Vec<bool> = hs
+                    .iter()
+                    .filter_map(|(_, h)| h.iter().find(|r| r.epoch == e).map(|r| r.settled))
+                    .collect();
+                format!("{}/{}", at.iter().filter(|&&x| x).count(), at.len())
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", v.name(), cells.join(" | "));
+    }
+}
+
 fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
     use crate::judge::{paper_table_i, read_judge};
     let judged: Vec<_> = st
@@ -293,17 +349,29 @@ fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
         100.0 * r0.share,
         r0.radius_px
     );
-    let _ = writeln!(md, "| variant | seeds settled (here) | paper (12 seeds) |");
-    let _ = writeln!(md, "|---|---|---|");
+    let _ = writeln!(
+        md,
+        "| variant | seeds settled (here) | paper (12 seeds) | epochs to settle (median over settled seeds) | quantized controller lifted, trained places (all seeds) |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|");
     for v in &sweep.spec.variants {
         let rs: Vec<_> = judged
             .iter()
             .filter(|(j, _)| j.variant == v.name())
             .collect();
         let settled = rs.iter().filter(|(_, r)| r.settled).count();
+        let mut since: Vec<u64> = rs
+            .iter()
+            .filter_map(|(j, _)| j.result.as_ref()?.judge.as_ref()?.settled_since_epoch)
+            .collect();
+        since.sort_unstable();
+        let lifted: Vec<_> = rs
+            .iter()
+            .filter_map(|(j, _)| j.result.as_ref()?.closed_loop.as_ref())
+            .collect();
         let _ = writeln!(
             md,
-            "| {} | {settled} of {} judged ({}) | {} |",
+            "| {} | {settled} of {} judged ({}) | {} | {} | {} |",
             v.name(),
             rs.len(),
             if rs.is_empty() {
@@ -311,15 +379,29 @@ fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
             } else {
                 format!("{:.0} %", 100.0 * settled as f64 / rs.len() as f64)
             },
-            paper_table_i(v.name()).unwrap_or("–")
+            paper_table_i(v.name()).unwrap_or("–"),
+            since
+                .get(since.len().saturating_sub(1) / 2)
+                .filter(|_| !since.is_empty())
+                .map_or("–".to_string(), |e| e.to_string()),
+            if lifted.is_empty() {
+                "–".to_string()
+            } else {
+                format!(
+                    "{} of {} episodes",
+                    lifted.iter().map(|c| c.successes).sum::<usize>(),
+                    lifted.iter().map(|c| c.episodes).sum::<usize>()
+                )
+            }
         );
     }
+    over_training(md, sweep, st);
     let _ = writeln!(
         md,
-        "\n| variant | seed | epoch | settled | first settled at epoch | share within {} px | mean nearest TD px | within 8 px | within 16 px |",
+        "\n| variant | seed | epoch | settled | first settled at epoch | settled since epoch | share within {} px | mean nearest TD px | within 8 px | within 16 px |",
         r0.radius_px
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for (j, r) in &judged {
         let at = |px: f64| {
             r.curve
@@ -329,15 +411,18 @@ fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
         };
         // Judged while training (`[judge]`): the first epoch it settled; judged after
         // (`a3 experiment judge`): not known.
-        let first = match j.result.as_ref().and_then(|r| r.judge.as_ref()) {
-            Some(g) => g
-                .first_settled_epoch
-                .map_or("never".to_string(), |e| e.to_string()),
-            None => "–".to_string(),
+        let (first, since) = match j.result.as_ref().and_then(|r| r.judge.as_ref()) {
+            Some(g) => (
+                g.first_settled_epoch
+                    .map_or("never".to_string(), |e| e.to_string()),
+                g.settled_since_epoch
+                    .map_or("–".to_string(), |e| e.to_string()),
+            ),
+            None => ("–".to_string(), "–".to_string()),
         };
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {first} | {:.1} % | {:.1} | {:.1} % | {:.1} % |",
+            "| {} | {} | {} | {} | {first} | {since} | {:.1} % | {:.1} | {:.1} % | {:.1} % |",
             j.variant,
             j.seed,
             r.epoch,

@@ -5,6 +5,7 @@
 //! | `name` | string | `"sweep"` | names the Slurm job (`a3-<name>`) and the report |
 //! | `variants` | array of strings | required | Table II's models: `a3rnn`, `a2rnn`, `v1` … `v4` |
 //! | `seeds` | array of integers | required | one job per variant × seed |
+//! | `order` | `"variants"` or `"seeds"` | `"variants"` | the grid's outer axis: with `"seeds"` the jobs run seed by seed across the variants, so a sweep stopped part-way has as many seeds in every variant (Table I over several sittings). Not part of the job ids |
 //! | `epochs` | integer | required | epochs each job trains (1..=100 000) |
 //! | `batch` | integer | 5 | sequences per mini-batch (`a3 train --batch`) |
 //! | `ckpt_every` | integer | 10 | a checkpoint every N epochs: what a killed job loses at most |
@@ -34,6 +35,17 @@ pub const MAX_JOBS: usize = 1000;
 /// Most sequences per batch (`a3 train --batch`' bound).
 pub const MAX_BATCH: usize = 1000;
 
+/// The grid's outer axis (`order`): the order the jobs are indexed and run in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Order {
+    /// Every seed of the first variant, then the next variant.
+    #[default]
+    Variants,
+    /// Every variant of the first seed, then the next seed.
+    Seeds,
+}
+
 /// The spec as written (every optional key an `Option`).
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -41,6 +53,8 @@ struct SpecFile {
     name: Option<String>,
     variants: Vec<String>,
     seeds: Vec<u64>,
+    #[serde(default)]
+    order: Order,
     epochs: u64,
     batch: Option<usize>,
     ckpt_every: Option<u64>,
@@ -180,8 +194,11 @@ pub struct Spec {
     pub name: String,
     /// Variants, in the spec's order (the grid's outer axis).
     pub variants: Vec<Variant>,
-    /// Seeds, in the spec's order (the inner axis).
+    /// Seeds, in the spec's order.
     pub seeds: Vec<u64>,
+    /// The grid's outer axis.
+    #[serde(default)]
+    pub order: Order,
     /// Epochs per job.
     pub epochs: u64,
     /// Sequences per batch.
@@ -404,6 +421,7 @@ impl Spec {
             name,
             variants,
             seeds: f.seeds,
+            order: f.order,
             epochs: f.epochs,
             batch,
             ckpt_every,

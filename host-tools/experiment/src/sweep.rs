@@ -16,7 +16,7 @@
 //! | `jobs/<id>/result.json` | `job`, last | the job's result ([`crate::job::JobResult`]); its presence means done |
 //!
 //! Every file but `job.log` is written through `a3rnn_data::fsutil` (atomic replace).
-use crate::spec::{fnv1a64, Data, Spec};
+use crate::spec::{fnv1a64, Data, Order, Spec};
 use a3rnn_runtime::config::Variant;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -77,20 +77,31 @@ pub fn job_id(spec: &Spec, variant: Variant, seed: u64) -> String {
     format!("{}-s{seed}-{:08x}", variant.name(), h as u32)
 }
 
-/// The grid of `spec`: variants outer, seeds inner.
+/// The grid of `spec`: variants outer, seeds inner, or (`order = "seeds"`) seeds outer,
+/// so that a sweep stopped part-way has the same number of seeds in every variant.
 pub fn grid(spec: &Spec) -> Vec<JobRef> {
-    let mut jobs = Vec::new();
-    for &variant in &spec.variants {
-        for &seed in &spec.seeds {
-            jobs.push(JobRef {
-                index: jobs.len(),
-                id: job_id(spec, variant, seed),
-                variant,
-                seed,
-            });
-        }
-    }
-    jobs
+    let pairs: Vec<(Variant, u64)> = match spec.order {
+        Order::Variants => spec
+            .variants
+            .iter()
+            .flat_map(|&v| spec.seeds.iter().map(move |&s| (v, s)))
+            .collect(),
+        Order::Seeds => spec
+            .seeds
+            .iter()
+            .flat_map(|&s| spec.variants.iter().map(move |&v| (v, s)))
+            .collect(),
+    };
+    pairs
+        .into_iter()
+        .enumerate()
+        .map(|(index, (variant, seed))| JobRef {
+            index,
+            id: job_id(spec, variant, seed),
+            variant,
+            seed,
+        })
+        .collect()
 }
 
 fn absolute(dir: &Path) -> Result<PathBuf> {

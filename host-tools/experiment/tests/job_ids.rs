@@ -71,3 +71,30 @@ fn ids_follow_what_a_job_trains_not_the_grids_order() {
         base
     );
 }
+
+#[test]
+fn seeds_first_order_interleaves_the_variants_and_keeps_the_ids() {
+    let seeds_first = TINY.replace("epochs = 2", "order = \"seeds\"\nepochs = 2");
+    let jobs = grid(&Spec::parse(&seeds_first, Path::new(".")).unwrap());
+    let order: Vec<(String, u64)> = jobs
+        .iter()
+        .map(|j| (j.variant.name().to_string(), j.seed))
+        .collect();
+    assert_eq!(
+        order,
+        [
+            ("a3rnn".to_string(), 0),
+            ("a2rnn".to_string(), 0),
+            ("a3rnn".to_string(), 1),
+            ("a2rnn".to_string(), 1)
+        ]
+    );
+    assert!(jobs.iter().enumerate().all(|(k, j)| j.index == k));
+    let mut a: Vec<String> = jobs.into_iter().map(|j| j.id).collect();
+    let mut b = ids(TINY);
+    a.sort();
+    b.sort();
+    assert_eq!(a, b, "the order is not part of what a job trains");
+    let bad = TINY.replace("epochs = 2", "order = \"random\"\nepochs = 2");
+    assert!(Spec::parse(&bad, Path::new(".")).is_err());
+}

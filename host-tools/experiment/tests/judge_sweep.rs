@@ -111,11 +111,51 @@ fn a_job_judged_while_it_trains_records_every_verdict_and_keeps_the_unjudged_bit
     let g = r.judge.expect("the spec judges");
     let jd = sweep.job_dir(&sweep.jobs[0]);
     let rows = a3rnn_experiment::job::read_judge_rows(&jd.join("judge_epochs.csv"));
-    assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), [1, 2, 3]);
+    // The untrained model is judged too (epoch 0), then every epoch.
+    assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), [0, 1, 2, 3]);
     assert_eq!(
         g.first_settled_epoch,
-        rows.iter().find(|r| r.1).map(|r| r.0)
+        rows.iter().find(|r| r.0 >= 1 && r.1).map(|r| r.0)
     );
+    // The whole records: Fig. 3's per-head similarity and Fig. 4's points at each epoch.
+    let hist = a3rnn_experiment::job::read_judge_history(&jd.join("judge_epochs.jsonl"));
+    assert_eq!(
+        hist.iter().map(|r| r.epoch).collect::<Vec<_>>(),
+        [0, 1, 2, 3]
+    );
+    let heads = a3rnn_train::model::tiny_config(a3rnn_runtime::config::Variant::A3rnn).n_td;
+    for r in &hist {
+        assert_eq!(
+            r.query_bu_cos.len(),
+            heads as usize,
+            "one similarity per head"
+        );
+        assert!(r.query_bu_cos.iter().all(|c| (-1.0..=1.0).contains(c)));
+        let snap = r.snapshot.as_ref().expect("a snapshot per judged epoch");
+        assert!(!snap.ticks.is_empty());
+        for t in &snap.ticks {
+            assert_eq!(t.td_points.len(), heads as usize);
+            assert!(!t.bu_points.is_empty(), "A³RNN has BU points");
+        }
+    }
+    // Training moved the points: the snapshots of epoch 0 and 3 differ.
+    assert_ne!(hist[0].snapshot, hist[3].snapshot);
+    // The report draws Fig. 3 and Fig. 4 from them, and Table I at every judged epoch.
+    let md = write_report(&sweep).unwrap();
+    assert!(md.contains("## Fig. 3 analogue"), "{md}");
+    assert!(md.contains("| variant | 0 | 1 | 2 | 3 |"), "{md}");
+    assert!(md.contains("### a3rnn, seed 5 (typical"), "{md}");
+    assert!(md.contains("Rows: epochs 0, 1, 2, 3."), "{md}");
+    let fig3 = image::open(out.join("report/fig3-query-bu-cos.png")).unwrap();
+    assert!(fig3.width() > 0);
+    let fig4 = image::open(out.join("report/fig4-a3rnn-s5.png"))
+        .unwrap()
+        .to_rgb8();
+    // Four epochs by as many ticks as the snapshot holds, 16 px frames upscaled 4× with a gap.
+    let ticks = hist[0].snapshot.as_ref().unwrap().ticks.len() as u32;
+    assert_eq!(fig4.dimensions(), (ticks * (64 + 4), 4 * (64 + 4)));
+    // Not blank: the frames are drawn, with the TD circles' colours among them.
+    assert!(fig4.pixels().any(|p| p.0 == [0, 160, 255]));
     assert_eq!(read_judge(&jd).unwrap().epoch, 3);
     // The same job without [judge] (another sweep, the same job id): the same bits.
     let plain = t.path().join("plain.toml");
@@ -131,4 +171,19 @@ fn a_job_judged_while_it_trains_records_every_verdict_and_keeps_the_unjudged_bit
     let jd2 = sweep2.job_dir(&sweep2.jobs[0]);
     assert!(tensors(&jd.join("ckpt.safetensors")) == tensors(&jd2.join("ckpt.safetensors")));
     assert!(!jd2.join("judge_epochs.csv").exists());
+}
+
+#[test]
+fn epochs_to_settle_counts_trained_epochs_and_the_run_that_lasts() {
+    use a3rnn_experiment::job::epochs_to_settle;
+    // Untrained settled, left, came back at 20 and stayed.
+    let v = [(0, true), (10, false), (20, true), (30, true)];
+    assert_eq!(epochs_to_settle(&v), (Some(20), Some(20)));
+    // Settled at 10, left at the end: the first counts, nothing lasts.
+    let v = [(0, false), (10, true), (20, false)];
+    assert_eq!(epochs_to_settle(&v), (Some(10), None));
+    // Settled throughout: since the untrained model; first trained epoch 10.
+    let v = [(0, true), (10, true)];
+    assert_eq!(epochs_to_settle(&v), (Some(10), Some(0)));
+    assert_eq!(epochs_to_settle(&[]), (None, None));
 }

@@ -1,6 +1,6 @@
 //! Teacher-forced traces of the f32 model for Table I's judge; the rule itself (and
 //! why each number) is [`a3rnn_loop::judge`]'s, re-exported here.
-use crate::api::{ParamStore, Trainable};
+use crate::api::{ParamStore, TickView, Trainable};
 use a3rnn_data::dataset::Episode;
 pub use a3rnn_loop::judge::*;
 use a3rnn_runtime::config::{cap, JointBounds};
@@ -14,29 +14,40 @@ pub fn reach_end(e: &Episode) -> usize {
         .unwrap_or(e.len())
 }
 
-/// The teacher-forced trace of `model` on `e`: the recorded frames and joints in tick
-/// order, the recurrent state carried from a zero start, the TD points of every tick
-/// against the recorded cube pixel.
+/// Each tick's view of `model` teacher-forced on `e`: the recorded frames and joints in
+/// tick order, the recurrent state carried from a zero start (Fig. 3/4 read the queries'
+/// similarity and the points from it).
+pub fn teacher_forced_views<M: Trainable>(
+    model: &M,
+    params: &ParamStore,
+    bounds: &JointBounds,
+    e: &Episode,
+) -> Vec<TickView> {
+    let mut state = model.zero_state();
+    // The episode's own frame size (the tests' synthetic sets are 16 px, not 64).
+    let fb = (e.images.len() / e.len().max(1)).max(1);
+    e.images
+        .chunks_exact(fb)
+        .zip(&e.joints)
+        .map(|(frame, j)| model.step(params, &mut state, frame, &bounds.normalize(j)))
+        .collect()
+}
+
+/// The judge's trace of `views` (from [`teacher_forced_views`] on `e`): the TD points of
+/// every tick against the recorded cube pixel.
+pub fn trace_of_views(views: &[TickView], e: &Episode) -> Trace {
+    let td: Vec<Vec<[f32; 2]>> = views.iter().map(|v| v.td_points.clone()).collect();
+    Trace::of_points(&td, &e.cube_px, reach_end(e))
+}
+
+/// The teacher-forced trace of `model` on `e` ([`teacher_forced_views`] judged).
 pub fn teacher_forced_trace<M: Trainable>(
     model: &M,
     params: &ParamStore,
     bounds: &JointBounds,
     e: &Episode,
 ) -> Trace {
-    let mut state = model.zero_state();
-    // The episode's own frame size (the tests' synthetic sets are 16 px, not 64).
-    let fb = (e.images.len() / e.len().max(1)).max(1);
-    let td: Vec<Vec<[f32; 2]>> = e
-        .images
-        .chunks_exact(fb)
-        .zip(&e.joints)
-        .map(|(frame, j)| {
-            model
-                .step(params, &mut state, frame, &bounds.normalize(j))
-                .td_points
-        })
-        .collect();
-    Trace::of_points(&td, &e.cube_px, reach_end(e))
+    trace_of_views(&teacher_forced_views(model, params, bounds, e), e)
 }
 
 #[cfg(test)]

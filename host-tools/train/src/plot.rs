@@ -19,6 +19,26 @@ pub struct Panel {
     pub log_y: bool,
 }
 
+/// One curve of a [`MultiPanel`].
+pub struct Series {
+    /// The curve (non-finite points are skipped).
+    pub points: Vec<(f64, f64)>,
+    /// Its colour.
+    pub colour: [u8; 3],
+    /// Line width, px.
+    pub width: u32,
+}
+
+/// A panel of several curves on shared axes (e.g. one per attention head).
+pub struct MultiPanel {
+    /// Panel caption.
+    pub title: String,
+    /// The curves, drawn in order.
+    pub series: Vec<Series>,
+    /// Logarithmic y axis; ignored unless every y > 0.
+    pub log_y: bool,
+}
+
 /// Pixel size of one panel.
 const PANEL: (u32, u32) = (360, 240);
 
@@ -35,6 +55,23 @@ pub enum Text {
 /// memory, written with [`a3rnn_data::fsutil::atomic_write_bytes`]: a failed plot
 /// leaves the previous PNG as it was).
 pub fn plot_panels(path: &Path, panels: &[Panel], cols: usize) -> Result<Text> {
+    let multi: Vec<MultiPanel> = panels
+        .iter()
+        .map(|p| MultiPanel {
+            title: p.title.clone(),
+            series: vec![Series {
+                points: p.points.clone(),
+                colour: [0, 0, 255],
+                width: 2,
+            }],
+            log_y: p.log_y,
+        })
+        .collect();
+    plot_multi(path, &multi, cols)
+}
+
+/// [`plot_panels`] for panels of several curves.
+pub fn plot_multi(path: &Path, panels: &[MultiPanel], cols: usize) -> Result<Text> {
     let (png, text) = match draw(path, panels, cols, true) {
         Ok(png) => (png, Text::Rendered),
         Err(_) => (draw(path, panels, cols, false)?, Text::Omitted),
@@ -95,7 +132,7 @@ fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 /// Draw into memory; the PNG's bytes (`path` only names it in errors).
-fn draw(path: &Path, panels: &[Panel], cols: usize, text: bool) -> Result<Vec<u8>> {
+fn draw(path: &Path, panels: &[MultiPanel], cols: usize, text: bool) -> Result<Vec<u8>> {
     let cols = cols.clamp(1, panels.len().max(1));
     let rows = panels.len().div_ceil(cols).max(1);
     let size = (PANEL.0 * cols as u32, PANEL.1 * rows as u32);
@@ -110,7 +147,7 @@ fn draw_into(
     buf: &mut [u8],
     size: (u32, u32),
     path: &Path,
-    panels: &[Panel],
+    panels: &[MultiPanel],
     cols: usize,
     rows: usize,
     text: bool,
@@ -120,21 +157,24 @@ fn draw_into(
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let areas = root.split_evenly((rows, cols));
     for (panel, area) in panels.iter().zip(areas.iter()) {
-        let mut pts: Vec<(f64, f64)> = panel
-            .points
-            .iter()
-            .copied()
-            .filter(|(x, y)| x.is_finite() && y.is_finite())
-            .collect();
+        let finite = |s: &Series| -> Vec<(f64, f64)> {
+            s.points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect()
+        };
+        let mut curves: Vec<Vec<(f64, f64)>> = panel.series.iter().map(finite).collect();
         // Log axis by plotting log10(y) and labelling ticks 10^v.
-        let log = panel.log_y && !pts.is_empty() && pts.iter().all(|p| p.1 > 0.0);
+        let all = || curves.iter().flatten();
+        let log = panel.log_y && all().next().is_some() && all().all(|p| p.1 > 0.0);
         if log {
-            pts.iter_mut().for_each(|p| p.1 = p.1.log10());
+            curves.iter_mut().flatten().for_each(|p| p.1 = p.1.log10());
         }
         let ylab = |v: &f64| if log { tick(10f64.powf(*v)) } else { tick(*v) };
         let xlab = |v: &f64| format!("{v:.0}");
-        let (x0, x1) = range(pts.iter().map(|p| p.0));
-        let (y0, y1) = range(pts.iter().map(|p| p.1));
+        let (x0, x1) = range(curves.iter().flatten().map(|p| p.0));
+        let (y0, y1) = range(curves.iter().flatten().map(|p| p.1));
         let mut b = ChartBuilder::on(area);
         b.margin(8);
         if text {
@@ -168,9 +208,12 @@ fn draw_into(
                 .draw()
                 .map_err(|x| e(&x))?;
         }
-        chart
-            .draw_series(LineSeries::new(pts, BLUE.stroke_width(2)))
-            .map_err(|x| e(&x))?;
+        for (pts, s) in curves.into_iter().zip(&panel.series) {
+            let c = RGBColor(s.colour[0], s.colour[1], s.colour[2]);
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(s.width)))
+                .map_err(|x| e(&x))?;
+        }
     }
     root.present().map_err(|x| e(&x))?;
     Ok(())

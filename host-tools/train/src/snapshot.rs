@@ -69,9 +69,11 @@ const CUBE_COLOUR: [u8; 3] = [0, 0, 0];
 /// Colours of the TD circles, one per query (cycled).
 const TD_COLOURS: [[u8; 3]; 4] = [[0, 160, 255], [255, 0, 200], [0, 200, 60], [255, 128, 0]];
 
-/// Point `(x, y)` in the `[0,1]` feature convention → upscaled pixel centre.
-fn to_canvas(p: [f32; 2]) -> (f32, f32) {
-    let c = |v: f32| (feat_to_image_px(v) + 0.5) * SCALE as f32;
+/// Point `(x, y)` in the `[0,1]` feature convention → upscaled pixel centre of a frame
+/// `side` px wide (the convention is the model's image; other sides scale with it).
+fn to_canvas(p: [f32; 2], side: u32) -> (f32, f32) {
+    let k = side as f32 / cap::IMG as f32;
+    let c = |v: f32| (feat_to_image_px(v) * k + 0.5) * SCALE as f32;
     (c(p[0]), c(p[1]))
 }
 
@@ -125,7 +127,8 @@ pub fn render_frame(
     bu: &[[f32; 2]],
     cube_px: [f32; 2],
 ) -> RgbImage {
-    let side = cap::IMG as u32;
+    // The frame's own side (square RGB: 64 px here, 16 px in the tests' synthetic sets).
+    let side = ((frame.len() / 3) as f64).sqrt() as u32;
     let mut img = RgbImage::from_fn(side * SCALE, side * SCALE, |x, y| {
         let i = ((y / SCALE) * side + x / SCALE) as usize * 3;
         Rgb([frame[i], frame[i + 1], frame[i + 2]])
@@ -154,7 +157,7 @@ pub fn render_frame(
         }
     }
     for p in bu {
-        dot(&mut img, to_canvas(*p), 3.0, BU_COLOUR);
+        dot(&mut img, to_canvas(*p, side), 3.0, BU_COLOUR);
     }
     let cube = (
         (cube_px[0] + 0.5) * SCALE as f32,
@@ -164,7 +167,7 @@ pub fn render_frame(
     for (k, p) in td.iter().enumerate() {
         ring(
             &mut img,
-            to_canvas(*p),
+            to_canvas(*p, side),
             10.0,
             2.5,
             TD_COLOURS[k % TD_COLOURS.len()],
