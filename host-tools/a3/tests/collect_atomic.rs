@@ -231,3 +231,34 @@ fn bad_flags_are_refused_before_the_simulator_starts() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not a readable MCAP file"));
 }
+
+#[test]
+fn a_region_recording_is_written_with_its_region_in_the_metadata() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("region.mcap");
+    let a = Cli::try_parse_from([
+        "a3",
+        "--out",
+        out.to_str().unwrap(),
+        "--region=-0.05:0.05,-0.15:0.15",
+        "--episodes",
+        "4",
+    ])
+    .unwrap()
+    .args;
+    let (report, _) = collect_into(&a, &info(), &ProgressBar::hidden(), |s| {
+        Ok(Attempt::Kept(fake_episode(s)))
+    })
+    .unwrap();
+    assert_eq!((report.tried, report.kept), (4, 4));
+    let rec = read_recording(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(rec.episodes.len(), 4);
+    assert_eq!(rec.info.facts["region"], "-0.05:0.05,-0.15:0.15");
+    assert_eq!(rec.info.facts["region_episodes"], "4");
+    // Each episode at its own sampled place, inside the region.
+    let xy: Vec<[f32; 2]> = rec.episodes.iter().map(|e| e.cube_xy).collect();
+    assert!(xy
+        .iter()
+        .all(|p| (-0.05..=0.05).contains(&p[0]) && (-0.15..=0.15).contains(&p[1])));
+    assert!(xy.windows(2).all(|w| w[0] != w[1]));
+}

@@ -237,7 +237,8 @@ impl CollectArgs {
                 f.remove(k);
             }
             f.insert("region".into(), r.spec());
-            f.insert("episodes".into(), n.to_string());
+            // Not `episodes`: the writer sets that key itself (the count it wrote).
+            f.insert("region_episodes".into(), n.to_string());
         }
         f
     }
@@ -529,8 +530,16 @@ mod tests {
         assert_ne!(p, other.places());
         let f = a.facts();
         assert_eq!(f["region"], "-0.05:0.05,-0.15:0.15");
-        assert_eq!(f["episodes"], "30");
+        assert_eq!(f["region_episodes"], "30");
         assert!(!f.contains_key("places_y") && !f.contains_key("per_place"));
+        // No fact takes a key the MCAP writer sets itself (it would refuse the recording).
+        for facts in [&f, &parse(&[]).facts()] {
+            let clash: Vec<_> = a3rnn_data::dataset::mcap_io::RESERVED_KEYS
+                .iter()
+                .filter(|k| facts.contains_key(**k))
+                .collect();
+            assert!(clash.is_empty(), "{clash:?}");
+        }
         // The fixed places are unchanged by the option's existence.
         let d = parse(&[]).places();
         assert_eq!(d, [([0.0, -0.1], 5), ([0.0, 0.0], 5), ([0.0, 0.1], 5)]);
