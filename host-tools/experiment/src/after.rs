@@ -5,8 +5,9 @@
 //!   fidelity); its figures in `quantize.json`. The blob is a model artefact like the
 //!   checkpoint: kept in the job folder, never committed.
 //! - `eval`: that blob's fixed-point step (the firmware's `step`, in process) drives the
-//!   simulated Panda at the trained and held-out places, as `a3 eval --blob`; the report
-//!   in `eval.json` and the success map in `map.png`.
+//!   simulated Panda at the trained and held-out places, as `a3 eval --blob`, and on
+//!   `eval.grid` if the spec names one; the reports in `eval.json` and the success map
+//!   (the grid's, if any) in `map.png`.
 //!
 //! Each step's file is written last, so a killed job redoes only what is missing.
 use crate::spec::{EvalSpec, Spec};
@@ -59,6 +60,18 @@ pub struct ClosedLoopRecord {
     pub attention_share_within: f64,
     /// Mean nearest-TD-point distance to the cube, px.
     pub attention_mean_nearest_px: f64,
+    /// Episodes on `eval.grid` (one per place), if the spec names a grid.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid_episodes: Option<usize>,
+    /// Of those, lifted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid_successes: Option<usize>,
+    /// Grid places outside the training region (the box the training places span).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid_outside_region: Option<usize>,
+    /// Of those, lifted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid_outside_successes: Option<usize>,
 }
 
 impl ClosedLoopRecord {
@@ -72,7 +85,31 @@ impl ClosedLoopRecord {
             attention_settled: r.attention.settled,
             attention_share_within: r.attention.share_within,
             attention_mean_nearest_px: r.attention.mean_nearest_px,
+            grid_episodes: None,
+            grid_successes: None,
+            grid_outside_region: None,
+            grid_outside_successes: None,
         }
+    }
+
+    /// Add the figures of the grid's report `g`.
+    fn with_grid(mut self, g: &EvalReport) -> ClosedLoopRecord {
+        let lifted = |e: &&&a3rnn_loop::eval::EpisodeResult| e.lifted_at.is_some();
+        let outside: Vec<_> = g
+            .per_episode
+            .iter()
+            .filter(|e| !e.in_training_region)
+            .collect();
+        self.grid_episodes = Some(g.per_episode.len());
+        self.grid_successes = Some(
+            g.per_episode
+                .iter()
+                .filter(|e| e.lifted_at.is_some())
+                .count(),
+        );
+        self.grid_outside_region = Some(outside.len());
+        self.grid_outside_successes = Some(outside.iter().filter(lifted).count());
+        self
     }
 }
 
@@ -148,24 +185,48 @@ fn eval(ckpt: &Checkpoint, jd: &Path, ev: &EvalSpec) -> Result<ClosedLoopRecord>
         seed: ev.seed,
         places: Vec::new(),
     };
+    let grid = ev.grid_places()?;
     let mut plant = a3rnn_loop::plant::start().context("after: eval: starting the simulator")?;
     let report = evaluate(&mut policy, &ckpt.places, &mut plant, &episodes, |_| {});
+    // The grid's episodes take the seeds after every trained and held-out one's.
+    let grid_report = match (&report, grid.is_empty()) {
+        (Ok(_), false) => Some(evaluate(
+            &mut policy,
+            &ckpt.places,
+            &mut plant,
+            &Episodes {
+                seed: ev.seed + 2 * crate::spec::MAX_EVAL_EPISODES as u64,
+                places: grid,
+                ..episodes.clone()
+            },
+            |_| {},
+        )),
+        _ => None,
+    };
     let closed = plant.close();
     let report = report.context("after: eval")?;
+    let grid_report = grid_report.transpose().context("after: eval: the grid")?;
     closed.context("after: eval: closing the simulator")?;
-    let cells = a3rnn_loop::map::cells(&report.per_episode);
+    // The map is the grid's when there is one: the places people look at.
+    let mapped = grid_report.as_ref().unwrap_or(&report);
+    let cells = a3rnn_loop::map::cells(&mapped.per_episode);
     let lifted: usize = cells.iter().map(|c| c.successes).sum();
     let title = format!(
-        "{} (fixed point): {lifted}/{} lifted",
+        "{} (fixed point){}: {lifted}/{} lifted",
         jd.file_name()
             .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
-        report.per_episode.len()
+        if grid_report.is_some() { ", grid" } else { "" },
+        mapped.per_episode.len()
     );
     a3rnn_loop::map::write_png(&jd.join(MAP_FILE), &cells, &ckpt.places, &title)?;
-    let r = ClosedLoopRecord::of(&report);
+    let mut r = ClosedLoopRecord::of(&report);
+    if let Some(g) = &grid_report {
+        r = r.with_grid(g);
+    }
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "closed_loop": r,
         "report": report,
+        "grid": grid_report,
     }))?;
     atomic_write_bytes(&file, text.as_bytes())?;
     Ok(r)

@@ -241,7 +241,12 @@ pub fn load_judge_data(sweep: &Sweep) -> Result<Option<Dataset>> {
 /// The demonstrations `data` names (refusing a file changed since the sweep started).
 pub fn load(data: &Data) -> Result<Dataset> {
     match data {
-        Data::Demos { path, bytes, fnv } => {
+        Data::Demos {
+            path,
+            bytes,
+            fnv,
+            first_episodes,
+        } => {
             let raw = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
             let now = format!("{:016x}", crate::spec::fnv1a64(&raw));
             ensure!(
@@ -252,7 +257,19 @@ pub fn load(data: &Data) -> Result<Dataset> {
                 bytes,
                 raw.len()
             );
-            Dataset::load_mcap(path)
+            let mut ds = Dataset::load_mcap(path)?;
+            if let Some(n) = *first_episodes {
+                ensure!(
+                    n <= ds.episodes.len(),
+                    "data.first_episodes {n}: {} holds only {} episodes",
+                    path.display(),
+                    ds.episodes.len()
+                );
+                // As if the file held only these episodes: bounds from them too.
+                ds.episodes.truncate(n);
+                ds.bounds = compute_bounds(&ds.episodes);
+            }
+            Ok(ds)
         }
         Data::Synthetic(s) => {
             let episodes = synthetic_episodes(SYNTHETIC_IMG, s.ticks, s.episodes, s.seed);

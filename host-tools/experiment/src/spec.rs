@@ -11,7 +11,9 @@
 //! | `ckpt_every` | integer | 10 | a checkpoint every N epochs: what a killed job loses at most |
 //! | `after` | array of strings | `[]` | steps after training: `["quantize"]` (the last checkpoint → `model.a3b`, calibrated on `data.demos` as `a3 quantize` does; `quantize.json`) or `["quantize", "eval"]` (then that blob's fixed-point step in closed loop, as `a3 eval --blob`; `eval.json`, `map.png`) |
 //! | `eval.episodes`, `eval.held_out_episodes`, `eval.seed` | integers | 3, 2, 1 000 000 | the `eval` step's episodes at trained and held-out places and its first plant reset seed (`a3 eval`'s flags) |
+//! | `eval.grid` | string | — | also one episode at each place of this grid, `"X0:X1:NX,Y0:Y1:NY"` (metres, `a3 eval --grid`; at most 1000 places); `map.png` is then the grid's success map and `result.json` has `closed_loop.grid_*` |
 //! | `data.demos` | string | one of the two | demonstrations from `a3 collect` (relative to the spec's folder); the default model's dimensions |
+//! | `data.first_episodes` | integer | all | train (and calibrate) on the first N episodes of `data.demos` only: a curve over the number of demonstrations from one recording (part of the job ids) |
 //! | `data.synthetic` | table | one of the two | `{ episodes, ticks, seed }`: the trainer's synthetic set at 16 px and `tiny_config`'s dimensions (tests, cost checks) |
 //! | `judge.demos` | string | — | judge each job's attention (Table I's rule, `a3 judge`) on these demonstrations (relative to the spec's folder; not the training set) every `judge.every` epochs; `judge.training_data = true` judges on the training data instead (tests) |
 //! | `judge.every` | integer | 10 | epochs between judgements: the job trains in segments of this many epochs (resuming is bit-identical, so the bits are those of one run) and records each verdict, and the first epoch it settled |
@@ -73,6 +75,7 @@ struct EvalFile {
     episodes: Option<usize>,
     held_out_episodes: Option<usize>,
     seed: Option<u64>,
+    grid: Option<String>,
 }
 
 /// The closed loop of `after = ["quantize", "eval"]` (`[eval]`, `a3 eval`'s flags of the
@@ -85,6 +88,22 @@ pub struct EvalSpec {
     pub held_out_episodes: usize,
     /// First plant reset seed.
     pub seed: u64,
+    /// A grid of cube places run besides (`"X0:X1:NX,Y0:Y1:NY"`, `a3 eval --grid`): one
+    /// episode each, seeds after the trained and held-out ones; its success map is the
+    /// job's `map.png`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<String>,
+}
+
+impl EvalSpec {
+    /// The grid's places (none without a grid).
+    pub fn grid_places(&self) -> Result<Vec<[f32; 2]>> {
+        match &self.grid {
+            Some(g) => a3rnn_loop::places::parse_grid(g, MAX_EVAL_EPISODES)
+                .map_err(|e| anyhow::anyhow!("eval.grid: {e}")),
+            None => Ok(Vec::new()),
+        }
+    }
 }
 
 /// Most closed-loop episodes of each kind per job.
@@ -111,6 +130,7 @@ pub struct JudgeSpec {
 #[serde(deny_unknown_fields)]
 struct DataFile {
     demos: Option<PathBuf>,
+    first_episodes: Option<usize>,
     synthetic: Option<Synthetic>,
 }
 
@@ -142,6 +162,10 @@ pub enum Data {
         bytes: u64,
         /// FNV-1a 64 of the content, hex.
         fnv: String,
+        /// Train on the file's first N episodes only (`data.first_episodes`: a curve over
+        /// the number of demonstrations from one recording); `None`: all.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        first_episodes: Option<usize>,
     },
     /// The synthetic set.
     Synthetic(Synthetic),
@@ -268,6 +292,7 @@ fn demos_file(key: &str, p: PathBuf, base: &Path) -> Result<Data> {
         path,
         bytes: bytes.len() as u64,
         fnv: format!("{:016x}", fnv1a64(&bytes)),
+        first_episodes: None,
     })
 }
 
@@ -332,7 +357,26 @@ impl Spec {
             f.after
         );
         let data = match (f.data.demos, f.data.synthetic) {
-            (Some(p), None) => demos_file("data.demos", p, base)?,
+            (Some(p), None) => match (demos_file("data.demos", p, base)?, f.data.first_episodes) {
+                (
+                    Data::Demos {
+                        path, bytes, fnv, ..
+                    },
+                    Some(n),
+                ) => {
+                    ensure!(
+                        (1..=10_000).contains(&n),
+                        "data.first_episodes {n}: must be in 1..=10000"
+                    );
+                    Data::Demos {
+                        path,
+                        bytes,
+                        fnv,
+                        first_episodes: Some(n),
+                    }
+                }
+                (d, _) => d,
+            },
             (None, Some(s)) => {
                 ensure!(
                     (1..=10_000).contains(&s.episodes),
@@ -383,12 +427,15 @@ impl Spec {
                     episodes: None,
                     held_out_episodes: None,
                     seed: None,
+                    grid: None,
                 });
                 let ev = EvalSpec {
                     episodes: e.episodes.unwrap_or(3),
                     held_out_episodes: e.held_out_episodes.unwrap_or(2),
                     seed: e.seed.unwrap_or(1_000_000),
+                    grid: e.grid,
                 };
+                ev.grid_places()?;
                 for (k, n) in [
                     ("eval.episodes", ev.episodes),
                     ("eval.held_out_episodes", ev.held_out_episodes),
@@ -403,7 +450,7 @@ impl Spec {
                     "[eval]: episodes and held_out_episodes are both 0: nothing would run"
                 );
                 ensure!(
-                    ev.seed.checked_add(2 * MAX_EVAL_EPISODES as u64).is_some(),
+                    ev.seed.checked_add(3 * MAX_EVAL_EPISODES as u64).is_some(),
                     "eval.seed {}: episode seeds (seed + k) would wrap",
                     ev.seed
                 );
@@ -709,6 +756,28 @@ alpha = 0.2
         let t = t.replace("held_out_episodes = 0", "held_out_episodes = 1001");
         let err = format!("{:#}", parse(&t).unwrap_err());
         assert!(err.contains("eval.held_out_episodes 1001"), "{err}");
+        // A grid is read as `a3 eval --grid` reads it, and refused by its key.
+        let g = t.replace(
+            "held_out_episodes = 1001",
+            "held_out_episodes = 1\ngrid = \"-0.05:0.05:3,-0.1:0.1:5\"",
+        );
+        // (The synthetic set refuses `eval` itself, after the grid is read.)
+        let err = format!("{:#}", parse(&g).unwrap_err());
+        assert!(err.contains("needs `data.demos`"), "{err}");
+        let e = EvalSpec {
+            episodes: 1,
+            held_out_episodes: 1,
+            seed: 0,
+            grid: Some("-0.05:0.05:3,-0.1:0.1:5".into()),
+        };
+        let places = e.grid_places().unwrap();
+        assert_eq!(places.len(), 15);
+        assert_eq!((places[0], places[14]), ([-0.05, -0.1], [0.05, 0.1]));
+        for bad in ["\"0:1:2,0:0.1:2\"", "\"0:0.1\"", "\"0:0.1:0,0:0.1:2\""] {
+            let b = g.replace("\"-0.05:0.05:3,-0.1:0.1:5\"", bad);
+            let err = format!("{:#}", parse(&b).unwrap_err());
+            assert!(err.contains("eval.grid"), "{bad}: {err}");
+        }
     }
 
     #[test]

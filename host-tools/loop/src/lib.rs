@@ -8,6 +8,7 @@
 //! - [`control`]: the `Policy` trait, the fixed-point and firmware policies, one episode.
 //! - [`session`]: `session.mcap`, what `a3 verify` records and `a3 replay` reads.
 //! - [`eval`]: which episodes run (trained and held-out places), running them, success counts.
+//! - [`places`]: cube places as text (a list or a grid), parsed and checked against the table.
 //! - [`map`]: the success map, episodes by cube place (its PNG with feature `map`: plotters).
 //! - [`judge`]: Table I's judge over attention traces (does TD attention settle on the cube?).
 //! - [`measure`]: fixed-vs-f32 divergence and the firmware's tick cost.
@@ -25,6 +26,7 @@ pub mod judge;
 pub mod link;
 pub mod map;
 pub mod measure;
+pub mod places;
 pub mod plant;
 pub mod replay;
 pub mod session;
