@@ -188,14 +188,14 @@ fn eval(ckpt: &Checkpoint, jd: &Path, ev: &EvalSpec) -> Result<ClosedLoopRecord>
     let grid = ev.grid_places()?;
     let mut plant = a3rnn_loop::plant::start().context("after: eval: starting the simulator")?;
     let report = evaluate(&mut policy, &ckpt.places, &mut plant, &episodes, |_| {});
-    // The grid's episodes take the seeds after every trained and held-out one's.
+    // The grid's episodes start from the same seed as `a3 eval --grid` (episode k: seed
+    // + k), so a job's grid compares with any model's run there, reset for reset.
     let grid_report = match (&report, grid.is_empty()) {
         (Ok(_), false) => Some(evaluate(
             &mut policy,
             &ckpt.places,
             &mut plant,
             &Episodes {
-                seed: ev.seed + 2 * crate::spec::MAX_EVAL_EPISODES as u64,
                 places: grid,
                 ..episodes.clone()
             },

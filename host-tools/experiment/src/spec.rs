@@ -89,8 +89,8 @@ pub struct EvalSpec {
     /// First plant reset seed.
     pub seed: u64,
     /// A grid of cube places run besides (`"X0:X1:NX,Y0:Y1:NY"`, `a3 eval --grid`): one
-    /// episode each, seeds after the trained and held-out ones; its success map is the
-    /// job's `map.png`.
+    /// episode each, reset seeds from `seed` as `a3 eval --grid --seed` gives them; its
+    /// success map is the job's `map.png`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grid: Option<String>,
 }
@@ -450,7 +450,7 @@ impl Spec {
                     "[eval]: episodes and held_out_episodes are both 0: nothing would run"
                 );
                 ensure!(
-                    ev.seed.checked_add(3 * MAX_EVAL_EPISODES as u64).is_some(),
+                    ev.seed.checked_add(2 * MAX_EVAL_EPISODES as u64).is_some(),
                     "eval.seed {}: episode seeds (seed + k) would wrap",
                     ev.seed
                 );
