@@ -48,7 +48,8 @@ pub fn cost(st: &SweepStatus) -> Cost {
             + 0.0
     });
     Cost {
-        spent_core_hours: spent / 3600.0,
+        // `+ 0.0`: an empty sum is −0.0 (above).
+        spent_core_hours: spent / 3600.0 + 0.0,
         pending_core_hours: pending,
         per_job_core_seconds: (!done.is_empty()).then(|| spent / done.len() as f64),
     }
@@ -432,5 +433,21 @@ fn table_i(md: &mut String, sweep: &Sweep, st: &crate::status::SweepStatus) {
             100.0 * at(8.0),
             100.0 * at(16.0)
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sweep_with_nothing_done_costs_plain_zero() {
+        let st = SweepStatus {
+            counts: Default::default(),
+            jobs: Vec::new(),
+        };
+        let c = cost(&st);
+        assert_eq!(format!("{:.4}", c.spent_core_hours), "0.0000");
+        assert_eq!((c.pending_core_hours, c.per_job_core_seconds), (None, None));
     }
 }
