@@ -55,6 +55,10 @@ pub struct JobResult {
     pub seq_ticks_per_s: f64,
     /// Host the last attempt ran on.
     pub host: String,
+    /// The matrix kernels its products ran (`a3rnn_train::arith`: a job resumed on a
+    /// machine with other kernels continues on other bits).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gemm: Option<String>,
     /// The attention judge's findings, when the spec has a `[judge]` section.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub judge: Option<JobJudge>,
@@ -426,6 +430,7 @@ fn train_job(sweep: &Sweep, job: &JobRef, jd: &Path, attempt: u32) -> Result<Job
         core_seconds: cpu + earlier,
         seq_ticks_per_s: out.summary.seq_ticks_per_s,
         host,
+        gemm: Some(a3rnn_train::arith::GemmKernels::detect().name().to_string()),
         judge,
         quantized: after.quantized,
         closed_loop: after.closed_loop,

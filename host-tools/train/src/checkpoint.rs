@@ -39,6 +39,10 @@ pub struct RunInfo {
     pub batch: usize,
     /// Worker threads.
     pub threads: usize,
+    /// The kernels the matrix products ran ([`crate::arith`]); `None` in checkpoints
+    /// written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gemm: Option<crate::arith::GemmKernels>,
 }
 
 /// Everything a checkpoint holds.
@@ -578,6 +582,7 @@ mod tests {
                 seed: 9,
                 batch: 5,
                 threads: 2,
+                gemm: None,
             },
             places: vec![[0.0, -0.1], [0.0, 0.0], [0.0, 0.1]],
         }
@@ -735,6 +740,28 @@ mod tests {
     }
 
     /// ARCHITECTURE.md lists these keys as always present, stored exactly so.
+    #[test]
+    fn the_matrix_kernels_round_trip_and_an_older_checkpoint_reads_without_them() {
+        let mut c = sample();
+        c.run.gemm = Some(crate::arith::GemmKernels::Avx2Fma);
+        let back = Checkpoint::from_bytes(&c.encode().unwrap()).unwrap();
+        assert_eq!(back.run.gemm, Some(crate::arith::GemmKernels::Avx2Fma));
+        let (_, header) = SafeTensors::read_metadata(&c.encode().unwrap()).unwrap();
+        assert!(header.metadata().clone().unwrap()["run"].contains("\"gemm\":\"avx2-fma\""));
+        // Written before the field existed: no `gemm` key, read as unknown.
+        let old = sample();
+        assert_eq!(old.run.gemm, None);
+        let (_, header) = SafeTensors::read_metadata(&old.encode().unwrap()).unwrap();
+        assert!(!header.metadata().clone().unwrap()["run"].contains("gemm"));
+        assert_eq!(
+            Checkpoint::from_bytes(&old.encode().unwrap())
+                .unwrap()
+                .run
+                .gemm,
+            None
+        );
+    }
+
     #[test]
     fn metadata_holds_the_documented_keys_in_the_documented_form() {
         let bytes = sample().encode().unwrap();

@@ -8,6 +8,7 @@
 #![deny(unsafe_code, missing_docs)]
 pub mod adam;
 pub mod api;
+pub mod arith;
 pub mod checkpoint;
 #[cfg(test)]
 mod gradcheck;

@@ -323,10 +323,12 @@ fn train_in_pool<M: Trainable>(
     let (len, init, resumed) = check_run(data, cfg, opts)?;
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating run folder {}", opts.out_dir.display()))?;
+    let gemm = crate::arith::GemmKernels::detect();
     let run = RunInfo {
         seed: opts.seed,
         batch: opts.batch,
         threads,
+        gemm: Some(gemm),
     };
     let ckpt_path = opts.out_dir.join(CKPT_NAME);
     let places = cube_places(data);
@@ -354,6 +356,9 @@ fn train_in_pool<M: Trainable>(
                      may differ in the last bits from an uninterrupted run",
                     c.run.threads
                 );
+            }
+            if let Some(w) = crate::arith::resume_warning(c.run.gemm, gemm) {
+                eprintln!("{w}");
             }
             c.load_values_into(&mut params)
                 .context("the checkpoint does not fit this model")?;

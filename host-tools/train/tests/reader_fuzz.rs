@@ -63,6 +63,7 @@ fn checkpoint() -> (Vec<u8>, Checkpoint) {
             seed: 1,
             batch: 5,
             threads: 2,
+            gemm: None,
         },
         places: vec![[0.0, -0.1], [0.0, 0.1]],
     };

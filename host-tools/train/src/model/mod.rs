@@ -937,6 +937,7 @@ mod tests {
                     seed: 0,
                     batch: 1,
                     threads: 1,
+                    gemm: None,
                 },
                 places: vec![],
             };
