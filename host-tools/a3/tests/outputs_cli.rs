@@ -333,3 +333,21 @@ fn collect_refuses_a_frames_folder_it_cannot_write_before_the_first_demonstratio
     );
     assert!(t0.elapsed() < std::time::Duration::from_secs(30));
 }
+
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_ends_a3_as_a_filter_not_with_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    // The reader is gone before `a3` writes: its first print meets a closed pipe.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_a3"))
+        .arg("--help")
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.signal(), Some(libc::SIGPIPE), "{:?}", out.status);
+}
