@@ -12,17 +12,27 @@ stdout carries protocol frames only: everything robosuite prints goes to
 stderr (we swap the file descriptors before importing it).
 """
 
+import json
 import os
 import struct
 import sys
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAGIC = b"A3PL"
 
 OP_RESET = 1
 OP_STEP = 2
 OP_OBSERVE = 3
 OP_QUIT = 4
+# v2: reading HDF5 demonstrations (robosuite's demo.hdf5, robomimic) and replaying their states.
+OP_H5_TREE = 5
+OP_H5_ATTR = 6
+OP_H5_READ = 7
+OP_LOAD_MODEL = 8
+OP_SET_STATE = 9
+
+DTYPE_F64 = 0
+DTYPE_U8 = 1
 
 STATUS_OK = 0
 STATUS_ERR = 1
@@ -103,6 +113,7 @@ class Plant:
         arm["input_type"] = "absolute"
         arm["kp"] = KP
         ctrl = refactor_composite_controller_config(arm, "Panda", ["right"])
+        self.controller_config = ctrl
         self.env = robosuite.make(
             "Lift",
             robots="Panda",
@@ -121,6 +132,14 @@ class Plant:
             seed=0,
         )
         self.env.reset()
+        self._bind_sim()
+
+    def _bind_sim(self, loaded=False):
+        """Cheap rendering and the ids the observation reads, for the env's current sim.
+
+        Run again whenever the sim is rebuilt (`load_model`): robosuite makes a new MjSim
+        and render context from the XML, which has neither our render settings nor the old ids.
+        """
         sim = self.env.sim
         m = sim.model._model
         # Cheap render settings: no MSAA, a 64×64 offscreen buffer, no shadows or reflections.
@@ -143,9 +162,16 @@ class Plant:
         self.site_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, self.robot.gripper["right"].important_sites["grip_site"])
         self.cube_body = sim.model.body_name2id(self.env.cube.root_body)
         self.cube_joint = self.env.cube.joints[0]
-        self.cube_half = np.array(self.env.cube.size, dtype=np.float64)
+        if loaded:
+            # A loaded model carries its own cube (Lift samples the size per model).
+            cube_geom = next(g for g in range(m.ngeom) if m.geom_bodyid[g] == self.cube_body)
+            self.cube_half = np.array(m.geom_size[cube_geom], dtype=np.float64)
+        else:
+            self.cube_half = np.array(self.env.cube.size, dtype=np.float64)
         self.table_z = float(self.env.table_offset[2])
         self.cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
+        if self.cam_id < 0:
+            raise ValueError(f"the model has no camera named {CAMERA}")
         self.ticks = 0
 
     def hello(self):
@@ -183,6 +209,26 @@ class Plant:
         for _ in range(repeat):
             self.env.step(action)
         self.ticks += 1
+
+    def load_model(self, xml):
+        """Rebuild the sim from a demonstration's model XML, as robosuite's playback does
+        (`edit_model_xml`, `reset_from_xml_string`, `sim.reset`); returns nq, nv, na."""
+        env = self.env
+        env.reset_from_xml_string(env.edit_model_xml(xml))
+        env.sim.reset()
+        self._bind_sim(loaded=True)
+        return self.m.nq, self.m.nv, self.m.na
+
+    def set_state(self, flat):
+        """Put the sim in a flattened MuJoCo state (`[time, qpos, qvel]`, robosuite's
+        `sim.get_state().flatten()`) and recompute what follows from it."""
+        n = 1 + self.m.nq + self.m.nv
+        if self.m.na != 0 or len(flat) != n:
+            raise ValueError(
+                f"a flattened state of this model has {n} numbers (time, nq {self.m.nq}, nv {self.m.nv}), got {len(flat)}"
+            )
+        self.env.sim.set_state_from_flattened(np.asarray(flat, dtype=np.float64))
+        self.env.sim.forward()
 
     def project(self, p):
         """World point -> (column, row) of the upright image, pixel centres at integers.
@@ -240,6 +286,82 @@ class Plant:
         return body
 
 
+class H5:
+    """Read-only access to one HDF5 file at a time, for the host's importer.
+
+    Generic on purpose: the host walks the tree and decides what is a demonstration; this
+    only lists nodes, returns attributes as JSON and rows of datasets as bytes.
+    """
+
+    def __init__(self):
+        self.path = None
+        self.f = None
+
+    def open(self, path):
+        import h5py
+
+        if self.path != path:
+            if self.f is not None:
+                self.f.close()
+                self.f, self.path = None, None
+            if not os.path.isfile(path):
+                raise ValueError(f"{path}: no such file")
+            if not h5py.is_hdf5(path):
+                raise ValueError(f"{path} is not an HDF5 file")
+            self.f = h5py.File(path, "r")
+            self.path = path
+        return self.f
+
+    def tree(self, path):
+        import h5py
+
+        f = self.open(path)
+        nodes = [{"path": "", "kind": "group", "attrs": sorted(f.attrs.keys())}]
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                nodes.append({"path": name, "kind": "dataset", "shape": list(obj.shape), "dtype": str(obj.dtype), "attrs": sorted(obj.attrs.keys())})
+            else:
+                nodes.append({"path": name, "kind": "group", "attrs": sorted(obj.attrs.keys())})
+
+        f.visititems(visit)
+        return json.dumps(nodes).encode()
+
+    def attr(self, path, node, name):
+        f = self.open(path)
+        v = (f[node] if node else f).attrs[name]
+        if isinstance(v, bytes):
+            v = v.decode("utf-8", "replace")
+        elif isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, np.generic):
+            v = v.item()
+        return json.dumps(v).encode()
+
+    def read(self, path, node, start, count):
+        f = self.open(path)
+        ds = f[node]
+        rows = ds[start : start + count] if ds.ndim > 0 else ds[()]
+        a = np.asarray(rows)
+        if a.dtype == np.uint8:
+            code, a = DTYPE_U8, np.ascontiguousarray(a)
+        else:
+            code, a = DTYPE_F64, np.ascontiguousarray(a, dtype="<f8")
+        return struct.pack("<BB", code, a.ndim) + struct.pack(f"<{a.ndim}I", *a.shape) + a.tobytes()
+
+
+def _strings(body, n):
+    """`n` UTF-8 strings, each `u32` length + bytes, then the rest of the body."""
+    out = []
+    for _ in range(n):
+        (k,) = struct.unpack("<I", body[:4])
+        if len(body) < 4 + k:
+            raise struct.error("string runs past the request")
+        out.append(body[4 : 4 + k].decode("utf-8"))
+        body = body[4 + k :]
+    return out, body
+
+
 def main():
     try:
         plant = Plant()
@@ -250,6 +372,7 @@ def main():
         _fatal_hello(f"environment creation failed: {type(e).__name__}: {e}")
         return 4
     _write_frame(plant.hello())
+    h5 = H5()
     while True:
         req = _read_frame()
         if req is None:
@@ -276,6 +399,31 @@ def main():
                 _ok(plant.observe(vals[9] & FLAG_RENDER))
             elif op == OP_OBSERVE:
                 (flags,) = struct.unpack("<B", req[1:])
+                _ok(plant.observe(flags & FLAG_RENDER))
+            elif op == OP_H5_TREE:
+                (path,), _ = _strings(req[1:], 1)
+                _ok(h5.tree(path))
+            elif op == OP_H5_ATTR:
+                (path, node, name), _ = _strings(req[1:], 3)
+                _ok(h5.attr(path, node, name))
+            elif op == OP_H5_READ:
+                (path, node), rest = _strings(req[1:], 2)
+                start, count = struct.unpack("<II", rest)
+                _ok(h5.read(path, node, start, count))
+            elif op == OP_LOAD_MODEL:
+                (xml,), _ = _strings(req[1:], 1)
+                nq, nv, na = plant.load_model(xml)
+                _ok(struct.pack("<III3f", nq, nv, na, *plant.cube_half.tolist()))
+            elif op == OP_SET_STATE:
+                flags = req[1]
+                rest = req[2:]
+                if len(rest) % 8:
+                    raise struct.error("state is not a whole number of f64")
+                flat = np.frombuffer(rest, dtype="<f8")
+                if not np.all(np.isfinite(flat)):
+                    _err("set_state: non-finite number in the state")
+                    continue
+                plant.set_state(flat)
                 _ok(plant.observe(flags & FLAG_RENDER))
             elif op == OP_QUIT:
                 _ok(b"")

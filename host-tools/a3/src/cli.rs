@@ -19,6 +19,8 @@ pub enum Command {
     Inspect(crate::cmd::inspect::InspectArgs),
     /// Record scripted demonstrations in the simulator into an MCAP file.
     Collect(crate::cmd::collect::CollectArgs),
+    /// Import demonstrations from robosuite's demo.hdf5 or a robomimic dataset (replayed in the simulator).
+    Import(crate::cmd::import::ImportArgs),
     /// Train a variant on the demonstrations (checkpoint, losses.csv, plots, snapshots).
     Train(crate::cmd::train::TrainArgs),
     /// Quantize a checkpoint into a fixed-point model blob, with a per-layer fidelity report.
@@ -47,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Inspect(args) => crate::cmd::inspect::run(&args),
         Command::Collect(args) => crate::cmd::collect::run(&args),
+        Command::Import(args) => crate::cmd::import::run(&args),
         Command::Train(args) => crate::cmd::train::run(&args),
         Command::Eval(args) => crate::cmd::eval::run(&args),
         Command::Quantize(args) => crate::cmd::quantize::run(&args),

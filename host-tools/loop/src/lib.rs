@@ -1,8 +1,10 @@
 //! The closed loop: a policy drives the simulated Panda, tick by tick, and what it did is
 //! recorded.
 //!
-//! - [`plant`]: the simulator bridge (robosuite Lift in a Python process, plant protocol v1).
+//! - [`plant`]: the simulator bridge (robosuite Lift in a Python process, plant protocol v2).
 //! - [`demo`]: the scripted demonstrator and its replay (feature `demo`: its IK uses faer).
+//! - [`import`]: demonstrations from robosuite's `demo.hdf5` and robomimic datasets, replayed
+//!   in the plant (feature `demo`).
 //! - [`child`]: the one supervisor of child processes (deadline reads, stderr tail, exit).
 //! - [`link`]: the firmware process (host or QEMU Cortex-M7) over its byte link.
 //! - [`control`]: the `Policy` trait, the fixed-point and firmware policies, one episode.
@@ -21,6 +23,8 @@ pub mod control;
 #[cfg(feature = "demo")]
 pub mod demo;
 pub mod eval;
+#[cfg(feature = "demo")]
+pub mod import;
 pub mod judge;
 pub mod link;
 pub mod map;

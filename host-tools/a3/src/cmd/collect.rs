@@ -370,19 +370,7 @@ pub fn run(args: &CollectArgs) -> anyhow::Result<()> {
     bar.set_prefix("collect");
     bar.set_message("starting the simulator…");
     let mut plant = a3rnn_loop::plant::start()?;
-    let hello = plant.hello().clone();
-    let mut facts = BTreeMap::new();
-    facts.insert("plant".into(), hello.software.clone());
-    facts.insert("control_freq".into(), hello.control_freq.to_string());
-    facts.insert("kp".into(), hello.kp.to_string());
-    facts.insert("steps_per_tick".into(), demo::STEPS_PER_TICK.to_string());
-    facts.insert("ticks".into(), demo::TICKS.to_string());
-    facts.insert("gripper_smooth".into(), demo::GRIPPER_SMOOTH.to_string());
-    facts.insert("cube_half".into(), format!("{:?}", hello.cube_half));
-    let info = DemosInfo {
-        tick_seconds: demo::STEPS_PER_TICK as f64 / hello.control_freq as f64,
-        facts,
-    };
+    let info = demo::recording_info(plant.hello(), demo::TICKS);
     let (report, frames) = collect_into(args, &info, &bar, |spec| {
         let seed = spec.seed;
         let shown = demo::demonstrate(&mut plant, spec, false)

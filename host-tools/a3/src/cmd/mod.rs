@@ -3,6 +3,7 @@ pub mod collect;
 pub mod eval;
 pub mod experiment;
 pub mod flash;
+pub mod import;
 pub mod inspect;
 pub mod judge;
 pub mod quantize;

@@ -194,6 +194,16 @@ impl DemosWriter {
         })
     }
 
+    /// Add facts to the metadata record (written by [`DemosWriter::finish`]), for facts
+    /// known only once the episodes are written (`a3 import`'s source). Refuses reserved keys.
+    pub fn add_facts(&mut self, facts: BTreeMap<String, String>) -> anyhow::Result<()> {
+        if let Some(k) = RESERVED_KEYS.iter().find(|k| facts.contains_key(**k)) {
+            bail!("metadata key `{k}` is set by the writer itself");
+        }
+        self.info.facts.extend(facts);
+        Ok(())
+    }
+
     /// Episodes written so far.
     pub fn episodes(&self) -> u32 {
         self.next

@@ -11,9 +11,10 @@ pub mod ik;
 
 use crate::plant::protocol::ARM_JOINTS;
 use crate::plant::{Observation, Plant};
-use a3rnn_data::dataset::Episode;
+use a3rnn_data::dataset::{DemosInfo, Episode};
 use a3rnn_runtime::config::cap;
 use rand::{rngs::SmallRng, Rng, SeedableRng};
+use std::collections::BTreeMap;
 
 /// Ticks per demonstration (the paper's sequence length).
 pub const TICKS: usize = 120;
@@ -81,6 +82,24 @@ impl Region {
     /// `X0:X1,Y0:Y1`, as `a3 collect --region` takes it.
     pub fn spec(&self) -> String {
         format!("{}:{},{}:{}", self.x[0], self.x[1], self.y[0], self.y[1])
+    }
+}
+
+/// The metadata every demonstration recording carries (`a3 collect`'s and `a3 import`'s):
+/// the tick, the plant's software and gains, the ticks per demonstration, the gripper rule
+/// and the cube. `ticks` is the recording's episode length.
+pub fn recording_info(hello: &crate::plant::Hello, ticks: usize) -> DemosInfo {
+    let mut facts = BTreeMap::new();
+    facts.insert("plant".into(), hello.software.clone());
+    facts.insert("control_freq".into(), hello.control_freq.to_string());
+    facts.insert("kp".into(), hello.kp.to_string());
+    facts.insert("steps_per_tick".into(), STEPS_PER_TICK.to_string());
+    facts.insert("ticks".into(), ticks.to_string());
+    facts.insert("gripper_smooth".into(), GRIPPER_SMOOTH.to_string());
+    facts.insert("cube_half".into(), format!("{:?}", hello.cube_half));
+    DemosInfo {
+        tick_seconds: STEPS_PER_TICK as f64 / hello.control_freq as f64,
+        facts,
     }
 }
 

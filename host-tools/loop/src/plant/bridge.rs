@@ -3,7 +3,9 @@
 //! The process is a [`Supervised`] child (`crate::child`): a reader thread turns its
 //! stdout into frames, every read has a deadline, and every error carries the tail of
 //! its stderr and its exit status.
-use super::protocol::{self, Hello, HelloFrame, Observation, Reply, Request, ARM_JOINTS};
+use super::protocol::{
+    self, H5Array, Hello, HelloFrame, ModelInfo, Observation, Reply, Request, ARM_JOINTS,
+};
 use crate::child::{Death, Received, Supervised};
 use std::path::Path;
 use std::process::Command;
@@ -194,6 +196,59 @@ impl Plant {
     /// Observe without stepping.
     pub fn observe(&mut self, render: bool) -> Result<Observation, PlantError> {
         self.observation(&Request::Observe { render }, "observe")
+    }
+
+    /// The node tree of an HDF5 file, as the plant's JSON (see [`Request::H5Tree`]).
+    pub fn h5_tree(&mut self, path: &str) -> Result<String, PlantError> {
+        let body = self.request(
+            &Request::H5Tree { path: path.into() },
+            "reading an HDF5 file",
+        )?;
+        Ok(String::from_utf8_lossy(&body).into_owned())
+    }
+
+    /// One attribute of an HDF5 node, as JSON text.
+    pub fn h5_attr(&mut self, path: &str, node: &str, name: &str) -> Result<String, PlantError> {
+        let req = Request::H5Attr {
+            path: path.into(),
+            node: node.into(),
+            name: name.into(),
+        };
+        let body = self.request(&req, &format!("attribute {name} of /{node}"))?;
+        Ok(String::from_utf8_lossy(&body).into_owned())
+    }
+
+    /// Rows `start .. start + count` of an HDF5 dataset.
+    pub fn h5_read(
+        &mut self,
+        path: &str,
+        node: &str,
+        start: u32,
+        count: u32,
+    ) -> Result<H5Array, PlantError> {
+        let req = Request::H5Read {
+            path: path.into(),
+            node: node.into(),
+            start,
+            count,
+        };
+        let body = self.request(&req, &format!("dataset /{node}"))?;
+        Ok(H5Array::decode(&body)?)
+    }
+
+    /// Rebuild the simulator from a model XML (a demonstration's `model_file`).
+    pub fn load_model(&mut self, xml: &str) -> Result<ModelInfo, PlantError> {
+        let body = self.request(&Request::LoadModel { xml: xml.into() }, "loading the model")?;
+        Ok(ModelInfo::decode(&body)?)
+    }
+
+    /// Put the simulator in a flattened MuJoCo state and observe it.
+    pub fn set_state(&mut self, state: &[f64], render: bool) -> Result<Observation, PlantError> {
+        let req = Request::SetState {
+            state: state.to_vec(),
+            render,
+        };
+        self.observation(&req, "set_state")
     }
 
     /// Ask the plant to quit and wait for it.

@@ -1,4 +1,4 @@
-//! Plant protocol v1: the bytes between `a3` and `host-tools/plant/plant.py`.
+//! Plant protocol v2: the bytes between `a3` and `host-tools/plant/plant.py`.
 //!
 //! Every message is a frame: a `u32` little-endian payload length, then the payload.
 //! All numbers are little-endian; floats are IEEE-754 `f32` unless noted.
@@ -10,7 +10,8 @@
 use thiserror::Error;
 
 /// Version carried in the hello frame; bump on any layout change.
-pub const VERSION: u16 = 1;
+/// v2 = v1 + the HDF5 and state-replay ops (5–9) of `a3 import`.
+pub const VERSION: u16 = 2;
 /// First four bytes of the hello frame.
 pub const MAGIC: [u8; 4] = *b"A3PL";
 /// Largest frame either side accepts (a 64×64 observation is ~12.6 KB).
@@ -24,6 +25,13 @@ const OP_RESET: u8 = 1;
 const OP_STEP: u8 = 2;
 const OP_OBSERVE: u8 = 3;
 const OP_QUIT: u8 = 4;
+const OP_H5_TREE: u8 = 5;
+const OP_H5_ATTR: u8 = 6;
+const OP_H5_READ: u8 = 7;
+const OP_LOAD_MODEL: u8 = 8;
+const OP_SET_STATE: u8 = 9;
+const DTYPE_F64: u8 = 0;
+const DTYPE_U8: u8 = 1;
 const STATUS_OK: u8 = 0;
 const STATUS_ERR: u8 = 1;
 const FLAG_RENDER: u8 = 1;
@@ -76,6 +84,12 @@ pub enum ProtocolError {
         /// Bytes present.
         got: usize,
     },
+    /// An HDF5 array reply with an unknown element type.
+    #[error("plant protocol: unknown array dtype {0}")]
+    UnknownDtype(u8),
+    /// A string field that is not UTF-8.
+    #[error("plant protocol: {0} is not UTF-8")]
+    NotUtf8(&'static str),
     /// A frame longer than [`MAX_FRAME`].
     #[error("plant protocol: frame of {0} bytes exceeds the {MAX_FRAME}-byte limit")]
     TooLong(usize),
@@ -113,6 +127,162 @@ pub enum Request {
     },
     /// End the plant process.
     Quit,
+    /// The node tree of the HDF5 file at `path`, as JSON (`[{path, kind, shape?, dtype?, attrs}]`).
+    H5Tree {
+        /// The file, as the plant process sees it (absolute).
+        path: String,
+    },
+    /// One attribute of a node (`""` = the root), as JSON.
+    H5Attr {
+        /// The file.
+        path: String,
+        /// The group or dataset.
+        node: String,
+        /// The attribute's name.
+        name: String,
+    },
+    /// Rows `start .. start + count` of a dataset (all of a scalar one) as an [`H5Array`].
+    H5Read {
+        /// The file.
+        path: String,
+        /// The dataset.
+        node: String,
+        /// First row.
+        start: u32,
+        /// Rows wanted (fewer come back at the end of the dataset).
+        count: u32,
+    },
+    /// Rebuild the simulator from a demonstration's MuJoCo model XML (robosuite's
+    /// playback: `edit_model_xml`, `reset_from_xml_string`); answered with a [`ModelInfo`].
+    LoadModel {
+        /// The model XML (robosuite's `model_file`).
+        xml: String,
+    },
+    /// Set the flattened MuJoCo state `[time, qpos…, qvel…]` (robosuite's
+    /// `set_state_from_flattened`, then `forward`) and observe.
+    SetState {
+        /// The state, f64 as stored.
+        state: Vec<f64>,
+        /// Render the camera into the observation.
+        render: bool,
+    },
+}
+
+/// Rows of an HDF5 dataset: `u8` as stored, every other type as `f64`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum H5Data {
+    /// 64-bit floats (what states, actions and joint observations are).
+    F64(Vec<f64>),
+    /// Bytes (what images are).
+    U8(Vec<u8>),
+}
+
+/// A slice of an HDF5 dataset: its shape and its elements in row-major order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct H5Array {
+    /// The slice's shape (the first axis the rows read).
+    pub shape: Vec<u32>,
+    /// The elements.
+    pub data: H5Data,
+}
+
+/// The sizes of a loaded model, for checking states against it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelInfo {
+    /// Generalised coordinates.
+    pub nq: u32,
+    /// Degrees of freedom.
+    pub nv: u32,
+    /// Actuator activations (robosuite's flattened states need 0).
+    pub na: u32,
+    /// The loaded model's cube half sizes, metres.
+    pub cube_half: [f32; 3],
+}
+
+impl ModelInfo {
+    /// Numbers in one flattened state of this model: time, qpos, qvel.
+    pub fn state_len(&self) -> usize {
+        1 + self.nq as usize + self.nv as usize
+    }
+
+    /// Body of the load-model reply (the plant's side).
+    pub fn encode(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(24);
+        for v in [self.nq, self.nv, self.na] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        put_f32s(&mut out, &self.cube_half);
+        out
+    }
+
+    /// Parse the load-model reply `<III3f>`.
+    pub fn decode(b: &[u8]) -> Result<Self, ProtocolError> {
+        let mut r = Rd::new(b, "model info");
+        let m = ModelInfo {
+            nq: r.u32()?,
+            nv: r.u32()?,
+            na: r.u32()?,
+            cube_half: r.f32s()?,
+        };
+        r.end()?;
+        Ok(m)
+    }
+}
+
+impl H5Array {
+    /// Elements in the slice.
+    pub fn len(&self) -> usize {
+        self.shape.iter().map(|&d| d as usize).product()
+    }
+
+    /// True when the slice holds no element.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Body of a read reply (the plant's side): `u8` dtype, `u8` ndim, `u32` × ndim, data.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        out.push(match self.data {
+            H5Data::F64(_) => DTYPE_F64,
+            H5Data::U8(_) => DTYPE_U8,
+        });
+        out.push(self.shape.len() as u8);
+        for d in &self.shape {
+            out.extend_from_slice(&d.to_le_bytes());
+        }
+        match &self.data {
+            H5Data::F64(v) => v
+                .iter()
+                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+            H5Data::U8(v) => out.extend_from_slice(v),
+        }
+        out
+    }
+
+    /// Parse a read reply; the data must fill the shape exactly.
+    pub fn decode(b: &[u8]) -> Result<Self, ProtocolError> {
+        let mut r = Rd::new(b, "hdf5 array");
+        let dtype = r.u8()?;
+        let ndim = r.u8()? as usize;
+        let mut shape = Vec::with_capacity(ndim);
+        for _ in 0..ndim {
+            shape.push(r.u32()?);
+        }
+        let n: usize = shape.iter().map(|&d| d as usize).product();
+        let data = match dtype {
+            DTYPE_F64 => H5Data::F64(
+                r.bytes(n * 8)?
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+                    .collect(),
+            ),
+            DTYPE_U8 => H5Data::U8(r.bytes(n)?.to_vec()),
+            d => return Err(ProtocolError::UnknownDtype(d)),
+        };
+        r.end()?;
+        Ok(H5Array { shape, data })
+    }
 }
 
 /// What the plant announces once its environment exists.
@@ -236,6 +406,11 @@ impl<'a> Rd<'a> {
         }
         Ok(a)
     }
+    fn string(&mut self) -> Result<String, ProtocolError> {
+        let n = self.u32()? as usize;
+        let b = self.bytes(n)?;
+        String::from_utf8(b.to_vec()).map_err(|_| ProtocolError::NotUtf8(self.what))
+    }
     fn rest(&mut self) -> &'a [u8] {
         let s = &self.b[self.at..];
         self.at = self.b.len();
@@ -256,6 +431,11 @@ fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
     for x in v {
         out.extend_from_slice(&x.to_le_bytes());
     }
+}
+
+fn put_str(out: &mut Vec<u8>, s: &str) {
+    out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+    out.extend_from_slice(s.as_bytes());
 }
 
 fn flags(render: bool) -> u8 {
@@ -300,6 +480,39 @@ impl Request {
                 out.push(flags(*render));
             }
             Request::Quit => out.push(OP_QUIT),
+            Request::H5Tree { path } => {
+                out.push(OP_H5_TREE);
+                put_str(&mut out, path);
+            }
+            Request::H5Attr { path, node, name } => {
+                out.push(OP_H5_ATTR);
+                for s in [path, node, name] {
+                    put_str(&mut out, s);
+                }
+            }
+            Request::H5Read {
+                path,
+                node,
+                start,
+                count,
+            } => {
+                out.push(OP_H5_READ);
+                put_str(&mut out, path);
+                put_str(&mut out, node);
+                out.extend_from_slice(&start.to_le_bytes());
+                out.extend_from_slice(&count.to_le_bytes());
+            }
+            Request::LoadModel { xml } => {
+                out.push(OP_LOAD_MODEL);
+                put_str(&mut out, xml);
+            }
+            Request::SetState { state, render } => {
+                out.push(OP_SET_STATE);
+                out.push(flags(*render));
+                state
+                    .iter()
+                    .for_each(|x| out.extend_from_slice(&x.to_le_bytes()));
+            }
         }
         out
     }
@@ -324,6 +537,34 @@ impl Request {
                 render: r.u8()? & FLAG_RENDER != 0,
             },
             OP_QUIT => Request::Quit,
+            OP_H5_TREE => Request::H5Tree { path: r.string()? },
+            OP_H5_ATTR => Request::H5Attr {
+                path: r.string()?,
+                node: r.string()?,
+                name: r.string()?,
+            },
+            OP_H5_READ => Request::H5Read {
+                path: r.string()?,
+                node: r.string()?,
+                start: r.u32()?,
+                count: r.u32()?,
+            },
+            OP_LOAD_MODEL => Request::LoadModel { xml: r.string()? },
+            OP_SET_STATE => {
+                let render = r.u8()? & FLAG_RENDER != 0;
+                let rest = r.rest();
+                if rest.len() % 8 != 0 {
+                    return Err(ProtocolError::Trailing {
+                        what: "set-state request",
+                        extra: rest.len() % 8,
+                    });
+                }
+                let state = rest
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+                    .collect();
+                Request::SetState { state, render }
+            }
             op => return Err(ProtocolError::UnknownOp(op)),
         };
         r.end()?;
