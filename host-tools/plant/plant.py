@@ -4,7 +4,7 @@
 Thin on purpose (system.md, "Contracts"): it owns the simulator and nothing
 else. The demonstrator, IK, timing and metrics live in Rust
 (host-tools/loop/src/plant, host-tools/loop/src/demo). The protocol is documented in
-host-tools/plant/README.md and ARCHITECTURE.md ("Plant protocol v1"); the
+host-tools/plant/README.md and ARCHITECTURE.md ("Plant protocol v2"); the
 Rust side is host-tools/loop/src/plant/protocol.rs. Keep the three in step.
 
 Frames on stdin/stdout: u32 little-endian payload length, then the payload.

@@ -141,18 +141,37 @@ fn a_robosuite_demo_hdf5_imports_as_the_collected_episodes_and_trains() {
         // robosuite's wrapper rebuilds the sim from its own XML at each reset and replays
         // from the restored state, so the dynamics may part from collect's in the last bits;
         // what the import replays is the stored states exactly. Measured here: identical.
-        let joints = max_abs(
-            e.joints.iter().flatten().copied(),
-            c.joints.iter().flatten().copied(),
-        );
-        assert!(joints <= 1e-4, "joints differ by up to {joints} rad");
+        assert_eq!(e.joints[0], c.joints[0], "the same reset");
+        // robosuite's DataCollectionWrapper rebuilds the sim from XML at each reset and
+        // restores the flattened state (time, qpos, qvel), which leaves MuJoCo's solver
+        // warm start behind: the recorded run parts from collect's by a little (measured,
+        // 2026-12-22: joints up to 3.1e-4 rad at ticks 1–5, dying out by tick 10, up to
+        // 6e-5 rad at the grasp; cube pixel up to 0.015 px; frames up to 0.44 levels per tick
+        // on average). The import replays the stored states exactly; a tick off by one is off
+        // by more than the tolerance wherever the arm moves (checked below).
+        let jd = |a: &Episode, t: usize, u: usize| {
+            max_abs(a.joints[t].iter().copied(), c.joints[u].iter().copied())
+        };
+        let joints = (0..e.len()).map(|t| jd(e, t, t)).fold(0.0, f32::max);
+        let shifted = (0..e.len() - 1)
+            .map(|t| jd(e, t, t + 1))
+            .fold(0.0, f32::max);
         let px = max_abs(
             e.cube_px.iter().flatten().copied(),
             c.cube_px.iter().flatten().copied(),
         );
+        let frame = (0..e.len())
+            .map(|t| a3rnn_loop::import::frames::mad(e.frame(t), c.frame(t)))
+            .fold(0.0, f64::max);
+        eprintln!(
+            "import vs collect, demo_{}: joints ≤ {joints:e} rad (one tick off: {shifted:e}); \
+             cube pixel ≤ {px:e} px; frames ≤ {frame:.3} levels per tick",
+            e.seed
+        );
+        assert!(joints <= 1e-3, "joints differ by up to {joints:e} rad");
+        assert!(shifted > 1e-3, "the tolerance would pass a tick off by one");
         assert!(px <= 0.05, "cube pixel differs by up to {px} px");
-        let frames = a3rnn_loop::import::frames::mad(&e.images, &c.images);
-        assert!(frames <= 0.5, "frames differ by {frames} levels on average");
+        assert!(frame <= 1.0, "a frame differs by {frame} levels on average");
         assert_eq!(e.images.len(), c.len() * FRAME_BYTES);
     }
     // One epoch of the default recipe on the import.
@@ -173,7 +192,16 @@ fn a_robosuite_demo_hdf5_imports_as_the_collected_episodes_and_trains() {
         .arg("--out")
         .arg(&run_dir));
     assert!(run_dir.join("ckpt.safetensors").is_file(), "{out}");
-    assert!(out.contains("\"epochs\":1"), "{out}");
+    let summary: serde_json::Value = out
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap_or_else(|| panic!("no JSON summary in: {out}"));
+    assert_eq!(summary["epochs"], 1, "{out}");
+    assert!(
+        summary["total"].as_f64().is_some_and(f64::is_finite),
+        "{out}"
+    );
 }
 
 #[test]

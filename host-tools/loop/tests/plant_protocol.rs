@@ -1,7 +1,7 @@
-//! Plant protocol v1 and the bridge's failure reports, without the simulator.
+//! Plant protocol v2 and the bridge's failure reports, without the simulator.
 use a3rnn_loop::plant::protocol::{
-    self, Hello, HelloFrame, Image, Observation, ProtocolError, Reply, Request, OBS_FIXED_BYTES,
-    VERSION,
+    self, H5Array, H5Data, Hello, HelloFrame, Image, ModelInfo, Observation, ProtocolError, Reply,
+    Request, OBS_FIXED_BYTES, VERSION,
 };
 use a3rnn_loop::plant::{Plant, PlantError};
 use std::process::Command;
@@ -60,13 +60,94 @@ fn requests_round_trip_and_keep_their_documented_sizes() {
         Request::Observe { render: true },
         Request::Quit,
     ];
-    // op + payload sizes from ARCHITECTURE.md "Plant protocol v1".
+    // op + payload sizes from ARCHITECTURE.md "Plant protocol v2".
     let sizes = [1 + 3 * 4 + 8 + 1, 1 + 8 * 4 + 2 + 1, 2, 1];
     for (r, n) in reqs.iter().zip(sizes) {
         let b = r.encode();
         assert_eq!(b.len(), n, "{r:?}");
         assert_eq!(&Request::decode(&b).unwrap(), r);
     }
+}
+
+#[test]
+fn the_import_ops_round_trip_with_length_prefixed_strings_and_f64_states() {
+    let reqs = [
+        Request::H5Tree {
+            path: "/tmp/demo.hdf5".into(),
+        },
+        Request::H5Attr {
+            path: "/tmp/demo.hdf5".into(),
+            node: "data".into(),
+            name: "env_info".into(),
+        },
+        Request::H5Read {
+            path: "/tmp/é.hdf5".into(),
+            node: "data/demo_1/states".into(),
+            start: 128,
+            count: 64,
+        },
+        Request::LoadModel {
+            xml: "<mujoco/>".into(),
+        },
+        Request::SetState {
+            state: vec![0.05, -1.5, 1e-300],
+            render: true,
+        },
+    ];
+    // op + (u32 length + bytes) per string; set_state: op, flags, 8 bytes per number.
+    let sizes = [
+        1 + 4 + 14,
+        1 + 3 * 4 + 14 + 4 + 8,
+        1 + 2 * 4 + 12 + 18 + 8,
+        1 + 4 + 9,
+        2 + 3 * 8,
+    ];
+    for (r, n) in reqs.iter().zip(sizes) {
+        let b = r.encode();
+        assert_eq!(b.len(), n, "{r:?}");
+        assert_eq!(&Request::decode(&b).unwrap(), r);
+    }
+    let b = reqs[4].encode();
+    assert_eq!((b[0], b[1]), (9, 1), "op set_state, render flag");
+    assert_eq!(&b[2..10], &0.05f64.to_le_bytes());
+    // A state cut inside a number is refused, not rounded.
+    assert!(matches!(
+        Request::decode(&b[..b.len() - 3]),
+        Err(ProtocolError::Trailing { extra: 5, .. })
+    ));
+}
+
+#[test]
+fn hdf5_arrays_and_model_info_round_trip_and_refuse_short_or_unknown_bodies() {
+    let a = H5Array {
+        shape: vec![2, 3],
+        data: H5Data::F64(vec![0.0, 1.0, 2.0, 3.0, 4.0, f64::MIN_POSITIVE]),
+    };
+    let b = a.encode();
+    assert_eq!(b.len(), 2 + 2 * 4 + 6 * 8);
+    assert_eq!(H5Array::decode(&b).unwrap(), a);
+    assert!(matches!(
+        H5Array::decode(&b[..b.len() - 1]),
+        Err(ProtocolError::Truncated { .. })
+    ));
+    let img = H5Array {
+        shape: vec![1, 2, 2, 3],
+        data: H5Data::U8((0..12).collect()),
+    };
+    assert_eq!(H5Array::decode(&img.encode()).unwrap(), img);
+    assert_eq!(img.len(), 12);
+    let mut bad = img.encode();
+    bad[0] = 7;
+    assert_eq!(H5Array::decode(&bad), Err(ProtocolError::UnknownDtype(7)));
+    let m = ModelInfo {
+        nq: 16,
+        nv: 15,
+        na: 0,
+        cube_half: [0.021, 0.0205, 0.02],
+    };
+    assert_eq!(m.state_len(), 32, "time + qpos + qvel of Lift with a Panda");
+    assert_eq!(m.encode().len(), 24, "<III3f>");
+    assert_eq!(ModelInfo::decode(&m.encode()).unwrap(), m);
 }
 
 #[test]

@@ -75,7 +75,7 @@ pub enum PlantError {
     },
 }
 
-/// A live plant process speaking protocol v1.
+/// A live plant process speaking protocol v2.
 pub struct Plant {
     proc: Supervised<Vec<u8>>,
     hello: Hello,

@@ -1,6 +1,6 @@
 //! The simulator bridge: robosuite Lift (Panda) in a Python process, driven from Rust.
 //!
-//! - [`protocol`]: plant protocol v1, encoded and decoded on both sides' terms.
+//! - [`protocol`]: plant protocol v2, encoded and decoded on both sides' terms.
 //! - [`bridge`]: the process, with a deadline on every read and errors that carry
 //!   the plant's stderr and exit status.
 //! - [`venv`]: the pinned Python venv (created on first use) and the GL library check.
