@@ -231,7 +231,7 @@ fn malformed_observations_are_refused_with_a_reason() {
             extra: 1
         })
     );
-    assert_eq!(Request::decode(&[9]), Err(ProtocolError::UnknownOp(9)));
+    assert_eq!(Request::decode(&[10]), Err(ProtocolError::UnknownOp(10)));
 }
 
 #[test]

@@ -553,7 +553,7 @@ impl Request {
             OP_SET_STATE => {
                 let render = r.u8()? & FLAG_RENDER != 0;
                 let rest = r.rest();
-                if rest.len() % 8 != 0 {
+                if !rest.len().is_multiple_of(8) {
                     return Err(ProtocolError::Trailing {
                         what: "set-state request",
                         extra: rest.len() % 8,
