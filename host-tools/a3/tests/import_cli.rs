@@ -12,11 +12,12 @@
 //!
 //! Needs the simulator venv with h5py (`scripts/setup.sh`, `$A3_VENV`), as the test command
 //! provides.
+#[path = "support/make_hdf5.rs"]
+mod make_hdf5;
+
 use a3::cmd::import::{import_into, Format, ImportArgs};
 use a3rnn_data::dataset::mcap_io::read_recording;
 use a3rnn_data::dataset::{Episode, FRAME_BYTES};
-use a3rnn_loop::plant::venv;
-use a3rnn_tests::repo;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -57,38 +58,7 @@ fn fixture() -> &'static Fixture {
         let collected = read_recording(&std::fs::read(&demos).unwrap())
             .unwrap()
             .episodes;
-        // Each tick's command, as f64 of the f32 the plant was sent: JSON then carries the
-        // exact value to Python, so robosuite gets the same actions the plant got.
-        let episodes: Vec<_> = collected
-            .iter()
-            .map(|e| {
-                serde_json::json!({
-                    "seed": e.seed,
-                    "cube_xy": e.cube_xy.map(f64::from),
-                    "commands": e.targets.iter().map(|t| t.map(f64::from)).collect::<Vec<_>>(),
-                })
-            })
-            .collect();
-        let cmds = dir.path().join("commands.json");
-        std::fs::write(
-            &cmds,
-            serde_json::json!({ "episodes": episodes }).to_string(),
-        )
-        .unwrap();
-        let v = venv::venv_dir();
-        venv::ensure_venv(&v).unwrap();
-        run(Command::new(venv::venv_python(&v))
-            .arg(repo().join("host-tools/plant/tests/make_hdf5.py"))
-            .arg(&cmds)
-            .arg(dir.path())
-            .env(
-                "MUJOCO_GL",
-                std::env::var("MUJOCO_GL").unwrap_or("egl".into()),
-            )
-            .env(
-                "NPY_DISABLE_CPU_FEATURES",
-                a3rnn_loop::plant::bridge::NUMPY_NO_AVX512,
-            ));
+        make_hdf5::make_hdf5(&collected, dir.path(), false);
         Fixture { dir, collected }
     })
 }

@@ -3,7 +3,7 @@
 
 Used by host-tools/a3/tests/import_cli.rs (not by `a3` itself). Run with the plant's venv:
 
-    python make_hdf5.py COMMANDS.json OUT_DIR
+    python make_hdf5.py COMMANDS.json OUT_DIR [--robosuite-only]
 
 COMMANDS.json: {"episodes": [{"seed": S, "cube_xy": [x, y], "commands": [[7 targets, gripper 0..1], ...]}]},
 the per-tick commands of an `a3 collect` recording. Writes into OUT_DIR:
@@ -19,6 +19,8 @@ the per-tick commands of an `a3 collect` recording. Writes into OUT_DIR:
   the states stored bottom row first, as robosuite's default "opengl" image convention (which
   robomimic's datasets were rendered with) stores them.
 - bad-*.hdf5: one defect each, for the importer's refusals.
+
+--robosuite-only writes demo.hdf5 alone (a training set, not the tests' files).
 """
 
 import json
@@ -169,6 +171,8 @@ def main():
     with open(cmds) as f:
         episodes = json.load(f)["episodes"]
     make_demo_hdf5(episodes, out_dir)
+    if "--robosuite-only" in sys.argv[3:]:
+        return 0
     src = os.path.join(out_dir, "demo.hdf5")
     make_robomimic(src, out_dir)
     make_bad(src, out_dir)

@@ -36,8 +36,14 @@ use serde::Deserialize;
 use serde_json::Value;
 pub use source::{Layout, SourceEnv, Targets};
 
-/// Rows read per request: keeps a reply of 84×84 frames under the protocol's frame limit.
-const ROWS_PER_READ: u32 = 128;
+/// Rows read per request: as many as fill half the protocol's frame limit (a reply is
+/// sent whole; 84×84 frames are 21 KB a row), at least one.
+fn rows_per_read(n: &Node) -> u32 {
+    let elems: u64 = n.shape.iter().skip(1).product::<u64>().max(1);
+    let width = if n.dtype == "uint8" { 1 } else { 8 };
+    let rows = (crate::plant::protocol::MAX_FRAME as u64 / 2) / (elems * width);
+    rows.clamp(1, 1 << 16) as u32
+}
 
 /// How to import.
 #[derive(Clone, Debug, PartialEq)]
@@ -121,11 +127,12 @@ impl<'p> H5File<'p> {
             .filter(|n| n.kind == "dataset")
             .with_context(|| format!("no dataset /{node}"))?;
         let rows = n.shape.first().copied().unwrap_or(1) as u32;
+        let per_read = rows_per_read(n);
         let mut shape: Option<Vec<u32>> = None;
         let mut data: Option<H5Data> = None;
         let mut start = 0u32;
         while start < rows.max(1) {
-            let part = self.plant.h5_read(&self.path, node, start, ROWS_PER_READ)?;
+            let part = self.plant.h5_read(&self.path, node, start, per_read)?;
             match (&mut data, part.data) {
                 (None, d) => data = Some(d),
                 (Some(H5Data::F64(a)), H5Data::F64(b)) => a.extend(b),
