@@ -2,7 +2,7 @@
 # One-time set-up of this machine for a3rnn-edge; safe to re-run (each step is skipped when done).
 #  - the Cortex-M7 Rust target
 #  - Debian packages: the simulator's GL libraries, QEMU for the Cortex-M7 firmware, Slurm for the sweep tests
-#  - the simulator's Python venv (robosuite/mujoco, pinned in host-tools/plant/requirements.txt)
+#  - the simulator's Python venv (robosuite/mujoco, h5py for `a3 import`; pinned in host-tools/plant/requirements.txt)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

@@ -236,7 +236,8 @@ class Plant:
         A pinhole with MuJoCo's camera conventions (looks along -z, y up, vertical
         field of view `cam_fovy`); the optical axis meets the image at
         ((W-1)/2, (H-1)/2). Done here rather than with robosuite.utils.camera_utils,
-        which imports h5py (not among the pinned requirements).
+        which imported h5py when h5py was not among the pinned requirements (it is since
+        `a3 import`; this stays, so recorded pixels stay the same).
         """
         d = self.d
         rot = d.cam_xmat[self.cam_id].reshape(3, 3)  # columns: camera axes in world
