@@ -243,3 +243,105 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use a3rnn_loop::import::{ImportReport, SourceEnv, Targets};
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: ImportArgs,
+    }
+
+    fn parse(argv: &[&str]) -> ImportArgs {
+        Cli::try_parse_from(["a3"].iter().chain(argv)).unwrap().args
+    }
+
+    #[test]
+    fn the_source_hash_is_the_files_sha256() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("abc");
+        std::fs::write(&p, b"abc").unwrap();
+        assert_eq!(
+            sha256_hex(&p).unwrap(),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+
+    #[test]
+    fn bad_flags_are_refused_by_name_before_the_simulator_starts() {
+        let dir = tempfile::tempdir().unwrap();
+        let src = dir.path().join("demo.hdf5");
+        std::fs::write(&src, b"x").unwrap();
+        let (s, d) = (src.to_str().unwrap(), dir.path().to_str().unwrap());
+        let out = dir.path().join("o.mcap");
+        let o = out.to_str().unwrap();
+        assert!(parse(&["robosuite", s, "--out", o]).check().is_ok());
+        let missing = dir.path().join("none.hdf5");
+        let cases: &[(&[&str], &str)] = &[
+            (&["robosuite", s, "--out", o, "--ticks", "1"], "--ticks 1"),
+            (
+                &["robosuite", s, "--out", o, "--ticks", "601"],
+                "--ticks 601",
+            ),
+            (
+                &["robosuite", missing.to_str().unwrap(), "--out", o],
+                "no such file",
+            ),
+            (&["robosuite", s, "--out", d], "is a directory"),
+            (&["robosuite", s, "--out", s], "same file as the source"),
+            (
+                &["robosuite", s, "--out", o, "--replay-images"],
+                "--replay-images",
+            ),
+        ];
+        for (argv, want) in cases {
+            let err = parse(argv).check().unwrap_err().to_string();
+            assert!(err.contains(want), "{argv:?}: {err}");
+        }
+        assert!(parse(&["robomimic", s, "--out", o, "--replay-images"])
+            .check()
+            .is_ok());
+    }
+
+    #[test]
+    fn the_report_becomes_the_documented_metadata_keys() {
+        let report = ImportReport {
+            names: vec!["demo_1".into(), "demo_2".into()],
+            env: SourceEnv {
+                task: "Lift".into(),
+                robots: vec!["Panda".into()],
+                controller: Some("JOINT_POSITION".into()),
+                targets: Targets::Actions,
+            },
+            period_s: 0.05,
+            stride: 2,
+            padded: 0,
+            frames: "stored observations".into(),
+            flipped: Some(true),
+            cube_half: Some([0.02, 0.021, 0.0205]),
+        };
+        let f = report_facts(&report).unwrap();
+        assert_eq!(f["source_env"], r#"Lift ["Panda"]"#);
+        assert_eq!(f["source_controller"], "JOINT_POSITION");
+        assert_eq!(f["source_episodes"], r#"["demo_1","demo_2"]"#);
+        assert_eq!(f["source_control_period"], "0.05");
+        assert_eq!(f["source_states_per_tick"], "2");
+        assert_eq!(f["targets"], "actions");
+        assert_eq!(f["frames"], "stored observations");
+        assert_eq!(f["frames_flipped"], "true");
+        assert_eq!(f["padded_ticks"], "0");
+        assert_eq!(f["cube_half"], "[0.02, 0.021, 0.0205]");
+        // None of them is a key the writer reserves.
+        let mut w_info = a3rnn_data::dataset::DemosInfo {
+            tick_seconds: 0.1,
+            facts: BTreeMap::new(),
+        };
+        w_info.facts.extend(f);
+        let dir = tempfile::tempdir().unwrap();
+        assert!(DemosWriter::create(&dir.path().join("x.mcap"), &w_info).is_ok());
+    }
+}
