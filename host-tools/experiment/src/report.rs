@@ -246,26 +246,35 @@ fn after_steps(md: &mut String, st: &crate::status::SweepStatus) {
     );
     let _ = writeln!(
         md,
-        "| variant | seed | worst joint RMSE (% range) | TD err px | min SQNR dB | trained lifted | held-out lifted | closed-loop TD settled (share ≤ R, mean px) | map |"
+        "| variant | seed | worst joint RMSE (% range) | TD err px | min SQNR dB | trained lifted | held-out lifted | grid lifted (outside the training box) | closed-loop TD settled (share ≤ R, mean px) | map |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for (j, r) in rows {
         let q = r.quantized.as_ref().expect("filtered on quantized");
         let (cl, map) = match &r.closed_loop {
             Some(c) => (
                 format!(
-                    "{}/{} | {}/{} | {} ({:.0} %, {:.1} px)",
+                    "{}/{} | {}/{} | {} | {} ({:.0} %, {:.1} px)",
                     c.successes,
                     c.episodes,
                     c.held_out_successes,
                     c.held_out_episodes,
+                    match (
+                        c.grid_successes,
+                        c.grid_episodes,
+                        c.grid_outside_successes,
+                        c.grid_outside_region,
+                    ) {
+                        (Some(k), Some(n), Some(ko), Some(no)) => format!("{k}/{n} ({ko}/{no})"),
+                        _ => "–".to_string(),
+                    },
                     if c.attention_settled { "yes" } else { "no" },
                     100.0 * c.attention_share_within,
                     c.attention_mean_nearest_px
                 ),
                 format!("[map](jobs/{}/{})", j.id, crate::after::MAP_FILE),
             ),
-            None => ("– | – | –".to_string(), "–".to_string()),
+            None => ("– | – | – | –".to_string(), "–".to_string()),
         };
         let _ = writeln!(
             md,

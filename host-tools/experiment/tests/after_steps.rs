@@ -65,3 +65,41 @@ fn a_sweep_without_after_leaves_no_blob() {
     let md = write_report(&sweep).unwrap();
     assert!(!md.contains("## After training"), "{md}");
 }
+
+#[test]
+fn the_report_shows_a_jobs_grid_figures_beside_its_trained_places() {
+    let t = tempfile::tempdir().unwrap();
+    let spec = t.path().join("spec.toml");
+    std::fs::write(&spec, TINY).unwrap();
+    let out = t.path().join("out");
+    let sweep = Sweep::create(&spec, &out).unwrap();
+    run_job(&out, 0).unwrap();
+    // The eval step needs the simulator; its record, as it writes it, stands in here.
+    let jd = sweep.job_dir(&sweep.jobs[0]);
+    let path = jd.join("result.json");
+    let mut r: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    r["closed_loop"] = serde_json::json!({
+        "episodes": 3, "successes": 1, "held_out_episodes": 0, "held_out_successes": 0,
+        "attention_settled": false, "attention_share_within": 0.0, "attention_mean_nearest_px": 8.0,
+        "grid_episodes": 21, "grid_successes": 8, "grid_outside_region": 7, "grid_outside_successes": 5
+    });
+    std::fs::write(&path, serde_json::to_vec(&r).unwrap()).unwrap();
+    let md = write_report(&sweep).unwrap();
+    assert!(
+        md.contains("| 1/3 | 0/0 | 8/21 (5/7) | no (0 %, 8.0 px) |"),
+        "{md}"
+    );
+    // Without a grid the column says so.
+    let mut r2 = r.clone();
+    for k in [
+        "grid_episodes",
+        "grid_successes",
+        "grid_outside_region",
+        "grid_outside_successes",
+    ] {
+        r2["closed_loop"].as_object_mut().unwrap().remove(k);
+    }
+    std::fs::write(&path, serde_json::to_vec(&r2).unwrap()).unwrap();
+    let md = write_report(&sweep).unwrap();
+    assert!(md.contains("| 1/3 | 0/0 | – | no (0 %, 8.0 px) |"), "{md}");
+}
