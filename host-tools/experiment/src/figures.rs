@@ -20,7 +20,7 @@ pub const FIG3_FILE: &str = "fig3-query-bu-cos.png";
 const HEAD_COLOURS: [[u8; 3]; 4] = [[0, 160, 255], [255, 0, 200], [0, 200, 60], [255, 128, 0]];
 
 /// Most epochs (rows) in one Fig. 4 picture: the first, the last, evenly between.
-const FIG4_ROWS: usize = 6;
+pub const FIG4_ROWS: usize = 6;
 
 /// The judged history of every finished job, by variant name, in grid order.
 fn histories(sweep: &Sweep, st: &SweepStatus) -> Vec<(String, u64, Vec<JudgeRecord>)> {
